@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
+
 from daemon.loop import CommandSource, Controller, TimingStats
 from daemon.safety.lifecycle import Lifecycle
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings, can_bus_kwargs, load_site_file
@@ -51,6 +53,7 @@ class ServiceReport:
     overdig_max_m: float = 0.0  # deepest the bucket went below the design (design protection on)
     final_angles_rad: dict[str, float] = field(default_factory=dict)  # estimated, body frame
     script: dict[str, Any] = field(default_factory=dict)
+    job: dict[str, Any] = field(default_factory=dict)  # the work cycle's status, cycles and tracking (a job ran)
     shutdown_s: float = 0.0
     duration_s: float = 0.0
     process_cpu_s: float = 0.0  # CPU of the whole process over the run
@@ -73,7 +76,7 @@ class FieldService:
 
     def __init__(self, settings: Settings, site: SiteSettings, operator: CommandSource,
                  stop: asyncio.Event | None = None, exit_when: Callable[[], bool] | None = None,
-                 on_status: Callable[[Controller], None] | None = None, protection: Any = None):
+                 on_status: Callable[[Controller], None] | None = None, protection: Any = None, cycle: Any = None):
         from daemon.service import service_settings
         from daemon.service.notify import ServiceNotifier
         from daemon.service.watchdog import LoopHealth, Watchdog
@@ -84,7 +87,8 @@ class FieldService:
         self.clock = time.monotonic
         self.period = settings.control.period_s
         self.codec = codec_for(settings)
-        self.controller = Controller(settings, self.codec, operator, site, protection)
+        self.cycle = cycle
+        self.controller = Controller(settings, self.codec, operator, site, protection, cycle)
         self.stats = TimingStats(self.period)
         self.report = ServiceReport()
         svc = service_settings(settings)
@@ -250,6 +254,8 @@ class FieldService:
             progress = getattr(self.operator, "progress", None)
             if progress is not None:
                 report.script = dict(progress.__dict__)
+            if self.cycle is not None:
+                report.job = cycle_report(self.cycle)
             log.info("stopped: valves Blocked for %d cycles, bus closed (%.0f ms)", SHUTDOWN_BLOCK_CYCLES, 1e3 * report.shutdown_s)
         return report
 
@@ -262,10 +268,11 @@ async def serve(
     exit_when: Callable[[], bool] | None = None,
     on_status: Callable[[Controller], None] | None = None,
     protection: Any = None,
+    cycle: Any = None,
 ) -> ServiceReport:
     """Run the controller on the configured bus until `stop` is set (SIGTERM/SIGINT set it
     too) or `exit_when()` turns true; then Block every valve for several cycles and close."""
-    return await FieldService(settings, site, operator, stop, exit_when, on_status, protection).run()
+    return await FieldService(settings, site, operator, stop, exit_when, on_status, protection, cycle).run()
 
 
 def load_protection(settings: Settings, site: SiteSettings, design_path: Path | str):
@@ -344,6 +351,7 @@ def run_lockstep(
     protection: Any = None,
     until: Callable[[Controller], bool] | None = None,
     on_step: Callable[[float, Controller, Any], None] | None = None,
+    cycle: Any = None,
 ) -> LockstepResult:
     """Controller and plant on one simulated clock, stepped at the physics step.
 
@@ -356,7 +364,7 @@ def run_lockstep(
     period = settings.control.period_s
     site = site or load_site_file()
     sim = SimMachine(settings, sim_settings, codec_for(settings), site, start_time_s=0.0)
-    controller = Controller(settings, codec_for(settings), operator, site, protection)
+    controller = Controller(settings, codec_for(settings), operator, site, protection, cycle)
     link = _VirtualLink(f"lockstep-{id(sim)}") if transport == "virtual" else None
     step_s = sim.step_s
     n_steps = int(round(duration_s / step_s))
@@ -409,3 +417,166 @@ def run_lockstep(
             link.close()
     wall = time.perf_counter() - wall0
     return LockstepResult(trace_t, angles, flows, states, controller, sim, sim.t_s, wall)
+
+
+# ----------------------------------------------------------------------------------------
+# A whole job (the work cycle)
+
+
+def build_work_cycle(settings: Settings, site: SiteSettings, design_path: Path | str, terrain_path: Path | str,
+                     centre_xy: tuple[float, float] | None = None, cell_m: float = 0.1):
+    """The work cycle for a design and a present terrain file: the terrain as a grid of
+    `cell_m` (around `centre_xy` within 12 m, else the whole file), the design as a TIN."""
+    from daemon.cycle.cycle import WorkCycle
+    from daemon.cycle.site import SiteModel
+    from daemon.product_model.landxml import read_landxml
+    from daemon.product_model.terrain import TerrainGrid, load_terrain
+    from daemon.product_model.tin import Tin
+
+    surface = read_landxml(design_path, site.site.zone).surface()
+    design = Tin(surface.points_xyh, surface.triangles, surface.name)
+    ground = load_terrain(terrain_path, site.site.zone)
+    if isinstance(ground, TerrainGrid):
+        terrain = ground.copy()
+    else:
+        extent = None
+        if centre_xy is not None:
+            x, y = centre_xy
+            extent = (x - 12.0, x + 12.0, y - 12.0, y + 12.0)
+        terrain = TerrainGrid.from_tin(ground, cell_m, extent)
+    return WorkCycle(settings, SiteModel(design, terrain, settings.cycle.region_half_width_m))
+
+
+@dataclass
+class JobRun:
+    summary: dict
+    cycle: Any
+    lockstep: LockstepResult
+
+
+def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str, site: SiteSettings | None = None,
+                     duration_s: float = 900.0, progress: Callable[[float, Any], None] | None = None,
+                     transport: str = "direct", protect: bool = True) -> JobRun:
+    """The job of a job file, dug in lockstep against the simulator: the work cycle with the
+    scripted job operator (`daemon.cycle.operator.JobScript`), design protection on (unless
+    `protect` is false), until the job is done or fails or `duration_s` of simulated time.
+    `progress(t_s, cycle)` is called every simulated second."""
+    from daemon.cycle.job import load_job_file
+    from daemon.cycle.operator import JobScript
+
+    site = site or load_site_file()
+    job_file = load_job_file(job_path)
+    cycle = build_work_cycle(settings, site, job_file.design_path, job_file.terrain_path, (job_file.truck.x_m, job_file.job.y_m))
+    cycle.unload_speed = job_file.unload_speed
+    script = JobScript(cycle, job_file.job, job_file.truck)
+    protection = load_protection(settings, site, job_file.design_path) if protect else None
+    truth = JobTruth(cycle)
+    next_report = [1.0]
+
+    def on_step(t_s: float, controller: Controller, sim: Any) -> None:
+        truth.sample(t_s, controller, sim)
+        if progress is not None and t_s >= next_report[0]:
+            next_report[0] += 1.0
+            progress(t_s, cycle)
+
+    result = run_lockstep(settings, sim_settings, script, duration_s, site, transport, protection,
+                          until=lambda _: script.finished, on_step=on_step, cycle=cycle)
+    summary = job_summary(cycle, script, result, truth)
+    return JobRun(summary, cycle, result)
+
+
+class JobTruth:
+    """What the simulator knows and the controller does not: the true bucket against the
+    design, sampled every control period (over-dig as it happens)."""
+
+    def __init__(self, cycle: Any):
+        self.cycle = cycle
+        self.overdig_m = 0.0
+        self._next_s = 0.0
+
+    def sample(self, t_s: float, controller: Controller, sim: Any) -> None:
+        if t_s < self._next_s:
+            return
+        self._next_s = t_s + 0.01
+        x, y, h = sim.plant.tip_site()
+        d = self.cycle.site.design.heights_at(np.array([x]), np.array([y]))[0]
+        if np.isfinite(d):
+            self.overdig_m = max(self.overdig_m, float(d - h))
+
+
+def cycle_report(cycle: Any) -> dict:
+    """The work cycle's own account of a job (what the controller knows, no simulator truth)."""
+    durations = [c.duration_s for c in cycle.cycles]
+    return {
+        "status": cycle.status(),
+        "cycles": [c.to_dict() for c in cycle.cycles],
+        "mean_cycle_s": float(np.mean(durations)) if durations else None,
+        "best_cycle_s": float(np.min(durations)) if durations else None,
+        "volume_m3": float(sum(c.cut_m3 for c in cycle.cycles)),
+        "remaining_m3": cycle.remaining_m3,
+        "tracking": cycle.tracking.to_dict(),
+        "stalls": cycle.stalls,
+        "events": [e for e in cycle.events if e["event"] != "phase"],
+    }
+
+
+def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth) -> dict:
+    """The job's figures: cycles and their times, volumes, productivity, tracking, and the
+    finished surface against the design in the region (the simulator's terrain: the truth)."""
+    durations = [c.duration_s for c in cycle.cycles]
+    volume = float(sum(c.cut_m3 for c in cycle.cycles))
+    sim = result.sim
+    grade = _grade(cycle, sim.plant.terrain)
+    t_work = (script.progress.t_done_s or result.sim_seconds) - (script.progress.t_started_s or 0.0)
+    plant = sim.plant
+    truck_m3 = float(plant.truck.load.sum()) if getattr(plant, "truck", None) is not None else None
+    return {
+        "state": script.progress.state,
+        "reason": script.progress.reason,
+        "cycles": len(cycle.cycles),
+        "passes": cycle.passes,
+        "mean_cycle_s": float(np.mean(durations)) if durations else None,
+        "best_cycle_s": float(np.min(durations)) if durations else None,
+        "cycle_times_s": durations,
+        "volume_m3": volume,
+        "m3_per_h": volume / t_work * 3600.0 if t_work > 0 else None,
+        "remaining_m3": cycle.remaining_m3,
+        "truck_m3": truck_m3,
+        "grade_rms_m": grade["rms_m"],
+        "grade_max_m": grade["max_m"],
+        "grade_cells": grade["cells"],
+        "overdig_max_m": max(truth.overdig_m, grade["overdig_m"]),
+        "overdig_estimated_m": result.controller.overdig_max_m,
+        "tracking": cycle.tracking.to_dict(),
+        "slowed_s": cycle.slowed_s,
+        "sim_seconds": result.sim_seconds,
+        "wall_seconds": result.wall_seconds,
+        "realtime_factor": result.realtime_factor,
+        "alarms": [f"{t:.2f} s {a}" for t, a in result.controller.alarms],
+        "events": [e for e in cycle.events if e["event"] in ("cycle_done", "job_done", "cycle_aborted", "pass_done")],
+    }
+
+
+def _grade(cycle: Any, terrain: Any) -> dict:
+    """The finished surface (simulator terrain) against the design over the region's cells
+    that were to be cut: height error RMS and max, and the deepest over-dig."""
+    region = cycle.site.region
+    if region is None:
+        return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "cells": 0}
+    from daemon.product_model.volumes import region_mask
+
+    original = cycle.site  # the machine's model holds the design; the cut area is where the design lies below the start terrain
+    xs, ys = terrain.axes()
+    xx, yy = np.meshgrid(xs, ys, indexing="ij")
+
+    from types import SimpleNamespace
+
+    mask = region_mask(SimpleNamespace(shape=xx.shape, centres=lambda: (xx, yy)), region.polygon())
+    d = original.design.heights_at(xx[mask], yy[mask])
+    h = terrain.heights_m[mask]
+    ok = np.isfinite(d)
+    if not ok.any():
+        return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "cells": 0}
+    err = h[ok] - d[ok]
+    return {"rms_m": float(np.sqrt(np.mean(err * err))), "max_m": float(np.max(np.abs(err))),
+            "overdig_m": float(max(0.0, -err.min())), "cells": int(ok.sum())}

@@ -138,6 +138,10 @@ class Commands:
     deadman: bool = True  # the controlling operator is present (Zenoh liveliness)
     estop: bool = False  # an operator's e-stop (Zenoh): latches ESTOP like the radio e-stop
     design_relative: bool = False  # the work needs the design: GNSS RTK fixed required
+    # A planned trajectory's reference this tick (the work cycle): joint -> (angle rad, rate
+    # rad/s), followed as it stands (no ramp); it takes the place of a setpoint.
+    references: dict[str, tuple[float, float]] = field(default_factory=dict)
+    motion: str | None = None  # the kind of motion whose gains apply (control.modes), None: 1.0
 
 
 @dataclass
@@ -172,6 +176,7 @@ class ControlTick:
         self.targets: dict[str, float] = {}
         self.lead_s = settings.control.feedforward_lead_s
         self.t_last_s: float | None = None
+        self._ref_rate: dict[str, float] = {}
 
     def _transition(self, lifecycle: Lifecycle, worst: Reaction | None, alarms: list[Alarm], commands: Commands, measured: dict[str, float]) -> Lifecycle:
         """The lifecycle of DESIGN.md. Latched states leave only on an operator reset with
@@ -196,9 +201,9 @@ class ControlTick:
         if lifecycle is Lifecycle.HOLD:
             if commands.resume:
                 self._hold_here(measured)  # the plan's reference restarts from where the joints are
-                return Lifecycle.ACTIVE if commands.setpoints else Lifecycle.READY
+                return Lifecycle.ACTIVE if commands.setpoints or commands.references else Lifecycle.READY
             return lifecycle
-        if lifecycle is Lifecycle.READY and commands.setpoints:
+        if lifecycle is Lifecycle.READY and (commands.setpoints or commands.references):
             return Lifecycle.ACTIVE
         return lifecycle
 
@@ -227,14 +232,30 @@ class ControlTick:
         if lifecycle.may_move:
             for name, setpoint in commands.setpoints.items():
                 self.targets[name] = setpoint
+            gains = getattr(self.settings.control.modes, commands.motion) if commands.motion else None
             for name in JOINT_NAMES:
                 ref = self.refs[name]
-                ref_rad, ref_rate = ref.step(self.targets[name], dt_s)
+                planned = commands.references.get(name)
+                if planned is not None:
+                    # the work cycle's trajectory: followed as it stands; the ramp waits there
+                    ref_rad, ref_rate = planned
+                    accel = (ref_rate - self._ref_rate.get(name, ref_rate)) / dt_s if dt_s > 0.0 else 0.0
+                    ref.reset(ref_rad)
+                    self.targets[name] = ref_rad
+                else:
+                    ref_rad, ref_rate = ref.step(self.targets[name], dt_s)
+                    accel = ref.accel_rad_s2
+                self._ref_rate[name] = ref_rate
                 references[name] = ref_rad
                 # Lead the feedforward by the valve's response time, so that the joint's rate
                 # (which lags the spool) follows the reference's rate instead of trailing it.
-                ff_rate = ref_rate + self.lead_s * ref.accel_rad_s2
-                flows[name] = self.pids[name].step(ref_rad, ff_rate, measured[name], dt_s)
+                ff_rate = ref_rate + self.lead_s * accel
+                pid = self.pids[name]
+                if gains is not None:
+                    pid.scale(gains.kp_scale, gains.ki_scale)
+                else:
+                    pid.scale(1.0, 1.0)
+                flows[name] = pid.step(ref_rad, ff_rate, measured[name], dt_s)
         # Joint ranges are the joints' own (the boom's against the upper structure, not the
         # body frame's horizontal): the limit check takes the boom's tilt back out.
         in_joint_frame = dict(measured)
@@ -258,6 +279,7 @@ class ControlTick:
             flows = {name: 0.0 for name in JOINT_NAMES}
             for pid in self.pids.values():
                 pid.reset()
+            self._ref_rate.clear()
             if lifecycle is not Lifecycle.READY:
                 self._hold_here(measured)
         self.lifecycle = lifecycle
@@ -298,8 +320,11 @@ class HoldStill:
 
 class Controller:
     def __init__(self, settings: Settings, codec: Codec, operator: CommandSource | None = None, site: SiteSettings | None = None,
-                 protection=None):
+                 protection=None, cycle=None):
+        """`cycle`: a `daemon.cycle.cycle.WorkCycle` whose references the tick follows (the
+        work cycle stage between the estimate and the control loops), or None."""
         self.settings = settings
+        self.cycle = cycle
         self.codec = codec
         self.operator = operator or HoldStill()
         self.sensors = SensorCache(settings)
@@ -350,8 +375,11 @@ class Controller:
             commands = self.operator.commands(self.last, t_s)
             resets = {name: f.implausible_resets for name, f in self.estimator.filters.items()}
             predict = self.estimator.clearance_after if self.estimator.protection is not None else None
-            result = self.tick_fn.step(self.sensors, self.estimator.state_at(t_s), commands, t_s, self.bus, resets, predict,
-                                       self.estimator.tip_after)
+            state = self.estimator.state_at(t_s)
+            if self.cycle is not None:
+                out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)
+                commands = replace(commands, references=out.references, motion=out.motion)
+            result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.tip_after)
             frames = [self.codec.encode_valve_command(cmd) for cmd in result.valve_commands]
         except Exception as exc:  # noqa: BLE001 - any failure must end in Block
             self.tick_fn.lifecycle = Lifecycle.FAULT

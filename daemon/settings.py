@@ -364,12 +364,36 @@ class PidSet:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ModeGains:
+    """Scales of every joint's PID gains while the work cycle runs one kind of motion."""
+
+    kp_scale: float = setting(1.0, doc="factor on kp_pct_per_rad", gt=0.0, le=10.0)
+    ki_scale: float = setting(1.0, doc="factor on ki_pct_per_rad_s", ge=0.0, le=10.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModeGainsSet:
+    """Gains per kind of motion of the work cycle (daemon/cycle): traveling (seed 3.5, to the
+    start point and back from the truck), excavating (cutting to scooping, seed 3.4), shaping
+    (finishing along the design, seed 3.6) and loading (to the truck and the dump)."""
+
+    traveling: ModeGains = setting(ModeGains)
+    excavating: ModeGains = setting(ModeGains)
+    shaping: ModeGains = setting(ModeGains)
+    loading: ModeGains = setting(ModeGains)
+
+
+MOTION_KINDS = ("traveling", "excavating", "shaping", "loading")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Control:
     period_s: float = setting(0.01, unit="s", doc="control tick period", ge=0.001, le=0.1)
     stale_after_periods: int = setting(3, doc="a sensor silent this many of its periods is stale", ge=1, le=100)
     reference_rate_share: float = setting(0.6, doc="share of each joint's full-flow rate a joint-space move asks for: the rest is for feedback and for the pump shared when several joints move", gt=0.0, le=1.0)
     feedforward_lead_s: float = setting(0.065, unit="s", doc="valve response time the rate feedforward leads by", ge=0.0, le=1.0)
     pid: PidSet = setting(PidSet)
+    modes: ModeGainsSet = setting(ModeGainsSet)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -477,6 +501,7 @@ class Safety:
 # The [service] table is owned by daemon.service (it imports `setting` from here, so the import
 # stands after the machinery it needs).
 from daemon.service import ServiceSettings  # noqa: E402
+from daemon.cycle.settings import CycleSettings  # noqa: E402
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -493,6 +518,7 @@ class Settings:
     estimation: Estimation = setting(Estimation)
     safety: Safety = setting(Safety)
     service: ServiceSettings = setting(ServiceSettings)
+    cycle: CycleSettings = setting(CycleSettings)
 
 
 def from_dict(data: dict[str, Any], source: str = "<dict>") -> Settings:

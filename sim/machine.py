@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from daemon.geometry import frames, geodesy
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.codec import (
@@ -85,7 +87,19 @@ class SimMachine:
         # pose is given as GNSS would see it (JGD2011, true north).
         self.centre = geodesy.to_site(pose.latitude_deg, pose.longitude_deg, pose.ellipsoidal_height_m, site.site.zone, site.site.geoid_model)
         self.convergence_rad = geodesy.grid_factors(pose.latitude_deg, pose.longitude_deg, site.site.zone).convergence_rad
-        self.grid_heading_rad = (pose.heading_rad - self.convergence_rad) % (2.0 * math.pi)
+        if pose.heading_reference == "grid":
+            self.grid_heading_rad = pose.heading_rad % (2.0 * math.pi)
+            self.true_heading_rad = (pose.heading_rad + self.convergence_rad) % (2.0 * math.pi)
+        else:
+            self.true_heading_rad = pose.heading_rad
+            self.grid_heading_rad = (pose.heading_rad - self.convergence_rad) % (2.0 * math.pi)
+        ground = load_ground(sim.terrain.file, site.site.zone) if sim.terrain.file else None
+        if ground is not None:
+            # the machine stands on the file's terrain
+            h = float(ground.heights_at(np.array([self.centre.x_m]), np.array([self.centre.y_m]))[0])
+            if not math.isfinite(h):
+                raise ValueError(f"terrain.file {sim.terrain.file}: no terrain under the machine at X={self.centre.x_m:.2f} Y={self.centre.y_m:.2f}")
+            self.centre = frames.SitePoint(self.centre.x_m, self.centre.y_m, h)
         gnss = machine.gnss
         self.antenna_arm = frames.LeverArm(gnss.antenna_forward_m, gnss.antenna_left_m, gnss.antenna_up_m)
         self.codec = codec
@@ -95,7 +109,7 @@ class SimMachine:
         self.t0_s = start_time_s
         self.utc_epoch_s = utc_epoch_s  # UTC time at t0, for GNSS time stamps
         self.steps = 0
-        self.plant = make_plant(machine, sim, self.centre.x_m, self.centre.y_m, self.centre.h_m, self.grid_heading_rad)
+        self.plant = make_plant(machine, sim, self.centre.x_m, self.centre.y_m, self.centre.h_m, self.grid_heading_rad, ground)
         self.joints = self.plant.joints
         self.valve_of: dict[int, str] = {}
         self.encoders: dict[int, tuple[str, EncoderNode]] = {}
@@ -264,7 +278,7 @@ class SimMachine:
     def azimuth_rad(self) -> float:
         """True azimuth of the upper structure's forward axis (clockwise from north), as the
         dual-antenna receiver reports it; swing is counterclockwise positive."""
-        return (self.sim.pose.heading_rad - self.joints["swing"].angle_rad) % (2.0 * math.pi)
+        return (self.true_heading_rad - self.joints["swing"].angle_rad) % (2.0 * math.pi)
 
     def attitude(self) -> tuple[float, float]:
         """(pitch, roll) of the upper structure: the undercarriage's tilt seen along the boom
@@ -373,10 +387,26 @@ class SimMachine:
         return {name: self.valves.output(valve) for valve, name in self.valve_of.items()}
 
 
-def make_plant(machine: Settings, sim: SimSettings, x_m: float, y_m: float, h_m: float, grid_heading_rad: float) -> ExcavatorPlant:
+def load_ground(path: str, zone: int):
+    """The present terrain of `terrain.file` (a `Tin` or a `TerrainGrid`: both answer
+    heights_at); a relative path is looked up in config/ when it is not found as given."""
+    from pathlib import Path
+
+    from daemon.product_model.terrain import load_terrain
+    from daemon.settings import CONFIG_DIR
+
+    p = Path(path)
+    if not p.is_absolute() and not p.exists():
+        p = CONFIG_DIR / p
+    return load_terrain(p, zone)
+
+
+def make_plant(machine: Settings, sim: SimSettings, x_m: float, y_m: float, h_m: float, grid_heading_rad: float,
+               ground=None) -> ExcavatorPlant:
     """The plant of `sim`'s configuration for a machine whose swing centre stands at (x, y, h)
     on the site with the body x axis at grid azimuth `grid_heading_rad` at swing 0: the
-    terrain grid around it, the soil and the truck bed beside it."""
+    terrain grid around it (from `ground`, anything with heights_at, when given; else flat
+    with the configured bench), the soil and the truck bed beside it."""
     hyd = sim.hydraulics
     figures = Figures(
         pump_max_flow_m3_s=hyd.pump_max_flow_l_min * L_MIN,
@@ -391,9 +421,12 @@ def make_plant(machine: Settings, sim: SimSettings, x_m: float, y_m: float, h_m:
         swing_flow_m3_s=hyd.swing_flow_l_min * L_MIN,
     )
     g = machine.geometry
-    ground = h_m + sim.terrain.ground_offset_m
-    terrain = Terrain.flat(x_m, y_m, ground, sim.terrain.half_size_m, sim.terrain.cell_m)
-    terrain.cut_bench(x_m, y_m, grid_heading_rad, sim.terrain.bench_edge_m, sim.terrain.bench_depth_m)
+    ground_h = h_m + sim.terrain.ground_offset_m
+    terrain = Terrain.flat(x_m, y_m, ground_h, sim.terrain.half_size_m, sim.terrain.cell_m)
+    if ground is not None:
+        terrain.take_heights(ground)
+    else:
+        terrain.cut_bench(x_m, y_m, grid_heading_rad, sim.terrain.bench_edge_m, sim.terrain.bench_depth_m)
     soil = SoilModel(soil_class(sim.soil.soil_class), g.bucket_width_m) if sim.soil.enabled else None
     truck = None
     if sim.truck.enabled:

@@ -70,6 +70,8 @@ class TerrainSettings:
     ground_offset_m: float = setting(0.0, unit="m", doc="ground height relative to the ground under the tracks", ge=-20.0, le=20.0)
     bench_edge_m: float = setting(3.0, unit="m", doc="the dig area begins this far ahead of the swing axis (at swing 0)", ge=0.0, le=50.0)
     bench_depth_m: float = setting(1.5, unit="m", doc="the dig area lies this much below the bench the machine stands on (0: flat)", ge=0.0, le=20.0)
+    file: str = setting("", doc="present terrain from a file (LandXML TIN, .npz grid or LAS; relative paths from config/): "
+                        "the grid takes its heights, the machine stands on it, no bench is cut")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -128,7 +130,8 @@ class Pose:
     latitude_deg: float = setting(36.1037, unit="deg", doc="swing axis at ground, JGD2011 latitude", ge=20.0, le=46.0)
     longitude_deg: float = setting(140.0846, unit="deg", doc="swing axis at ground, JGD2011 longitude", ge=122.0, le=154.0)
     ellipsoidal_height_m: float = setting(65.0, unit="m", doc="swing axis at ground, height above the GRS80 ellipsoid", ge=-100.0, le=4000.0)
-    heading_rad: float = setting(0.5, unit="rad", doc="azimuth of the body x axis at swing 0, clockwise from true north", ge=0.0, lt=2 * math.pi)
+    heading_rad: float = setting(0.5, unit="rad", doc="azimuth of the body x axis at swing 0, clockwise from north (true or grid: heading_reference)", ge=0.0, lt=2 * math.pi)
+    heading_reference: str = setting("true", doc="north of heading_rad: true north, or the plane rectangular grid's north", choices=("true", "grid"))
     pitch_deg: float = setting(0.3, unit="deg", doc="upper-structure pitch (nose up positive)", ge=-30.0, le=30.0)
     roll_deg: float = setting(-0.2, unit="deg", doc="upper-structure roll (right side down positive)", ge=-30.0, le=30.0)
     fix: str = setting("rtk-fixed", doc="GNSS fix the receiver reports", choices=FIX_CHOICES)
@@ -158,3 +161,14 @@ def load_string(text: str, source: str = "<string>", overrides: typing.Iterable[
 def load_file(path: Path | str | None = None, overrides: typing.Iterable[str] = ()) -> SimSettings:
     path = Path(path) if path is not None else DEFAULT_SIM_FILE
     return load_schema(SimSettings, apply_overrides(read_toml(path), overrides), str(path))
+
+
+# The simulator placed on the shipped example site (config/example-*.xml, docs/work-cycle.md):
+# the machine at the site's swing centre facing grid north, standing on the example terrain.
+EXAMPLE_SITE_OVERRIDES = (
+    "terrain.file=example-terrain.xml",
+    "pose.heading_reference=grid",
+    "pose.heading_rad=0.0",
+    "pose.pitch_deg=0.0",
+    "pose.roll_deg=0.0",
+)

@@ -41,6 +41,16 @@ class Terrain:
         self.heights_m[ahead > edge_m] -= depth_m
         self.max_height_m = float(self.heights_m.max())
 
+    def take_heights(self, surface) -> None:
+        """Heights from a surface (anything with ``heights_at(x, y)``, e.g. a TIN or a terrain
+        grid) at every cell centre; cells it does not cover keep theirs."""
+        xs, ys = self.axes()
+        xx, yy = np.meshgrid(xs, ys, indexing="ij")
+        h = np.asarray(surface.heights_at(xx.ravel(), yy.ravel()), dtype=float).reshape(self.heights_m.shape)
+        known = np.isfinite(h)
+        self.heights_m[known] = h[known]
+        self.max_height_m = float(self.heights_m.max())
+
     @property
     def shape(self) -> tuple[int, int]:
         return self.heights_m.shape

@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     motion.add_argument("--setpoint", metavar="JOINT=RAD[,...]",
                         help="enable and move to these joint angles (boom, arm, bucket, swing; radians), then hold")
     motion.add_argument("--moves", metavar="FILE", help="enable and run the joint moves of a TOML move file ([[move]] tables)")
+    motion.add_argument("--job", metavar="FILE",
+                        help="enable and dig the job of a job file (config/demo-job.toml; docs/work-cycle.md): the work cycle "
+                        "with a scripted operator, design protection from the job's design")
     parser.add_argument("--design", metavar="FILE",
                         help="J-LandXML design surface: design protection stops the bucket at it (and the tick reports the clearance)")
     parser.add_argument("--zenoh", metavar="CONFIG",
@@ -40,6 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="stop (valves Blocked) once the moves are done or have failed, instead of holding the pose")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--report", metavar="FILE", help="write timing statistics and the final state as JSON on exit")
+    parser.add_argument("--status", metavar="FILE", help="with --job: keep the work cycle's status in this JSON file (rewritten each second)")
     parser.set_defaults(func=_run)
 
 
@@ -57,10 +61,25 @@ def _run(args: argparse.Namespace) -> int:
         operator = ScriptedOperator([parse_setpoint(args.setpoint, settings)])
     elif args.moves:
         operator = ScriptedOperator(load_moves(args.moves, settings))
+    elif args.job:
+        operator = None  # built below, with the design
     else:
         if args.exit_when_done:
-            raise UsageError("--exit-when-done needs --setpoint or --moves")
+            raise UsageError("--exit-when-done needs --setpoint, --moves or --job")
         operator = HoldStill()
+    cycle = None
+    if args.job:
+        from daemon.app import build_work_cycle
+        from daemon.cycle.job import load_job_file
+        from daemon.cycle.operator import JobScript
+
+        job_file = load_job_file(args.job)
+        cycle = build_work_cycle(settings, site, job_file.design_path, job_file.terrain_path, (job_file.truck.x_m, job_file.job.y_m))
+        cycle.unload_speed = job_file.unload_speed
+        operator = JobScript(cycle, job_file.job, job_file.truck)
+        args.design = args.design or str(job_file.design_path)
+        log.info("job %s: %s from X=%.3f Y=%.3f, truck at X=%.3f Y=%.3f", args.job, job_file.job.mode, job_file.job.x_m,
+                 job_file.job.y_m, job_file.truck.x_m, job_file.truck.y_m)
 
     # What a restart recovers from the state directory (the design; the truck, the job's
     # progress and the as-built store are kept for the work cycle). The daemon always
@@ -105,7 +124,9 @@ def _run(args: argparse.Namespace) -> int:
             asyncio.get_running_loop().call_later(args.duration, stop.set)
         finished = getattr(operator, "finished", None) if not args.zenoh else None
         exit_when = (lambda: operator.finished) if args.exit_when_done and finished is not None else None
-        return await serve(settings, site, operator, stop, exit_when=exit_when, protection=protection)
+        on_status = _job_status_writer(cycle, args.status) if cycle is not None and args.status else None
+        return await serve(settings, site, operator, stop, exit_when=exit_when, protection=protection, cycle=cycle,
+                           on_status=on_status)
 
     try:
         report = asyncio.run(main())
@@ -126,6 +147,27 @@ def _run(args: argparse.Namespace) -> int:
         return 1
     script = report.script
     if script.get("state") == "failed":
-        log.error("moves failed: %s", script.get("reason"))
+        log.error("%s failed: %s", "job" if args.job else "moves", script.get("reason"))
         return 1
     return 0
+
+
+def _job_status_writer(cycle, path: str):
+    """An on_status hook that writes the cycle's status to `path` about once a second
+    (atomically: a reader never sees half a file)."""
+    import os
+    import time
+
+    last = [0.0]
+
+    def write(_controller) -> None:
+        now = time.monotonic()
+        if now - last[0] < 1.0:
+            return
+        last[0] = now
+        tmp = f"{path}.tmp"
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(cycle.status(), f)
+        os.replace(tmp, path)
+
+    return write

@@ -20,6 +20,13 @@ class JointPid:
         self.max_flow_pct = valves.max_flow_pct
         self.integral_pct = 0.0
         self._last_measured: float | None = None
+        self.kp_scale = 1.0
+        self.ki_scale = 1.0
+
+    def scale(self, kp_scale: float, ki_scale: float) -> None:
+        """The gains of one kind of motion (control.modes): factors on kp and ki."""
+        self.kp_scale = kp_scale
+        self.ki_scale = ki_scale
 
     def reset(self) -> None:
         self.integral_pct = 0.0
@@ -47,11 +54,11 @@ class JointPid:
         self._last_measured = measured_rad
         if abs(error) <= pid.tolerance_rad and abs(feedforward) < 1e-9:
             return 0.0
-        proportional = pid.kp_pct_per_rad * error
+        proportional = self.kp_scale * pid.kp_pct_per_rad * error
         unsaturated = feedforward + proportional + self.integral_pct + derivative
         # Anti-windup: integrate only while the output is not saturated in the error's direction.
         if abs(unsaturated) < 100.0 or (unsaturated > 0.0) != (error > 0.0):
-            self.integral_pct += pid.ki_pct_per_rad_s * error * dt_s
+            self.integral_pct += self.ki_scale * pid.ki_pct_per_rad_s * error * dt_s
             limit = pid.integral_limit_pct
             self.integral_pct = max(-limit, min(limit, self.integral_pct))
         demand = max(-100.0, min(100.0, feedforward + proportional + self.integral_pct + derivative))

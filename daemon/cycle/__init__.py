@@ -1,0 +1,19 @@
+"""The work cycle of seed section 2.3 and Table 1: six phases, the operator's decisions and
+the machine's, run by a phase machine on the control tick.
+
+- `phases`: the phases and Table 1's role assignment (who decides what in each);
+- `job`: what the operator asks for (pattern, start point, depth, truck, unload speed) and
+  its validation;
+- `site`: the machine's model of the work: design, present terrain lowered by every pass,
+  the region dug from this standing point, volumes and the next start point;
+- `cycle`: `WorkCycle`, the phase machine: plans each pass (`daemon.planning`), swings in the
+  site frame (seed 3.1), follows the plan on a clock that slows when the joints fall behind,
+  and hands the control tick a joint reference (angle and rate) per joint;
+- `operator`: `CycleOperator`, the command source that puts an operator's commands and the
+  work cycle's references together for `daemon.loop.Controller`, and `JobScript`, the demo's
+  scripted operator for a whole job;
+- `settings`: the machine file's ``[cycle]`` table.
+
+Everything but `operator` is pure (no clock, no bus); `operator` only reads the tick results.
+docs/work-cycle.md is the reference.
+"""

@@ -1,0 +1,681 @@
+"""`WorkCycle`: the phase machine of seed 2.3 on the control tick.
+
+Every tick `step(state, lifecycle, t_s)` takes the filtered machine state and returns a
+reference per joint (angle and rate: the PID's setpoint and feedforward) with the kind of
+motion whose gains apply. What happens in each phase (numbers as in seed 2.3 and Table 1):
+
+1. SELECT: nothing moves until the operator has chosen the pattern and the start point
+   (`select_pattern`), the truck is known (`set_truck`) and the operator says `start`.
+2. TRAVEL: the swing turns to the start point's azimuth in the site frame first (seed 3.1);
+   the boom, arm and bucket follow the pass's approach (a straight line, seed 3.5, with the
+   bucket angle of the pattern) but never past its end before the swing has arrived, and,
+   coming back from the truck, not before the bucket has swung clear of the truck's sides.
+3. EXCAVATE: the pass's cutting, pull or shaping, scooping and lift. `set_depth` regenerates
+   the rest of the pass from the measured tip pose (seed 3.3(3), `planning.regenerate`). The
+   executed path of the cutting edge lowers the machine's terrain (`SiteModel.record_pass`).
+4. SWING_TO_TRUCK: the target azimuth from the truck's and the machine's positions and the
+   machine's azimuth; the swing starts once the bucket is above the truck's sides.
+5. TO_UNLOAD: the bucket to the unloading position, chosen from the truck's position, its
+   azimuth and the number of loads so far (`TruckSpec.unloading_point`).
+6. UNLOAD: the dump, at the operator's unloading speed (`set_unload_speed`). Then back to 1,
+   or, when the operator asked for it (``advance``), on to the next start point along the
+   design until the region reaches it (then DONE).
+
+The plan's clock runs at real time while every joint follows its reference; it slows when a
+joint falls more than `cycle.slow_error_rad` behind and stops at `cycle.stop_error_rad`, so a
+pass through hard soil takes longer (the slowdown of seed 3.4(2), 3.6) instead of tripping the
+supervisor's tracking-error fault. The reference rate (feedforward) slows with it.
+
+Anything but ACTIVE or READY (HOLD keeps the plan; FAULT, ESTOP or INACTIVE drop the pass back
+to SELECT, to be started again by the operator) freezes the clock: the cycle never moves a
+machine the lifecycle has stopped. Pure: no clock, no bus; times come in as arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+
+import numpy as np
+
+from daemon.control.reference import RampReference
+from daemon.cycle.job import JobError, JobRequest, TruckSpec
+from daemon.cycle.phases import Phase
+from daemon.cycle.site import REACH_M, SiteModel
+from daemon.geometry import frames
+from daemon.geometry import kinematics as kin
+from daemon.planning import Plan, PlanningError, plan_pass, regenerate
+from daemon.planning.loading import Truck
+from daemon.product_model.protection import cutting_edge_site
+from daemon.safety.lifecycle import Lifecycle
+from daemon.settings import Settings
+
+ARM_JOINTS = ("boom", "arm", "bucket")
+SHAPING_NEAR_DESIGN_M = 0.03  # a planned tip this close above the design is shaping it
+
+
+@dataclass
+class CycleOutput:
+    references: dict[str, tuple[float, float]]  # joint -> (angle rad, rate rad/s)
+    motion: str | None  # traveling | excavating | shaping | loading (control.modes)
+    phase: Phase
+
+
+@dataclass
+class CycleRecord:
+    """One completed cycle: from leaving for the start point to the end of the dump."""
+
+    index: int
+    mode: str
+    t_start_s: float
+    t_end_s: float
+    cut_m3: float  # the pass's cut, from the machine's terrain
+    start_x_m: float  # body x of the start point
+    depth_m: float
+    load_index: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end_s - self.t_start_s
+
+    def to_dict(self) -> dict:
+        return {"index": self.index, "mode": self.mode, "t_start_s": self.t_start_s, "t_end_s": self.t_end_s,
+                "duration_s": self.duration_s, "cut_m3": self.cut_m3, "start_x_m": self.start_x_m,
+                "depth_m": self.depth_m, "load_index": self.load_index}
+
+
+@dataclass
+class Tracking:
+    """Tip tracking error (estimated tip against the plan's tip at the plan's clock)."""
+
+    squares: dict[str, float] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    maxima: dict[str, float] = field(default_factory=dict)
+
+    def add(self, kind: str, error_m: float) -> None:
+        self.squares[kind] = self.squares.get(kind, 0.0) + error_m * error_m
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        self.maxima[kind] = max(self.maxima.get(kind, 0.0), error_m)
+
+    def rms_m(self, kind: str) -> float | None:
+        n = self.counts.get(kind, 0)
+        return math.sqrt(self.squares[kind] / n) if n else None
+
+    def to_dict(self) -> dict:
+        return {k: {"rms_m": self.rms_m(k), "max_m": self.maxima[k], "samples": self.counts[k]} for k in self.counts}
+
+
+def scaled_machine(settings: Settings, share: float):
+    """geometry and joints for the planner, the joints' rates scaled by `share`."""
+    j = settings.joints
+    joints = replace(j, **{n: replace(getattr(j, n), max_rate_rad_s=share * getattr(j, n).max_rate_rad_s) for n in ARM_JOINTS})
+    return SimpleNamespace(geometry=settings.geometry, joints=joints)
+
+
+def rotate_tilt(pitch_rad: float, roll_rad: float, d_swing_rad: float) -> tuple[float, float]:
+    """The upper structure's (pitch, roll) after swinging by d_swing on a tilted undercarriage."""
+    c, s = math.cos(d_swing_rad), math.sin(d_swing_rad)
+    return pitch_rad * c + roll_rad * s, -pitch_rad * s + roll_rad * c
+
+
+class WorkCycle:
+    def __init__(self, settings: Settings, site: SiteModel):
+        self.settings = settings
+        self.cfg = settings.cycle
+        self.geometry = settings.geometry
+        self.site = site
+        self.planner = scaled_machine(settings, self.cfg.plan_rate_share)
+        swing = settings.joints.swing
+        self.swing_joint = swing
+        self.swing_ref = RampReference(self.cfg.swing_rate_share * swing.max_rate_rad_s, swing.max_accel_rad_s2, continuous=True)
+        self.phase = Phase.SELECT
+        self.job: JobRequest | None = None
+        self.truck: TruckSpec | None = None
+        self.depth_m: float | None = None
+        self.unload_speed = self.cfg.unload_speed
+        self.started = False
+        self.plan: Plan | None = None
+        self.plan_t = 0.0
+        self.parking = False  # moving back to the dig azimuth after the last dump, nothing to dig
+        self.dig_swing: float | None = None
+        self.truck_swing: float | None = None
+        self.truck_sector: tuple[float, float] | None = None  # swing offsets from truck_swing the bucket is over the truck
+        self.swing_target: float | None = None
+        self.swing_gate_z: float | None = None  # the swing waits for the tip to be this high (body z)
+        self.hold: dict[str, float] = {}
+        self.refs: dict[str, tuple[float, float]] = {}
+        self.last_state = None
+        self.t_last_s: float | None = None
+        self.cycle_start_s: float | None = None
+        self.cycle_index = 0
+        self.loads = 0
+        self.passes = 0
+        self.pass_cut_m3 = 0.0
+        self.cycles: list[CycleRecord] = []
+        self.events: list[dict] = []
+        self.tracking = Tracking()
+        self.edge_left: list[np.ndarray] = []
+        self.edge_right: list[np.ndarray] = []
+        self.remaining_m3: float | None = None
+        self.message = "waiting for the operator: select_pattern, set_truck, start"
+        self.clock_speed = 1.0
+        self.slowed_s = 0.0  # time the plan's clock ran slower than real time, summed
+        self.stopped_s = 0.0  # how long the clock has stood still in this pass
+        self.stalled = False  # the pass has stalled (told once per pass)
+        self.stalls = 0
+        self.refused: list[str] = []  # why the last search for a next start point found none
+
+    # -- the operator's decisions (Table 1, man) -------------------------------------------
+    def select_pattern(self, job: JobRequest) -> dict:
+        """Phase 1: the pattern and start point. Planned at once so that an unreachable start
+        is refused now, with the reason; refused outside SELECT and DONE."""
+        if self.phase not in (Phase.SELECT, Phase.DONE):
+            raise JobError("BUSY", f"a pattern is chosen in phase {Phase.SELECT.value}; the cycle is in {self.phase.value}")
+        state = self._need_state()
+        plan, dig_swing, start_x = self._plan_dig(state, job, job.depth_m)
+        self.job, self.depth_m = job, job.depth_m
+        self.plan, self.plan_t, self.dig_swing = plan, 0.0, dig_swing
+        self._plan_start_x = start_x
+        self.parking = False
+        self.phase = Phase.SELECT
+        pose = state.pose
+        azimuth = (pose.heading_rad - dig_swing) % (2 * math.pi)
+        self.site.set_region(pose.x_m, pose.y_m, azimuth)
+        self.remaining_m3 = self.site.remaining_m3()
+        self.message = "pattern selected: set_truck and start"
+        self._event("pattern_selected", mode=job.mode, start_x_m=start_x, dig_swing_rad=dig_swing,
+                    duration_s=plan.duration_s, remaining_m3=self.remaining_m3)
+        return {"mode": job.mode, "start_body_x_m": start_x, "dig_swing_rad": dig_swing, "plan_duration_s": plan.duration_s,
+                "remaining_m3": self.remaining_m3}
+
+    def set_truck(self, truck: TruckSpec) -> dict:
+        state = self._need_state()
+        point = truck.unloading_point(0, self.cfg.unload_positions)
+        d = math.hypot(point[0] - state.pose.x_m, point[1] - state.pose.y_m)
+        if d > REACH_M:
+            raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre, beyond the reach of {REACH_M:g} m")
+        if d < 3.0:
+            raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre: too close to dump into")
+        self.truck = truck
+        self._event("truck_set", x_m=truck.x_m, y_m=truck.y_m, heading_rad=truck.heading_rad)
+        return {"distance_m": d}
+
+    def set_depth(self, depth_m: float) -> dict:
+        """Phase 3: the operator's fine-tuning of the depth; the pass is regenerated from where
+        the bucket is (seed 3.3(3)) when it is under way, else kept for the next passes."""
+        if isinstance(depth_m, bool) or not isinstance(depth_m, (int, float)) or not 0.01 <= depth_m <= 3.0:
+            raise JobError("OUT_OF_RANGE", f"depth {depth_m!r} m: must be a number in [0.01, 3]")
+        regenerated = False
+        if self.plan is not None and self.phase in (Phase.TRAVEL, Phase.EXCAVATE) and not self.parking:
+            state = self._need_state()
+            tip = state.tip_body
+            rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in ARM_JOINTS))
+            try:
+                new = regenerate(self.plan, self.plan_t, float(depth_m), pose=tip, rates=rates)
+            except (PlanningError, kin.KinematicsError) as exc:
+                raise JobError("UNREACHABLE", f"depth {depth_m:g} m refused: {exc}") from exc
+            self.plan, self.plan_t = new, 0.0
+            self.stalled, self.stopped_s, self.message = False, 0.0, ""
+            regenerated = True
+        self.depth_m = float(depth_m)
+        self._event("depth_set", depth_m=self.depth_m, regenerated=regenerated)
+        return {"depth_m": self.depth_m, "regenerated": regenerated}
+
+    def end_pass(self) -> dict:
+        """Phase 3: the operator ends the pass where the bucket is (a stalled cut the depth
+        cannot free): the bucket goes from here to the truck with what it holds."""
+        if self.phase is not Phase.EXCAVATE or self.plan is None:
+            raise JobError("BAD_PHASE", f"a pass is ended in phase {Phase.EXCAVATE.value}; the cycle is in {self.phase.value}")
+        state = self._need_state()
+        t_s = self.t_last_s or 0.0
+        self._finish_pass(t_s)
+        self._begin_loading(state, {n: e.angle_rad for n, e in state.joints.items()}, t_s)
+        self._event("pass_ended", by="operator")
+        return {"phase": self.phase.value}
+
+    def set_unload_speed(self, share: float) -> dict:
+        if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.05 <= share <= 1.0:
+            raise JobError("OUT_OF_RANGE", f"unloading speed {share!r}: a share of the planned dump rate in [0.05, 1]")
+        self.unload_speed = float(share)
+        return {"unload_speed": self.unload_speed}
+
+    def start(self) -> dict:
+        if self.job is None:
+            raise JobError("NO_PATTERN", "no excavation pattern selected (select_pattern)")
+        if self.truck is None:
+            raise JobError("NO_TRUCK", "no truck position set (set_truck)")
+        if self.phase is Phase.DONE:
+            raise JobError("DONE", "the job is done; select a new pattern")
+        self.started = True
+        self.message = ""
+        return {"phase": self.phase.value}
+
+    def stop(self) -> dict:
+        """End the job: the machine holds where it is, the plan is dropped."""
+        self.started = False
+        self.plan = None
+        self._set_phase(Phase.DONE, self.t_last_s or 0.0)
+        self.message = "stopped by the operator"
+        return {"phase": self.phase.value}
+
+    @property
+    def finished(self) -> bool:
+        return self.phase is Phase.DONE and self.plan is None and self.swing_target is None
+
+    # -- the tick --------------------------------------------------------------------------
+    def step(self, state, lifecycle: Lifecycle, t_s: float) -> CycleOutput:
+        dt = 0.0 if self.t_last_s is None else min(max(t_s - self.t_last_s, 0.0), 0.05)
+        self.t_last_s = t_s
+        self.last_state = state
+        measured = {n: e.angle_rad for n, e in state.joints.items()}
+        if lifecycle in (Lifecycle.FAULT, Lifecycle.ESTOP, Lifecycle.INACTIVE):
+            if self.started and self.phase not in (Phase.SELECT, Phase.DONE):
+                self._abort(t_s, f"stopped in {self.phase.value}: lifecycle {lifecycle.value}")
+            self._hold_at(measured)
+            return CycleOutput({}, None, self.phase)
+        if lifecycle is Lifecycle.HOLD or not (self.started or self.parking) or state.pose is None:
+            self._hold_at(measured)
+            return CycleOutput({}, None, self.phase)
+        if self.phase is Phase.SELECT and not self.parking:
+            if self.plan is None:
+                self._hold_at(measured)
+                return CycleOutput({}, None, self.phase)
+            self._begin_travel(t_s)
+        if not self.hold:
+            self._hold_at(measured)
+
+        speed = self._clock_speed(measured, state)
+        self.clock_speed = speed
+        if speed < 0.999:
+            self.slowed_s += dt
+        self.stopped_s = self.stopped_s + dt if speed <= 0.0 and self.phase is Phase.EXCAVATE else 0.0
+        if self.stopped_s >= self.cfg.stall_s and not self.stalled:
+            self.stalled = True
+            self.stalls += 1
+            seg = self.plan.segment_at(self.plan_t) if self.plan is not None else ""
+            self.message = f"the pass stalled in {seg}: the soil holds the bucket; change the depth (set_depth)"
+            self._event("stalled", segment=seg, depth_m=self.current_depth_m())
+        self._advance(state, measured, dt, speed, t_s)
+        return self._output(state, measured, speed)
+
+    # -- phases ----------------------------------------------------------------------------
+    def _begin_travel(self, t_s: float) -> None:
+        self.cycle_start_s = t_s
+        self.cycle_index += 1
+        self.swing_target = self.dig_swing
+        self._set_phase(Phase.TRAVEL, t_s)
+
+    def _advance(self, state, measured, dt: float, speed: float, t_s: float) -> None:
+        swing_now = measured["swing"]
+        plan = self.plan
+        # the swing: toward its target once its gate opens
+        if self.swing_target is not None:
+            gate_open = self.swing_gate_z is None or (state.tip_body is not None and state.tip_body.z_m >= self.swing_gate_z)
+            if gate_open:
+                self.swing_gate_z = None
+                if speed > 0.0:
+                    self.swing_ref.step(self.swing_target, dt)
+        swing_arrived = self.swing_target is None or (
+            abs(math.remainder(swing_now - self.swing_target, 2 * math.pi)) < self.cfg.arrive_tolerance_rad
+            and self.swing_ref.angle_rad is not None
+            and abs(math.remainder(self.swing_ref.angle_rad - self.swing_target, 2 * math.pi)) < 1e-6)
+        if plan is None:
+            if self.parking and swing_arrived:
+                self.parking = False
+                self.swing_target = None
+            return
+        # the plan's clock
+        limit = plan.duration_s
+        phase = self.phase
+        if phase is Phase.TRAVEL or (self.parking and phase in (Phase.SELECT, Phase.DONE)):
+            if self.truck_sector is not None and self._over_truck(swing_now):
+                limit = 0.0  # not down while the bucket is still over the truck
+            elif not swing_arrived:
+                limit = min(limit, self._segment_end(plan, "approach"))
+        elif phase in (Phase.SWING_TO_TRUCK, Phase.TO_UNLOAD):
+            if not swing_arrived:
+                limit = min(limit, self._segment_end(plan, "to_loading"))
+            else:
+                limit = self._segment_end(plan, "to_loading")
+        elif phase is Phase.UNLOAD:
+            limit = self._segment_end(plan, "dumping")
+        rate = self.unload_speed if phase is Phase.UNLOAD else 1.0
+        self.plan_t = min(max(self.plan_t, min(self.plan_t + dt * speed * rate, limit)), plan.duration_s)
+        at_end = self.plan_t >= limit - 1e-9
+        if phase is Phase.EXCAVATE:
+            self._record_edge(state)
+            self._track(state)
+        # transitions
+        if self.parking:
+            if at_end and swing_arrived and self.plan_t >= plan.duration_s - 1e-9:
+                self.parking = False
+                self.plan = None
+                self.swing_target = None
+                if self.phase is not Phase.DONE:
+                    self.message = "waiting for the operator: next start point"
+            return
+        if phase is Phase.TRAVEL:
+            if swing_arrived and self.plan_t >= self._segment_end(plan, "approach") - 1e-9:
+                self.truck_sector = None
+                self.swing_target = None
+                self._set_phase(Phase.EXCAVATE, t_s)
+        elif phase is Phase.EXCAVATE:
+            if self.plan_t >= plan.duration_s - 1e-9:
+                self._finish_pass(t_s)
+                self._begin_loading(state, measured, t_s)
+        elif phase is Phase.SWING_TO_TRUCK:
+            if swing_arrived:
+                self._set_phase(Phase.TO_UNLOAD, t_s)
+        elif phase is Phase.TO_UNLOAD:
+            if swing_arrived and at_end:
+                self.swing_target = None
+                self._set_phase(Phase.UNLOAD, t_s)
+        elif phase is Phase.UNLOAD:
+            if at_end:
+                self._finish_cycle(state, measured, t_s)
+
+    def _finish_pass(self, t_s: float) -> None:
+        self.stalled, self.stopped_s = False, 0.0
+        cut = self.site.record_pass(np.array(self.edge_left), np.array(self.edge_right))
+        self.edge_left.clear()
+        self.edge_right.clear()
+        self.passes += 1
+        self.pass_cut_m3 = cut.volume_m3 if cut is not None else 0.0
+        self.remaining_m3 = self.site.remaining_m3()
+        self._event("pass_done", passes=self.passes, cut_m3=self.pass_cut_m3, remaining_m3=self.remaining_m3,
+                    mode=self.plan.mode if self.plan else None)
+
+    def _begin_loading(self, state, measured, t_s: float) -> None:
+        truck = self.truck
+        assert truck is not None
+        pose = state.pose
+        point = truck.unloading_point(self.loads, self.cfg.unload_positions)
+        azimuth = math.atan2(point[1] - pose.y_m, point[0] - pose.x_m) % (2 * math.pi)
+        swing = self._swing_for(azimuth, measured["swing"])
+        frame = self._frame(state, swing)
+        top = frame.to_body(frames.SitePoint(point[0], point[1], truck.top_h_m))
+        ground = frame.to_body(frames.SitePoint(point[0], point[1], truck.ground_h_m))
+        terrain, _ = self.site.section(frame)
+        model = Truck(top.x_m, ground.z_m, body_depth_m=truck.side_height_m, bed_height_m=truck.floor_height_m,
+                      width_m=min(truck.width_m, truck.length_m))
+        try:
+            plan = plan_pass("loading", (top.x_m, ground.z_m), truck.side_height_m, terrain=terrain, machine=self.planner,
+                             from_pose=state.tip_body, truck=model, clearance_m=self.cfg.clearance_m)
+        except (PlanningError, kin.KinematicsError) as exc:
+            self._abort(t_s, f"no way to the truck: {exc}")
+            return
+        self.plan, self.plan_t = plan, 0.0
+        self.truck_swing = swing
+        self.truck_sector = self._sector(state, swing)
+        self.swing_target = swing
+        self.swing_gate_z = top.z_m + 0.5 * self.cfg.clearance_m
+        self._set_phase(Phase.SWING_TO_TRUCK, t_s)
+
+    def _finish_cycle(self, state, measured, t_s: float) -> None:
+        self.loads += 1
+        record = CycleRecord(self.cycle_index, self.job.mode if self.job else "", self.cycle_start_s or t_s, t_s,
+                             self.pass_cut_m3, getattr(self, "_plan_start_x", math.nan),
+                             self.depth_m if self.depth_m is not None else math.nan, self.loads - 1)
+        self.cycles.append(record)
+        self._event("cycle_done", **record.to_dict(), remaining_m3=self.remaining_m3)
+        job = self.job
+        if job is not None and job.advance and self.passes < self.cfg.max_passes:
+            nxt = self._next_pass(state)
+            if nxt is not None:
+                self.plan, self.plan_t, self._plan_start_x = nxt
+                self.cycle_start_s = t_s
+                self.cycle_index += 1
+                self.swing_target = self.dig_swing
+                self._set_phase(Phase.TRAVEL, t_s)
+                return
+            done_why = self._why_no_pass()
+        elif job is not None and job.advance:
+            done_why = f"the pass limit of {self.cfg.max_passes} was reached"
+        else:
+            done_why = ""
+        # back over the dig area: up, swing clear of the truck, then the rest of the loading plan
+        self._park(state, t_s)
+        if job is not None and job.advance:
+            self.message = f"job done: {done_why}"
+            self._set_phase(Phase.DONE, t_s)
+            self._event("job_done", reason=done_why, cycles=len(self.cycles), cut_m3=self.site.cut_m3,
+                        remaining_m3=self.remaining_m3)
+        else:
+            self.started = False
+            self.job = None
+            self.message = "waiting for the operator: next pattern and start point"
+            self._set_phase(Phase.SELECT, t_s)
+
+    def _park(self, state, t_s: float) -> None:
+        if self.plan is not None and self.plan.mode == "loading":
+            end = self._segment_end(self.plan, "dumping")
+            self.plan_t = end
+        self.parking = True
+        self.swing_target = self.dig_swing
+
+    def _why_no_pass(self) -> str:
+        remaining = self.remaining_m3 or 0.0
+        if not self.refused:
+            return f"the region reached the design ({remaining:.2f} m3 above it, none deeper than {self.cfg.min_cut_m:g} m)"
+        return f"no further pass can be planned from here ({remaining:.2f} m3 remain above the design): {self.refused[0]}"
+
+    def _next_pass(self, state):
+        """The next pass along the design (the operator asked for ``advance``): the start
+        candidates of the region, best first; the first that can be planned."""
+        job = self.job
+        frame = self._frame(state, self.dig_swing)
+        candidates = self.site.start_candidates(frame, self.cfg.min_cut_m)
+        self.refused = []
+        for x, excess in candidates:
+            depth = self.depth_m
+            try:
+                plan = self._plan_at(state, job.mode, x, None, depth, job.soil, self.dig_swing)
+            except (PlanningError, kin.KinematicsError) as exc:
+                self.refused.append(f"x={x:.2f} m: {exc}")
+                continue
+            if plan.area_m2 < 0.02:
+                self.refused.append(f"x={x:.2f} m: the pass would sweep only {plan.area_m2:.3f} m2")
+                continue
+            return plan, 0.0, x
+        return None
+
+    # -- planning --------------------------------------------------------------------------
+    def _plan_dig(self, state, job: JobRequest, depth):
+        pose = state.pose
+        azimuth = math.atan2(job.y_m - pose.y_m, job.x_m - pose.x_m) % (2 * math.pi)
+        swing = self._swing_for(azimuth, state.joints["swing"].angle_rad)
+        frame = self._frame(state, swing)
+        h = job.h_m if job.h_m is not None else self.site.terrain.height_at(job.x_m, job.y_m)
+        if not math.isfinite(h):
+            raise JobError("OUTSIDE_TERRAIN", f"the start point X={job.x_m:.2f} Y={job.y_m:.2f} has no present terrain under it")
+        p = frame.to_body(frames.SitePoint(job.x_m, job.y_m, h))
+        if not 0.5 < p.x_m < REACH_M:
+            raise JobError("UNREACHABLE", f"the start point is {p.x_m:.2f} m ahead of the boom foot, outside 0.5..{REACH_M:g} m")
+        try:
+            plan = self._plan_at(state, job.mode, p.x_m, p.z_m if job.h_m is not None else None, depth, job.soil, swing)
+        except (PlanningError, kin.KinematicsError) as exc:
+            raise JobError("UNREACHABLE", f"{job.mode} from X={job.x_m:.2f} Y={job.y_m:.2f}: {exc}") from exc
+        return plan, swing, p.x_m
+
+    def _plan_at(self, state, mode: str, x: float, z: float | None, depth, soil: str, swing: float) -> Plan:
+        frame = self._frame(state, swing)
+        terrain, design = self.site.section(frame)
+        start = (x, z) if z is not None else x
+        return plan_pass(mode, start, depth, soil, terrain, design, self.planner, from_pose=state.tip_body,
+                         clearance_m=self.cfg.clearance_m)
+
+    def _frame(self, state, swing: float) -> frames.BodyFrame:
+        pose = state.pose
+        pitch, roll = rotate_tilt(state.pitch_rad, state.roll_rad, swing - state.joints["swing"].angle_rad)
+        return frames.BodyFrame(frames.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, swing, pitch, roll), self.geometry)
+
+    def _swing_for(self, azimuth_rad: float, swing_now: float) -> float:
+        """The swing angle that points the boom plane at a grid azimuth, the nearest to the
+        present swing inside the swing's range (azimuth = heading - swing)."""
+        pose = self.last_state.pose
+        target = math.remainder(pose.heading_rad - azimuth_rad, 2 * math.pi)
+        best = None
+        for k in (-1, 0, 1):
+            cand = target + 2 * math.pi * k
+            if self.swing_joint.min_rad <= cand <= self.swing_joint.max_rad:
+                if best is None or abs(cand - swing_now) < abs(best - swing_now):
+                    best = cand
+        if best is None:
+            raise JobError("UNREACHABLE", f"azimuth {math.degrees(azimuth_rad):.1f} deg is outside the swing's range")
+        return best
+
+    def _sector(self, state, truck_swing: float) -> tuple[float, float]:
+        """Swing offsets from `truck_swing` between which some part of the bucket is over the
+        truck's bed (its corners' azimuths, widened by half the bucket width and the clearance)."""
+        pose = state.pose
+        offsets, dist = [], []
+        for x, y in self.truck.corners():
+            az = math.atan2(y - pose.y_m, x - pose.x_m)
+            offsets.append(math.remainder(pose.heading_rad - az - truck_swing, 2 * math.pi))
+            dist.append(math.hypot(x - pose.x_m, y - pose.y_m))
+        margin = (0.5 * self.geometry.bucket_width_m + self.cfg.clearance_m) / max(min(dist), 1.0)
+        return min(offsets) - margin, max(offsets) + margin
+
+    def _over_truck(self, swing_now: float) -> bool:
+        lo, hi = self.truck_sector
+        off = math.remainder(swing_now - self.truck_swing, 2 * math.pi)
+        return lo <= off <= hi
+
+    @staticmethod
+    def _segment_end(plan: Plan, name: str) -> float:
+        ends = [b for n, a, b in plan.segments() if n == name]
+        return ends[-1] if ends else 0.0
+
+    # -- references ------------------------------------------------------------------------
+    def _clock_speed(self, measured: dict[str, float], state) -> float:
+        """1 while every joint and the tip follow the references; down to 0 as the worst of
+        them falls behind (joint angle errors, and the tip's distance from the plan's tip,
+        which weighs the boom's error by the reach)."""
+        if not self.refs:
+            return 1.0
+        err = 0.0
+        for name, (angle, _) in self.refs.items():
+            err = max(err, abs(math.remainder(angle - measured[name], 2 * math.pi)))
+        cfg = self.cfg
+        speed = (cfg.stop_error_rad - err) / (cfg.stop_error_rad - cfg.slow_error_rad)
+        if all(n in self.refs for n in ARM_JOINTS) and state.tip_body is not None:
+            want = kin.forward(*(self.refs[n][0] for n in ARM_JOINTS), self.geometry)
+            tip_err = math.hypot(state.tip_body.x_m - want.x_m, state.tip_body.z_m - want.z_m)
+            speed = min(speed, (cfg.stop_error_m - tip_err) / (cfg.stop_error_m - cfg.slow_error_m))
+        return min(1.0, max(0.0, speed))
+
+    def current_depth_m(self) -> float | None:
+        """The depth the pass under way was planned for (or the job's)."""
+        if self.plan is not None and self.plan.mode != "loading":
+            return self.plan.request.depth_m
+        return self.depth_m
+
+    def _output(self, state, measured, speed: float) -> CycleOutput:
+        refs: dict[str, tuple[float, float]] = {}
+        plan = self.plan
+        if plan is not None:
+            q = plan.joints_at(self.plan_t)
+            r = plan.rates_at(self.plan_t)
+            moving = speed * (self.unload_speed if self.phase is Phase.UNLOAD else 1.0)
+            at_rest = self.plan_t >= plan.duration_s - 1e-9
+            for i, name in enumerate(ARM_JOINTS):
+                refs[name] = (float(q[i]), 0.0 if at_rest else float(r[i]) * moving)
+                self.hold[name] = float(q[i])
+        else:
+            for name in ARM_JOINTS:
+                refs[name] = (self.hold[name], 0.0)
+        if self.swing_ref.angle_rad is not None and (self.swing_target is not None or "swing" in self.refs):
+            refs["swing"] = (self.swing_ref.angle_rad, self.swing_ref.rate_rad_s)
+        else:
+            refs["swing"] = (self.hold["swing"], 0.0)
+        self.refs = refs
+        return CycleOutput(refs, self._motion(), self.phase)
+
+    def _motion(self) -> str:
+        if self.phase is Phase.TRAVEL or self.parking:
+            return "traveling"
+        if self.phase is Phase.EXCAVATE:
+            seg = self.plan.segment_at(self.plan_t) if self.plan is not None else ""
+            return "shaping" if seg == "shaping" else "excavating"
+        if self.phase in (Phase.SWING_TO_TRUCK, Phase.TO_UNLOAD, Phase.UNLOAD):
+            return "loading"
+        return "traveling"
+
+    def _hold_at(self, measured: dict[str, float]) -> None:
+        """Nothing planned moves: the references wait where the joints are."""
+        self.hold = dict(measured)
+        self.refs = {}
+        self.swing_ref.reset(measured["swing"])
+
+    # -- records ---------------------------------------------------------------------------
+    def _record_edge(self, state) -> None:
+        tip = state.tip_body
+        if tip is None:
+            return
+        frame = self._frame(state, state.joints["swing"].angle_rad)
+        left, right = cutting_edge_site(frame, tip.x_m, tip.z_m, self.geometry.bucket_width_m)
+        self.edge_left.append(left)
+        self.edge_right.append(right)
+
+    def _track(self, state) -> None:
+        plan, tip = self.plan, state.tip_body
+        if plan is None or tip is None:
+            return
+        want = plan.pose_at(self.plan_t)
+        err = math.hypot(tip.x_m - want.x_m, tip.z_m - want.z_m)
+        seg = plan.segment_at(self.plan_t)
+        design = plan.request.design
+        near = design is not None and want.z_m - design.z_at(want.x_m) < SHAPING_NEAR_DESIGN_M
+        self.tracking.add(seg, err)
+        if near and seg != "approach":
+            self.tracking.add("along_design", err)
+
+    def _abort(self, t_s: float, why: str) -> None:
+        self.plan = None
+        self.started = False
+        self.parking = False
+        self.swing_target = None
+        self.truck_sector = None
+        self.edge_left.clear()
+        self.edge_right.clear()
+        self.message = why + "; select_pattern and start again"
+        self._event("cycle_aborted", reason=why)
+        self._set_phase(Phase.SELECT, t_s)
+
+    def _set_phase(self, phase: Phase, t_s: float) -> None:
+        if phase is not self.phase:
+            self._event("phase", phase=phase.value, previous=self.phase.value, cycle=self.cycle_index)
+            self.phase = phase
+
+    def _event(self, kind: str, **data) -> None:
+        self.events.append({"event": kind, "t_s": self.t_last_s, **data})
+
+    def _need_state(self):
+        state = self.last_state
+        if state is None:
+            raise JobError("NO_STATE", "no machine state yet (sensors not heard)")
+        if state.pose is None:
+            raise JobError("NO_POSE", "the machine's position is not known (GNSS): the work is site-relative")
+        if state.tip_body is None:
+            raise JobError("NO_STATE", "the bucket tip is not known yet")
+        return state
+
+    def status(self) -> dict:
+        return {
+            "phase": self.phase.value,
+            "phase_number": self.phase.number,
+            "cycle": self.cycle_index,
+            "passes": self.passes,
+            "loads": self.loads,
+            "moved_m3": self.site.cut_m3,
+            "remaining_m3": self.remaining_m3,
+            "plan_t_s": self.plan_t,
+            "plan_duration_s": self.plan.duration_s if self.plan is not None else None,
+            "segment": self.plan.segment_at(self.plan_t) if self.plan is not None else None,
+            "clock_speed": self.clock_speed,
+            "stalled": self.stalled,
+            "depth_m": self.depth_m,
+            "unload_speed": self.unload_speed,
+            "message": self.message,
+        }

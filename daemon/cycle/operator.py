@@ -1,0 +1,103 @@
+"""The demo's operator for a whole job: `JobScript`.
+
+It does what a remote operator does through the Zenoh interface (docs/operator-api.md), on
+the control tick instead: enables the machine once its sensors are fresh, sets the truck,
+selects the excavation pattern and start point with ``advance`` on (so that the system goes
+on along the design by itself, Table 1), starts the job and keeps the deadman held until the
+work cycle reports the job done. A refused request or a latched fault ends the script with
+the reason; the machine is then disabled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from daemon.cycle.cycle import WorkCycle
+from daemon.cycle.job import JobError, JobRequest, TruckSpec
+from daemon.loop import Commands, TickResult
+from daemon.safety.lifecycle import Lifecycle
+
+
+WAIT_FOR_POSE_S = 15.0
+STALL_DEPTH_FACTOR = 0.7  # a stalled pass: the scripted operator takes 30 % off the depth
+
+
+@dataclass
+class JobProgress:
+    state: str = "waiting"  # waiting | working | done | failed
+    reason: str = ""
+    t_started_s: float | None = None
+    t_done_s: float | None = None
+
+
+class JobScript:
+    def __init__(self, cycle: WorkCycle, job: JobRequest, truck: TruckSpec, depth_changes: list[tuple[int, float]] | None = None):
+        """`depth_changes`: (pass number from 1, depth) the operator sets when that pass is
+        under way, as an operator does who senses the cut slowing (seed 2.3(3))."""
+        self.cycle = cycle
+        self.job = job
+        self.truck = truck
+        self.depth_changes = dict(depth_changes or [])
+        self.progress = JobProgress()
+        self._depth_done: set[int] = set()
+        self.depth_eased = 0  # times the script eased the depth of a stalled pass
+        self.passes_ended = 0  # stalled passes it ended where they stood
+
+    @property
+    def finished(self) -> bool:
+        return self.progress.state in ("done", "failed")
+
+    def commands(self, result: TickResult | None, t_s: float) -> Commands:
+        p, cycle = self.progress, self.cycle
+        if p.state in ("failed", "done"):
+            return Commands(enable=p.state == "done")
+        if result is not None and result.lifecycle.latched:
+            p.state, p.reason = "failed", f"machine went to {result.lifecycle.value}: {result.alarm or ''}".strip()
+            return Commands()
+        if p.state == "waiting":
+            state = cycle.last_state
+            ready = result is not None and result.lifecycle in (Lifecycle.READY, Lifecycle.ACTIVE)
+            if not ready or state is None or state.pose is None or state.tip_body is None:
+                # Enable once every sensor is fresh; the job waits for the machine's position.
+                if t_s > WAIT_FOR_POSE_S:
+                    p.state, p.reason = "failed", f"no machine position (GNSS) within {WAIT_FOR_POSE_S:g} s"
+                    return Commands()
+                return Commands(enable=result is not None and not result.faults, design_relative=True)
+            try:
+                cycle.set_truck(self.truck)
+                cycle.select_pattern(self.job)
+                cycle.start()
+            except JobError as exc:
+                p.state, p.reason = "failed", f"{exc.code}: {exc}"
+                return Commands()
+            p.state, p.t_started_s = "working", t_s
+        if p.state == "working":
+            if cycle.stalled and cycle.phase.value == "excavate":
+                # what the operator of seed 2.3(3) does when the cut slows: a shallower depth
+                # (or, when no shallower pass can be planned from here, ends the pass)
+                depth = cycle.current_depth_m()
+                try:
+                    if depth is None or depth * STALL_DEPTH_FACTOR < 0.05:
+                        raise JobError("TOO_SHALLOW", "no shallower depth to try")
+                    cycle.set_depth(STALL_DEPTH_FACTOR * depth)
+                    self.depth_eased += 1
+                except JobError:
+                    try:
+                        cycle.end_pass()
+                        self.passes_ended += 1
+                    except JobError as exc:
+                        p.state, p.reason = "failed", f"stalled pass: {exc}"
+                        return Commands()
+            n = cycle.passes + 1
+            if n in self.depth_changes and n not in self._depth_done and cycle.phase.value == "excavate":
+                self._depth_done.add(n)
+                try:
+                    cycle.set_depth(self.depth_changes[n])
+                except JobError as exc:
+                    p.reason = f"depth change refused: {exc}"
+            if cycle.finished:
+                p.state, p.t_done_s = "done", t_s
+                p.reason = cycle.message
+            elif not cycle.started and not cycle.parking and cycle.phase.value == "select":
+                p.state, p.reason = "failed", cycle.message
+        return Commands(enable=True, design_relative=True)

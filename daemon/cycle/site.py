@@ -1,0 +1,128 @@
+"""The machine's model of the work: the design, the present terrain as the machine has cut it,
+and the region it digs from where it stands.
+
+The terrain is a `TerrainGrid` (site frame) that every pass lowers along the executed path of
+the bucket's cutting edge (`record_pass`): the machine's own as-built knowledge, the terrain
+the next pass is planned on (seed 2.3(1): the operator confirms the present terrain at the
+start; after that the system keeps it). The region is a strip of the boom plane's width
+(`cycle.region_half_width_m` to either side) from the swing centre out along the dig azimuth:
+what one standing point digs without moving the tracks. Volumes are `product_model.volumes`
+over the region's cells.
+
+Pure: numpy only, no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.geometry import frames
+from daemon.planning import Polyline
+from daemon.product_model import volumes
+from daemon.product_model.section import boom_plane_section
+
+REACH_M = 11.0  # body x beyond which no start point is looked for (the machine's reach)
+SECTION_STEP_M = 0.05
+
+
+@dataclass(frozen=True)
+class Region:
+    """A strip from the swing centre (x0, y0) along grid azimuth `azimuth_rad`, from s0 to s1
+    along it and `half_width_m` to either side."""
+
+    x0_m: float
+    y0_m: float
+    azimuth_rad: float
+    s0_m: float
+    s1_m: float
+    half_width_m: float
+
+    def polygon(self) -> np.ndarray:
+        c, s = math.cos(self.azimuth_rad), math.sin(self.azimuth_rad)
+        # along = (c, s); left = (s, -c)
+        pts = []
+        for along, side in ((self.s0_m, -1.0), (self.s1_m, -1.0), (self.s1_m, 1.0), (self.s0_m, 1.0)):
+            w = side * self.half_width_m
+            pts.append((self.x0_m + along * c + w * s, self.y0_m + along * s - w * c))
+        return np.array(pts)
+
+
+class SiteModel:
+    """Design (a `Tin`) and present terrain (a `TerrainGrid`, changed in place by the passes)."""
+
+    def __init__(self, design, terrain, half_width_m: float = 0.45):
+        self.design = design
+        self.terrain = terrain
+        self.half_width_m = half_width_m
+        self.region: Region | None = None
+        self._design_h = volumes.design_heights(terrain, design)
+        self.cut_m3 = 0.0  # removed by the passes so far (the machine's measure)
+
+    # -- the region ------------------------------------------------------------------------
+    def set_region(self, x0_m: float, y0_m: float, azimuth_rad: float) -> Region:
+        """The region dug from a swing centre at (x0, y0) toward `azimuth_rad`: the stretch of
+        the design along that line, out to the machine's reach."""
+        s = np.arange(0.0, REACH_M + 2.0, SECTION_STEP_M)
+        c, si = math.cos(azimuth_rad), math.sin(azimuth_rad)
+        h = self.design.heights_at(x0_m + s * c, y0_m + s * si)
+        inside = np.isfinite(h)
+        if inside.any():
+            s0, s1 = float(s[inside][0]), float(s[inside][-1])
+        else:
+            s0, s1 = 0.0, REACH_M
+        self.region = Region(x0_m, y0_m, azimuth_rad, s0, s1, self.half_width_m)
+        return self.region
+
+    def volumes(self) -> volumes.CutFill:
+        """Cut and fill in the region (all the terrain when no region is set)."""
+        region = self.region.polygon() if self.region is not None else None
+        return volumes.cut_fill(self.terrain, self.design, region, self._design_h)
+
+    def remaining_m3(self) -> float:
+        return self.volumes().cut_m3
+
+    # -- sections --------------------------------------------------------------------------
+    def section(self, frame: frames.BodyFrame) -> tuple[Polyline | None, Polyline | None]:
+        """(terrain, design) in the boom plane of `frame`, as planning takes them."""
+        sec = boom_plane_section(frame, self.design, self.terrain)
+        return sec.terrain, sec.design
+
+    def excess_along(self, frame: frames.BodyFrame) -> tuple[np.ndarray, np.ndarray]:
+        """Body x samples along the boom plane inside the design and the terrain's height
+        above the design there (m; negative: below)."""
+        x = np.arange(0.5, REACH_M, SECTION_STEP_M)
+        pts = frame.to_site_array(np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]))
+        t = self.terrain.heights_at(pts[:, 0], pts[:, 1])
+        d = self.design.heights_at(pts[:, 0], pts[:, 1])
+        ok = np.isfinite(t) & np.isfinite(d)
+        return x[ok], (t - d)[ok]
+
+    def start_candidates(self, frame: frames.BodyFrame, min_cut_m: float, limit: int = 8) -> list[tuple[float, float]]:
+        """Where a next pass may start (body x) with the terrain's height above the design
+        there, best first: the deepest soil still above the design, farther first on a tie
+        (a pass pulls toward the machine, so the far side is dug first)."""
+        x, excess = self.excess_along(frame)
+        keep = excess > min_cut_m
+        if not keep.any():
+            return []
+        x, excess = x[keep], excess[keep]
+        order = np.lexsort((-x, -np.round(excess, 2)))
+        out: list[tuple[float, float]] = []
+        for i in order:
+            if all(abs(x[i] - xo) > 0.3 for xo, _ in out):
+                out.append((float(x[i]), float(excess[i])))
+            if len(out) >= limit:
+                break
+        return out
+
+    # -- the work done ---------------------------------------------------------------------
+    def record_pass(self, left_xyh: np.ndarray, right_xyh: np.ndarray):
+        """Lower the terrain along an executed cutting-edge path; the `Cut` it made."""
+        if len(left_xyh) < 2:
+            return None
+        cut = self.terrain.cut_swept_edge(np.asarray(left_xyh), np.asarray(right_xyh))
+        self.cut_m3 += cut.volume_m3
+        return cut
