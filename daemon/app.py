@@ -456,11 +456,14 @@ class JobRun:
 
 def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str, site: SiteSettings | None = None,
                      duration_s: float = 900.0, progress: Callable[[float, Any], None] | None = None,
-                     transport: str = "direct", protect: bool = True) -> JobRun:
+                     transport: str = "direct", protect: bool = True, depth_changes: list[tuple[int, float]] | None = None,
+                     wrap_operator: Callable[[Any], CommandSource] | None = None) -> JobRun:
     """The job of a job file, dug in lockstep against the simulator: the work cycle with the
     scripted job operator (`daemon.cycle.operator.JobScript`), design protection on (unless
     `protect` is false), until the job is done or fails or `duration_s` of simulated time.
-    `progress(t_s, cycle)` is called every simulated second."""
+    `progress(t_s, cycle)` is called every simulated second. `depth_changes`: the scripted
+    operator's (pass, depth) changes; `wrap_operator(script)`: a command source around the
+    script (tests use it to pause or e-stop mid-job)."""
     from daemon.cycle.job import load_job_file
     from daemon.cycle.operator import JobScript
 
@@ -468,7 +471,8 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     job_file = load_job_file(job_path)
     cycle = build_work_cycle(settings, site, job_file.design_path, job_file.terrain_path, (job_file.truck.x_m, job_file.job.y_m))
     cycle.unload_speed = job_file.unload_speed
-    script = JobScript(cycle, job_file.job, job_file.truck)
+    script = JobScript(cycle, job_file.job, job_file.truck, depth_changes)
+    operator = wrap_operator(script) if wrap_operator is not None else script
     protection = load_protection(settings, site, job_file.design_path) if protect else None
     truth = JobTruth(cycle)
     next_report = [1.0]
@@ -479,7 +483,7 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
             next_report[0] += 1.0
             progress(t_s, cycle)
 
-    result = run_lockstep(settings, sim_settings, script, duration_s, site, transport, protection,
+    result = run_lockstep(settings, sim_settings, operator, duration_s, site, transport, protection,
                           until=lambda _: script.finished, on_step=on_step, cycle=cycle)
     summary = job_summary(cycle, script, result, truth)
     return JobRun(summary, cycle, result)
@@ -514,6 +518,7 @@ def cycle_report(cycle: Any) -> dict:
         "best_cycle_s": float(np.min(durations)) if durations else None,
         "volume_m3": float(sum(c.cut_m3 for c in cycle.cycles)),
         "remaining_m3": cycle.remaining_m3,
+        "as_built_grade": cycle.site.grade(),
         "tracking": cycle.tracking.to_dict(),
         "stalls": cycle.stalls,
         "events": [e for e in cycle.events if e["event"] != "phase"],
@@ -526,7 +531,7 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
     durations = [c.duration_s for c in cycle.cycles]
     volume = float(sum(c.cut_m3 for c in cycle.cycles))
     sim = result.sim
-    grade = _grade(cycle, sim.plant.terrain)
+    grade = cycle.site.grade(sim.plant.terrain.heights_at)
     t_work = (script.progress.t_done_s or result.sim_seconds) - (script.progress.t_started_s or 0.0)
     plant = sim.plant
     truck_m3 = float(plant.truck.load.sum()) if getattr(plant, "truck", None) is not None else None
@@ -548,6 +553,7 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "overdig_max_m": max(truth.overdig_m, grade["overdig_m"]),
         "overdig_estimated_m": result.controller.overdig_max_m,
         "tracking": cycle.tracking.to_dict(),
+        "stalls": cycle.stalls,
         "slowed_s": cycle.slowed_s,
         "sim_seconds": result.sim_seconds,
         "wall_seconds": result.wall_seconds,
@@ -555,28 +561,3 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "alarms": [f"{t:.2f} s {a}" for t, a in result.controller.alarms],
         "events": [e for e in cycle.events if e["event"] in ("cycle_done", "job_done", "cycle_aborted", "pass_done")],
     }
-
-
-def _grade(cycle: Any, terrain: Any) -> dict:
-    """The finished surface (simulator terrain) against the design over the region's cells
-    that were to be cut: height error RMS and max, and the deepest over-dig."""
-    region = cycle.site.region
-    if region is None:
-        return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "cells": 0}
-    from daemon.product_model.volumes import region_mask
-
-    original = cycle.site  # the machine's model holds the design; the cut area is where the design lies below the start terrain
-    xs, ys = terrain.axes()
-    xx, yy = np.meshgrid(xs, ys, indexing="ij")
-
-    from types import SimpleNamespace
-
-    mask = region_mask(SimpleNamespace(shape=xx.shape, centres=lambda: (xx, yy)), region.polygon())
-    d = original.design.heights_at(xx[mask], yy[mask])
-    h = terrain.heights_m[mask]
-    ok = np.isfinite(d)
-    if not ok.any():
-        return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "cells": 0}
-    err = h[ok] - d[ok]
-    return {"rms_m": float(np.sqrt(np.mean(err * err))), "max_m": float(np.max(np.abs(err))),
-            "overdig_m": float(max(0.0, -err.min())), "cells": int(ok.sum())}

@@ -72,6 +72,17 @@ class Terrain:
         ij = self.index(x_m, y_m)
         return float(self.heights_m[ij]) if ij is not None else -math.inf
 
+    def heights_at(self, x_m, y_m) -> np.ndarray:
+        """Heights of the cells holding the points (vectorised); NaN outside the grid."""
+        x, y = np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)
+        i = np.floor((x - self.x0_m) / self.cell_m).astype(int)
+        j = np.floor((y - self.y0_m) / self.cell_m).astype(int)
+        nx, ny = self.heights_m.shape
+        ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+        out = np.full(x.shape, np.nan)
+        out[ok] = self.heights_m[i[ok], j[ok]]
+        return out
+
     def volume_m3(self, datum_m: float = 0.0) -> float:
         """Volume between the datum and the surface over the grid."""
         return float(np.sum(self.heights_m - datum_m)) * self.cell_area_m2

@@ -1,13 +1,20 @@
 """`backhoe demo`: the controller and the simulated machine, as separate processes on a CAN bus.
 
-Starts the loopback CAN hub, `backhoe sim` and `backhoe run` with the shipped joint moves
-(config/demo-moves.toml): the boom, arm, bucket and swing are brought to each pose and held,
-under closed-loop control through ISO 11783-7 valve commands, while a live line shows the
-joint angles seen on the bus. Then everything is stopped in order (controller first, which
-Blocks every valve) and a summary is printed: the moves, the final pose against its targets,
-the sensor-to-valve latency and the valve state after the controller stopped. Logs and JSON
-reports go to the run directory. ``--lockstep`` runs the same moves in one process on a
-simulated clock instead, faster than real time.
+By default a whole job (config/demo-job.toml): the simulator stands on the shipped example
+site, and `backhoe run --job` digs the example trench's stretch in front of the machine with
+the work cycle (seed 2.3: travel to the start point, excavate, swing to the truck, bring the
+bucket to the unloading position, unload; again along the design until the region reaches
+it), under closed-loop control through ISO 11783-7 valve commands. A live line shows the
+phase, the cycle, m3 moved and m3 remaining; then a summary: cycles, mean and best cycle
+time, m3/h, grade error (the machine's as-built record against the design), over-dig, and
+where the logs and reports were written. ``--report FILE`` writes the summary as JSON.
+``--lockstep`` runs the same job in one process on a simulated clock, faster than real
+time; its grade figures are the simulator's true terrain against the design.
+
+``--moves FILE`` runs joint-space moves instead (config/demo-moves.toml: the boom, arm,
+bucket and swing brought to each pose and held), with the final pose error and latency.
+Everything is stopped in order (controller first, which Blocks every valve) and the valve
+state after the controller stopped is reported.
 """
 
 from __future__ import annotations
@@ -27,17 +34,22 @@ from pathlib import Path
 from daemon.cli._common import add_machine_options, load_settings
 
 DEFAULT_MOVES = "demo-moves.toml"
+DEFAULT_JOB = "demo-job.toml"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("demo", help="run the controller against the simulator (CAN hub, sim, run)",
                             description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_machine_options(parser)
-    parser.add_argument("--moves", metavar="FILE", help="joint move file (default: the shipped config/demo-moves.toml)")
+    parser.add_argument("--moves", nargs="?", const="", metavar="FILE",
+                        help="joint moves instead of the job (default file: the shipped config/demo-moves.toml)")
+    parser.add_argument("--job", metavar="FILE", help="job file (default: the shipped config/demo-job.toml)")
+    parser.add_argument("--report", metavar="FILE", help="write the job's summary as JSON to FILE")
     parser.add_argument("--out", metavar="DIR", help="run directory for logs and reports (default: runs/demo-<time>)")
     parser.add_argument("--lockstep", action="store_true", help="one process, simulated clock, faster than real time")
     parser.add_argument("--seed", type=int, default=None, help="simulator seed")
-    parser.add_argument("--timeout", type=float, default=120.0, metavar="S", help="give up after S seconds (default 120)")
+    parser.add_argument("--timeout", type=float, default=None, metavar="S",
+                        help="give up after S seconds (default 120 for moves, 1800 for a job)")
     parser.set_defaults(func=_demo)
 
 
@@ -170,9 +182,19 @@ def _print_moves(moves, reached_s: list[float], final: dict[str, float]) -> None
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if args.moves is None:
+        from daemon.cli._demo_job import demo_job
+
+        return demo_job(args)
+    return _demo_moves(args)
+
+
+def _demo_moves(args: argparse.Namespace) -> int:
     from daemon.errors import BackhoeError
     from daemon.operator.script import load_moves
 
+    if args.timeout is None:
+        args.timeout = 120.0
     settings = load_settings(args)
     moves_path = _moves_path(args)
     moves = load_moves(moves_path, settings)

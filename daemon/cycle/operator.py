@@ -40,6 +40,7 @@ class JobScript:
         self.depth_changes = dict(depth_changes or [])
         self.progress = JobProgress()
         self._depth_done: set[int] = set()
+        self._t_first_s: float | None = None
         self.depth_eased = 0  # times the script eased the depth of a stalled pass
         self.passes_ended = 0  # stalled passes it ended where they stood
 
@@ -59,7 +60,9 @@ class JobScript:
             ready = result is not None and result.lifecycle in (Lifecycle.READY, Lifecycle.ACTIVE)
             if not ready or state is None or state.pose is None or state.tip_body is None:
                 # Enable once every sensor is fresh; the job waits for the machine's position.
-                if t_s > WAIT_FOR_POSE_S:
+                if self._t_first_s is None:
+                    self._t_first_s = t_s
+                if t_s - self._t_first_s > WAIT_FOR_POSE_S:
                     p.state, p.reason = "failed", f"no machine position (GNSS) within {WAIT_FOR_POSE_S:g} s"
                     return Commands()
                 return Commands(enable=result is not None and not result.faults, design_relative=True)

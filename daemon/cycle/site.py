@@ -84,6 +84,23 @@ class SiteModel:
     def remaining_m3(self) -> float:
         return self.volumes().cut_m3
 
+    def grade(self, heights_at=None) -> dict:
+        """A surface against the design over the region's cells: the error (surface - design)
+        RMS and largest magnitude, and the deepest over-dig (m). `heights_at(x, y)` gives the
+        surface (default: the machine's own terrain, its as-built record)."""
+        if self.region is None:
+            return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "cells": 0}
+        mask = volumes.region_mask(self.terrain, self.region.polygon())
+        xx, yy = self.terrain.centres()
+        d = self._design_h[mask]
+        h = self.terrain.h_m[mask] if heights_at is None else np.asarray(heights_at(xx[mask], yy[mask]), dtype=float)
+        ok = np.isfinite(d) & np.isfinite(h)
+        if not ok.any():
+            return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "cells": 0}
+        err = h[ok] - d[ok]
+        return {"rms_m": float(np.sqrt(np.mean(err * err))), "max_m": float(np.max(np.abs(err))),
+                "overdig_m": float(max(0.0, -err.min())), "cells": int(ok.sum())}
+
     # -- sections --------------------------------------------------------------------------
     def section(self, frame: frames.BodyFrame) -> tuple[Polyline | None, Polyline | None]:
         """(terrain, design) in the boom plane of `frame`, as planning takes them."""

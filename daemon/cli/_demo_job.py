@@ -1,0 +1,212 @@
+"""The job half of `backhoe demo` (see daemon/cli/demo.py for the command's description)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from daemon.cli._common import load_settings
+
+# The summary's keys (docs/work-cycle.md): what `--report` writes at least.
+SUMMARY_KEYS = ("cycles", "mean_cycle_s", "best_cycle_s", "volume_m3", "m3_per_h", "grade_rms_m", "grade_max_m",
+                "overdig_max_m", "run_dir")
+
+
+def _job_path(args: argparse.Namespace) -> Path:
+    from daemon.cli.demo import DEFAULT_JOB
+    from daemon.settings import CONFIG_DIR
+
+    return Path(args.job) if args.job else CONFIG_DIR / DEFAULT_JOB
+
+
+def _fmt(value, spec: str, unit: str = "") -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "--"
+    return f"{value:{spec}}{unit}"
+
+
+def status_line(status: dict) -> str:
+    phase = status.get("phase", "?")
+    number = status.get("phase_number")
+    rem = status.get("remaining_m3")
+    slow = "" if status.get("clock_speed", 1.0) >= 0.999 else f"  slowed to {100 * status['clock_speed']:.0f} %"
+    stalled = "  STALLED" if status.get("stalled") else ""
+    return (f"phase {number or '-'} {phase:<14s} cycle {status.get('cycle', 0):>2d}  loads {status.get('loads', 0):>2d}  "
+            f"moved {status.get('moved_m3', 0.0):5.2f} m3  remaining {_fmt(rem, '5.2f', ' m3')}{slow}{stalled}")
+
+
+def print_summary(summary: dict) -> None:
+    print(f"  job {summary.get('state')}: {summary.get('reason') or ''}".rstrip())
+    print(f"  cycles {summary['cycles']} ({summary.get('passes', summary['cycles'])} passes); cycle time mean "
+          f"{_fmt(summary['mean_cycle_s'], '.1f', ' s')}, best {_fmt(summary['best_cycle_s'], '.1f', ' s')}")
+    print(f"  moved {summary['volume_m3']:.2f} m3 (bank, the machine's measure), {_fmt(summary['m3_per_h'], '.0f', ' m3/h')}; "
+          f"remaining above the design {_fmt(summary.get('remaining_m3'), '.2f', ' m3')}")
+    print(f"  grade error against the design ({summary.get('grade_source', '')}): RMS {_fmt(summary['grade_rms_m'], '.3f', ' m')}, "
+          f"max {_fmt(summary['grade_max_m'], '.3f', ' m')}; over-dig max {_fmt(summary['overdig_max_m'], '.3f', ' m')}")
+    stalls = summary.get("stalls")
+    if stalls:
+        print(f"  stalled passes: {stalls} (the scripted operator eased the depth or ended the pass)")
+    for line in summary.get("alarms", [])[:5]:
+        print(f"  alarm: {line}")
+    print(f"  logs and reports: {summary['run_dir']}/")
+
+
+def _write(summary: dict, out: Path, report: str | None) -> None:
+    text = json.dumps(summary, indent=2, default=str) + "\n"
+    (out / "summary.json").write_text(text)
+    if report:
+        Path(report).write_text(text)
+
+
+def demo_job(args: argparse.Namespace) -> int:
+    from daemon.cli.demo import _run_dir
+
+    settings = load_settings(args)
+    job_path = _job_path(args)
+    out = _run_dir(args)
+    if args.timeout is None:
+        args.timeout = 1800.0
+    if args.lockstep:
+        return _job_lockstep(settings, job_path, out, args)
+    return _job_processes(settings, job_path, out, args)
+
+
+def _job_lockstep(settings, job_path: Path, out: Path, args: argparse.Namespace) -> int:
+    from daemon.app import run_job_lockstep
+    from sim import settings as sim_config
+
+    overrides = list(sim_config.EXAMPLE_SITE_OVERRIDES) + ([f"sim.seed={args.seed}"] if args.seed is not None else [])
+    sim_settings = sim_config.load_file(None, overrides)
+    print(f"backhoe demo --lockstep: the job of {job_path} on the example site, simulated clock")
+    tty = sys.stdout.isatty()
+    last = [0.0]
+
+    def progress(t_s: float, cycle) -> None:
+        line = f"  t={t_s:6.1f} s  {status_line(cycle.status())}"
+        if tty:
+            print(f"\r{line}", end="", flush=True)
+        elif t_s - last[0] >= 10.0:
+            last[0] = t_s
+            print(line, flush=True)
+
+    run = run_job_lockstep(settings, sim_settings, job_path, duration_s=args.timeout, progress=progress)
+    if tty:
+        print()
+    summary = dict(run.summary, run_dir=str(out), grade_source="the simulator's terrain")
+    print(f"  {summary['sim_seconds']:.0f} s simulated in {summary['wall_seconds']:.1f} s "
+          f"({summary['realtime_factor']:.1f} x real time)")
+    print_summary(summary)
+    _write(summary, out, args.report)
+    return 0 if summary["state"] == "done" else 1
+
+
+def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace) -> int:
+    from daemon.cli.demo import Child, backhoe_command, free_port
+    from daemon.errors import BackhoeError
+    from daemon.settings import HUB_TOLERANCE_OVERRIDES
+    from sim.settings import EXAMPLE_SITE_OVERRIDES
+
+    cmd = backhoe_command()
+    port = free_port()
+    url = f"ws://127.0.0.1:{port}/"
+    bus_set = ["--set", "can.interface=remote", "--set", f"can.channel={url}"]
+    bus_set += [x for o in HUB_TOLERANCE_OVERRIDES for x in ("--set", o)]
+    bus_set += ["--set", f"service.recording_dir={out / 'can'}", "--set", f"service.state_dir={out / 'state'}"]
+    machine = ["--machine", args.machine] if args.machine else []
+    extra = [x for o in args.overrides for x in ("--set", o)]
+    sim_site = [x for o in EXAMPLE_SITE_OVERRIDES for x in ("--sim-set", o)]
+    seed = ["--seed", str(args.seed)] if args.seed is not None else []
+    status_path = out / "status.json"
+    print(f"backhoe demo: the job of {job_path} on the example site")
+    print(f"  CAN hub {url} (python-can-remote, loopback), logs in {out}/")
+    children: list[Child] = []
+    rc = 1
+    try:
+        hub = Child("hub", cmd + ["can", "hub", "--port", str(port)], out / "hub.log", stdout=subprocess.PIPE)
+        children.append(hub)
+        ready = hub.proc.stdout.readline().strip()
+        if ready != url:
+            raise BackhoeError(f"the CAN hub did not start: {hub.tail() or ready}")
+        sim = Child("sim", cmd + ["sim"] + machine + extra + bus_set + sim_site + seed + ["--report", str(out / "sim-report.json")],
+                    out / "sim.log")
+        children.append(sim)
+        run = Child("run", cmd + ["run"] + machine + extra + bus_set
+                    + ["--job", str(job_path), "--exit-when-done", "--report", str(out / "run-report.json"),
+                       "--status", str(status_path)], out / "run.log")
+        children.append(run)
+        tty = sys.stdout.isatty()
+        t0 = time.monotonic()
+        last_print = 0.0
+        while run.proc.poll() is None:
+            now = time.monotonic() - t0
+            if now > args.timeout:
+                raise BackhoeError(f"the job did not finish within {args.timeout:g} s; see {out}/run.log")
+            for child in (hub, sim):
+                if child.proc.poll() is not None:
+                    raise BackhoeError(f"{child.name} exited early (status {child.proc.returncode}): {child.tail()}")
+            try:
+                status = json.loads(status_path.read_text())
+            except (OSError, ValueError):
+                status = None
+            line = f"  t={now:6.1f} s  {status_line(status) if status else 'starting'}"
+            if tty:
+                print(f"\r{line}", end="", flush=True)
+            elif now - last_print >= 10.0:
+                print(line, flush=True)
+                last_print = now
+            time.sleep(0.25)
+        if tty:
+            print()
+        run_rc = run.stop()
+        time.sleep(0.5)  # let the valve nodes report what they do with no controller
+        sim.stop()
+        report = json.loads((out / "run-report.json").read_text())
+        sim_report = json.loads((out / "sim-report.json").read_text())
+        outputs = sim_report.get("final_valve_outputs", {})
+        blocked = all(abs(v) == 0.0 for v in outputs.values()) and bool(outputs)
+        summary = _process_summary(report, out, blocked)
+        print(f"  controller exited with status {run_rc}")
+        print_summary(summary)
+        print(f"  valves after the controller stopped: {'all Blocked' if blocked else outputs}")
+        _write(summary, out, args.report)
+        rc = 0 if run_rc == 0 and blocked and summary["state"] == "done" else 1
+    finally:
+        for child in reversed(children):
+            child.stop()
+    return rc
+
+
+def _process_summary(report: dict, out: Path, blocked: bool) -> dict:
+    job, script = report.get("job", {}), report.get("script", {})
+    cycles = job.get("cycles", [])
+    durations = [c["duration_s"] for c in cycles]
+    volume = float(job.get("volume_m3", 0.0))
+    t_work = (script.get("t_done_s") or 0.0) - (script.get("t_started_s") or 0.0)
+    grade = job.get("as_built_grade", {})
+    return {
+        "state": script.get("state"),
+        "reason": script.get("reason"),
+        "cycles": len(cycles),
+        "passes": job.get("status", {}).get("passes"),
+        "mean_cycle_s": job.get("mean_cycle_s"),
+        "best_cycle_s": job.get("best_cycle_s"),
+        "cycle_times_s": durations,
+        "volume_m3": volume,
+        "m3_per_h": volume / t_work * 3600.0 if t_work > 0 else None,
+        "remaining_m3": job.get("remaining_m3"),
+        "grade_rms_m": grade.get("rms_m"),
+        "grade_max_m": grade.get("max_m"),
+        "grade_source": "the machine's as-built record",
+        "overdig_max_m": report.get("overdig_max_m", 0.0),
+        "tracking": job.get("tracking", {}),
+        "stalls": job.get("stalls", 0),
+        "alarms": report.get("alarms", []),
+        "latency_ms": report.get("timing", {}).get("latency", {}),
+        "valves_blocked_after_stop": blocked,
+        "run_dir": str(out),
+    }

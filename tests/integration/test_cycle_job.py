@@ -1,0 +1,117 @@
+"""The work cycle against the simulated machine in lockstep, on the example site: phases in
+the order of seed 2.3, soil into the truck, the depth change regenerating the pass, and the
+lifecycle stopping the cycle (HOLD keeps the plan, an e-stop drops it), valves Blocked."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from daemon.app import run_job_lockstep
+from daemon.safety.lifecycle import Lifecycle
+from daemon.settings import CONFIG_DIR, load_file
+from sim import settings as sim_config
+
+JOB = CONFIG_DIR / "demo-job.toml"
+ORDER = ["travel", "excavate", "swing_to_truck", "to_unload", "unload"]
+
+
+def _sim():
+    return sim_config.load_file(None, sim_config.EXAMPLE_SITE_OVERRIDES)
+
+
+class Recorder:
+    """Around the job script: what each tick did (lifecycle, largest valve flow, plan clock),
+    and an operator action at a time: ("hold", t0, t1) or ("estop", t0)."""
+
+    def __init__(self, script, action=None):
+        self.script, self.action = script, action
+        self.rows: list[tuple[float, Lifecycle, float, float, str]] = []
+
+    @property
+    def finished(self):
+        return self.script.finished
+
+    def commands(self, result, t_s):
+        cmds = self.script.commands(result, t_s)
+        if result is not None:
+            cycle = self.script.cycle
+            self.rows.append((t_s, result.lifecycle, max(abs(v) for v in result.flow_pct.values()), cycle.plan_t, cycle.phase.value))
+        if self.action is not None:
+            kind, t0, *rest = self.action
+            if kind == "hold" and t0 <= t_s < rest[0]:
+                cmds = replace(cmds, hold=True)
+            elif kind == "hold" and t_s >= rest[0]:
+                cmds = replace(cmds, resume=True)
+            elif kind == "estop" and t_s >= t0:
+                cmds = replace(cmds, estop=True)
+        return cmds
+
+
+@pytest.fixture(scope="module")
+def job_run():
+    return run_job_lockstep(load_file(), _sim(), JOB, duration_s=42.0, depth_changes=[(2, 0.3)])
+
+
+def test_phases_follow_the_seed_and_a_cycle_loads_the_truck(job_run):
+    phases = [e["phase"] for e in job_run.cycle.events if e["event"] == "phase"]
+    assert phases[: len(ORDER) + 1] == ORDER + ["travel"]
+    summary = job_run.summary
+    assert summary["cycles"] >= 2
+    assert summary["alarms"] == []
+    assert summary["truck_m3"] > 0.3  # soil really reached the simulated truck bed
+    assert summary["volume_m3"] > 0.3
+    assert 5.0 < summary["best_cycle_s"] < 40.0
+    # design protection on, the planner above the design: never deeper than the bound
+    assert summary["overdig_max_m"] <= 0.03
+
+
+def test_unloading_positions_move_along_the_bed_by_load(job_run):
+    cycle = job_run.cycle
+    points = [cycle.truck.unloading_point(k, cycle.cfg.unload_positions) for k in range(cycle.loads)]
+    assert cycle.loads >= 2 and points[0] != points[1]
+
+
+def test_depth_change_regenerates_the_pass(job_run):
+    sets = [e for e in job_run.cycle.events if e["event"] == "depth_set"]
+    assert sets and sets[0]["depth_m"] == pytest.approx(0.3)
+    assert sets[0]["regenerated"] is True
+
+
+def test_hold_blocks_the_valves_at_once_and_keeps_the_plan():
+    holder = {}
+
+    def wrap(script):
+        holder["r"] = Recorder(script, ("hold", 6.0, 7.0))
+        return holder["r"]
+
+    run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=24.0, wrap_operator=wrap)
+    rows = holder["r"].rows
+    held = [r for r in rows if r[1] is Lifecycle.HOLD]
+    assert held, "the hold request did not reach HOLD"
+    first = held[0]
+    assert first[0] - 6.0 <= 0.011  # HOLD on the first tick after the request
+    assert all(r[2] == 0.0 for r in held)  # every valve Blocked while held
+    clocks = {round(r[3], 9) for r in held}
+    assert len(clocks) == 1  # the plan's clock stands still
+    after = [r for r in rows if r[0] > 7.05]
+    assert after and after[0][1] is Lifecycle.ACTIVE
+    assert run.summary["cycles"] >= 1  # and the cycle goes on to the truck after the resume
+
+
+def test_estop_blocks_the_valves_and_drops_the_pass():
+    holder = {}
+
+    def wrap(script):
+        holder["r"] = Recorder(script, ("estop", 9.0))
+        return holder["r"]
+
+    run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=11.0, wrap_operator=wrap)
+    rows = holder["r"].rows
+    stopped = [r for r in rows if r[0] >= 9.0 and r[1] is Lifecycle.ESTOP]
+    assert stopped and stopped[0][0] - 9.0 <= 0.011
+    assert all(r[2] == 0.0 for r in rows if r[0] > stopped[0][0])
+    cycle = run.cycle
+    assert cycle.phase.value == "select" and not cycle.started and cycle.plan is None
+    assert any(e["event"] == "cycle_aborted" for e in cycle.events)

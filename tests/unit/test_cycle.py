@@ -1,0 +1,160 @@
+"""The work cycle's pure parts: phases and roles (seed Table 1), job validation, unloading
+positions, the machine's site model, the plan clock and the PID's gains per motion."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from daemon.control.pid import JointPid
+from daemon.cycle.cycle import WorkCycle, rotate_tilt
+from daemon.cycle.job import JobError, JobRequest, TruckSpec, load_job_file
+from daemon.cycle.phases import OPERATOR_DECISIONS, PHASE_NUMBERS, ROLES, Phase
+from daemon.cycle.site import SiteModel
+from daemon.product_model.terrain import TerrainGrid
+from daemon.settings import CONFIG_DIR, load_file
+
+
+def test_six_phases_numbered_as_the_seed_with_table_1_roles():
+    assert sorted(PHASE_NUMBERS.values()) == [1, 2, 3, 4, 5, 6]
+    assert set(ROLES) == set(PHASE_NUMBERS)
+    man = {p for p, (m, _) in ROLES.items() if m}
+    # Table 1: the operator decides in phases 1 (pattern, start point), 3 (depth) and 6 (speed)
+    assert man == {Phase.SELECT, Phase.EXCAVATE, Phase.UNLOAD}
+    assert all(ROLES[p][1] for p in PHASE_NUMBERS if p is not Phase.SELECT)
+    assert OPERATOR_DECISIONS["select_pattern"] is Phase.SELECT
+    assert OPERATOR_DECISIONS["set_depth"] is Phase.EXCAVATE
+    assert Phase.DONE.number is None
+
+
+@pytest.mark.parametrize("kwargs, code", [
+    ({"mode": "loading"}, "BAD_MODE"),
+    ({"mode": "sideways"}, "BAD_MODE"),
+    ({"soil": "granite"}, "BAD_SOIL"),
+    ({"depth_m": 5.0}, "OUT_OF_RANGE"),
+    ({"depth_m": float("nan")}, "BAD_VALUE"),
+    ({"x_m": float("inf")}, "BAD_VALUE"),
+])
+def test_a_bad_job_request_is_refused_with_a_stable_code(kwargs, code):
+    args = {"mode": "trench", "x_m": 10.0, "y_m": 20.0, **kwargs}
+    with pytest.raises(JobError) as err:
+        JobRequest(**args)
+    assert err.value.code == code
+
+
+def test_unloading_points_spread_front_to_rear_by_load_count():
+    truck = TruckSpec(100.0, 200.0, math.radians(30.0), 25.0, length_m=5.0)
+    points = [truck.unloading_point(k, 3) for k in range(6)]
+    along = [(x - 100.0) * math.cos(math.radians(30.0)) + (y - 200.0) * math.sin(math.radians(30.0)) for x, y in points]
+    assert along[:3] == pytest.approx([-1.5, 0.0, 1.5])
+    assert along[3:] == pytest.approx(along[:3])  # the fourth load starts again at the front
+    for x, y in points:  # on the bed's middle line
+        assert -(x - 100.0) * math.sin(math.radians(30.0)) + (y - 200.0) * math.cos(math.radians(30.0)) == pytest.approx(0.0, abs=1e-9)
+    assert truck.unloading_point(5, 1) == pytest.approx((100.0, 200.0))
+    assert truck.top_h_m == pytest.approx(25.0 + 1.2 + 0.5)
+
+
+def test_the_shipped_demo_job_file_loads():
+    job = load_job_file(CONFIG_DIR / "demo-job.toml")
+    assert job.job.mode in ("trench", "upward", "downward", "floor", "cut-slope", "embankment-slope")
+    assert job.job.advance
+    assert job.design_path.exists() and job.terrain_path.exists()
+
+
+def _flat_site(cut_m: float = 0.5) -> SiteModel:
+    """A level terrain 10 x 10 m over a design `cut_m` lower, everywhere."""
+    terrain = TerrainGrid(0.0, 0.0, 0.1, np.full((100, 100), 10.0))
+    design = SimpleNamespace(heights_at=lambda x, y: np.where((np.asarray(x) >= 0) & (np.asarray(x) <= 10), 10.0 - cut_m, np.nan)
+                             + 0.0 * np.asarray(y))
+    return SiteModel(design, terrain, half_width_m=0.5)
+
+
+def test_site_model_counts_the_region_and_lowers_it_along_a_pass():
+    site = _flat_site(0.5)
+    region = site.set_region(0.0, 5.0, 0.0)  # along grid north from (0, 5)
+    assert region.s0_m == pytest.approx(0.0) and region.s1_m == pytest.approx(10.0, abs=0.1)
+    before = site.remaining_m3()
+    assert before == pytest.approx(10.0 * 1.0 * 0.5, rel=0.05)
+    # a cutting edge 1 m wide dragged 2 m along the strip at the design's height
+    xs = np.linspace(6.0, 4.0, 21)
+    left = np.column_stack([xs, np.full_like(xs, 5.5), np.full_like(xs, 9.5)])
+    right = np.column_stack([xs, np.full_like(xs, 4.5), np.full_like(xs, 9.5)])
+    cut = site.record_pass(left, right)
+    assert cut.volume_m3 == pytest.approx(2.0 * 1.0 * 0.5, rel=0.1)
+    assert site.cut_m3 == pytest.approx(cut.volume_m3)
+    assert site.remaining_m3() == pytest.approx(before - cut.volume_m3, rel=0.05)
+    grade = site.grade()
+    assert grade["overdig_m"] == pytest.approx(0.0, abs=1e-9)
+    assert grade["max_m"] == pytest.approx(0.5)
+
+
+def test_start_candidates_deepest_first_and_none_when_finished():
+    site = _flat_site(0.5)
+    site.terrain.h_m[70:, :] = 9.6  # far part nearly done: 0.1 m left
+    frame = SimpleNamespace(to_site_array=lambda b: np.column_stack([b[:, 0], np.full(len(b), 5.0), b[:, 2]]))
+    cands = site.start_candidates(frame, 0.05)
+    assert cands and cands[0][1] == pytest.approx(0.5)
+    assert all(c[1] <= cands[0][1] + 1e-6 for c in cands)
+    assert cands[0][0] == pytest.approx(max(c[0] for c in cands if c[1] > 0.45))  # farther first on a tie
+    site.terrain.h_m[:, :] = 9.52
+    assert site.start_candidates(frame, 0.05) == []
+
+
+def test_tilt_turns_with_the_swing():
+    p, r = rotate_tilt(0.01, 0.0, math.pi / 2)
+    assert (p, r) == pytest.approx((0.0, -0.01), abs=1e-12)
+    assert rotate_tilt(0.01, 0.02, 0.0) == pytest.approx((0.01, 0.02))
+
+
+def test_plan_clock_slows_with_the_tracking_error_and_stops():
+    settings = load_file()
+    cycle = WorkCycle(settings, _flat_site())
+    cfg = settings.cycle
+    cycle.refs = {"swing": (0.0, 0.0)}
+    state = SimpleNamespace(tip_body=None)
+    assert cycle._clock_speed({"swing": 0.0}, state) == 1.0
+    half = 0.5 * (cfg.slow_error_rad + cfg.stop_error_rad)
+    assert cycle._clock_speed({"swing": half}, state) == pytest.approx(0.5)
+    assert cycle._clock_speed({"swing": cfg.stop_error_rad + 0.01}, state) == 0.0
+
+
+def test_operator_commands_wait_for_a_machine_state():
+    cycle = WorkCycle(load_file(), _flat_site())
+    with pytest.raises(JobError) as err:
+        cycle.select_pattern(JobRequest("trench", 5.0, 5.0))
+    assert err.value.code == "NO_STATE"
+    with pytest.raises(JobError) as err:
+        cycle.start()
+    assert err.value.code == "NO_PATTERN"
+    with pytest.raises(JobError):
+        cycle.set_unload_speed(1.5)
+    with pytest.raises(JobError):
+        cycle.set_depth(-0.2)
+    assert cycle.set_depth(0.4) == {"depth_m": 0.4, "regenerated": False}
+
+
+def test_mode_gains_scale_the_pid():
+    settings = load_file()
+    joint = settings.joints.boom
+    pid = JointPid(settings.control.pid.boom, joint, settings.valves)
+    base = pid.step(0.02, 0.0, 0.0, 0.01)
+    pid.reset()
+    pid.scale(2.0, 1.0)
+    doubled = pid.step(0.02, 0.0, 0.0, 0.01)
+    db = settings.valves.deadband_pct
+    # past the deadband compensation, the proportional part doubles
+    assert (doubled - db) == pytest.approx(2.0 * (base - db), rel=0.05)
+
+
+def test_anti_windup_holds_the_integral_when_saturated():
+    settings = load_file()
+    pid = JointPid(settings.control.pid.arm, settings.joints.arm, settings.valves)
+    for _ in range(1000):  # 10 s with a large error: the output saturates
+        out = pid.step(1.0, 0.0, 0.0, 0.01)
+    assert out == pytest.approx(settings.valves.max_flow_pct)
+    assert abs(pid.integral_pct) <= settings.control.pid.arm.integral_limit_pct + 1e-9
+    # as soon as the error reverses, the output follows at once (no wound-up integral to undo)
+    assert pid.step(-0.05, 0.0, 0.0, 0.01) < 0.0
