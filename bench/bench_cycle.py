@@ -1,0 +1,37 @@
+"""Work cycle quality on the example job (lockstep, simulator truth): tracking, over-dig, grade, cycle time, m3/h."""
+
+from __future__ import annotations
+
+from bench import Figure
+
+
+def run(quick: bool) -> list[Figure]:
+    from daemon.app import run_job_lockstep
+    from daemon.settings import CONFIG_DIR, load_file
+    from sim import settings as sim_config
+
+    sim = sim_config.load_file(None, sim_config.EXAMPLE_SITE_OVERRIDES)
+    duration = 60.0 if quick else 300.0
+    s = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=duration).summary
+    tracking = s["tracking"]
+
+    def rms(kind: str) -> float:
+        t = tracking.get(kind)
+        return 100.0 * t["rms_m"] if t else float("nan")
+
+    along = tracking.get("along_design")
+    figures = [
+        Figure(f"job: cycles in {s['sim_seconds']:.0f} s simulated (state {s['state']})", s["cycles"], ""),
+        Figure("cycle time, mean (90 deg swing to the truck)", s["mean_cycle_s"] or float("nan"), "s", "<= 15 s"),
+        Figure("cycle time, best", s["best_cycle_s"] or float("nan"), "s"),
+        Figure("productivity (machine's measure of the cut)", s["m3_per_h"] or float("nan"), "m3/h"),
+        Figure("tip tracking RMS where the plan follows the design", 100.0 * along["rms_m"] if along else float("nan"), "cm", "<= 2 cm"),
+        Figure("tip tracking RMS, cutting", rms("cutting"), "cm"),
+        Figure("tip tracking RMS, pull", rms("pull"), "cm"),
+        Figure("tip tracking RMS, scooping", rms("scooping"), "cm"),
+        Figure("over-dig max (true bucket below the design)", 100.0 * s["overdig_max_m"], "cm", "<= 3 cm"),
+        Figure("grade error of the region vs design, RMS (sim terrain)", 100.0 * (s["grade_rms_m"] or float("nan")), "cm"),
+        Figure("stalled passes", s["stalls"], ""),
+        Figure("lockstep real-time factor (with design protection)", s["realtime_factor"], "x"),
+    ]
+    return figures
