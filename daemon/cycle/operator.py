@@ -100,7 +100,7 @@ class JobScript:
                     p.reason = f"depth change refused: {exc}"
             if cycle.finished:
                 p.state, p.t_done_s = "done", t_s
-                p.reason = cycle.message
+                p.reason = cycle.message.removeprefix("job done: ")
             elif not cycle.started and not cycle.parking and cycle.phase.value == "select":
                 p.state, p.reason = "failed", cycle.message
         return Commands(enable=True, design_relative=True)
