@@ -1,15 +1,32 @@
-"""The shipped demo moves complete on the shipped machine and simulator (lockstep), so that
-`make demo` keeps working when the plant, the controller or the supervisor change."""
+"""The shipped demo keeps working when the plant, the controller or the supervisor change:
+the demo moves complete, and the demo job runs its cycles and writes the summary the issue
+asks for (lockstep, shipped machine, simulator and job)."""
 
 from __future__ import annotations
 
 import json
 
 from daemon.cli import main
+from daemon.cli._demo_job import SUMMARY_KEYS
 
 
 def test_the_demo_moves_complete_in_lockstep(tmp_path, capsys):
-    assert main(["demo", "--lockstep", "--out", str(tmp_path)]) == 0, capsys.readouterr().out
+    assert main(["demo", "--lockstep", "--moves", "--out", str(tmp_path)]) == 0, capsys.readouterr().out
     report = json.loads((tmp_path / "lockstep.json").read_text())
     assert report["moves"]["state"] == "done"
     assert len(report["moves"]["reached_s"]) == 4
+
+
+def test_the_demo_job_reports_its_summary(tmp_path, capsys):
+    report = tmp_path / "report.json"
+    # 30 s of the job: not finished (status 1), but cycles done and every figure reported
+    rc = main(["demo", "--lockstep", "--timeout", "30", "--out", str(tmp_path / "run"), "--report", str(report)])
+    out = capsys.readouterr().out
+    summary = json.loads(report.read_text())
+    assert rc == (0 if summary["state"] == "done" else 1)
+    assert set(SUMMARY_KEYS) <= set(summary)
+    assert summary["cycles"] >= 1 and summary["volume_m3"] > 0.2
+    assert summary["mean_cycle_s"] > 0 and summary["m3_per_h"] > 0
+    assert summary["run_dir"] == str(tmp_path / "run")
+    assert "phase" in out and "cycles" in out
+    assert json.loads((tmp_path / "run" / "summary.json").read_text()) == summary
