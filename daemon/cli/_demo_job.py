@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 from daemon.cli._common import load_settings
@@ -106,65 +104,30 @@ def _job_lockstep(settings, job_path: Path, out: Path, args: argparse.Namespace)
 
 
 def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace) -> int:
-    from daemon.cli.demo import Child, backhoe_command, free_port
-    from daemon.errors import BackhoeError
-    from daemon.settings import HUB_TOLERANCE_OVERRIDES
+    from daemon.cli.demo import DemoProcesses
     from sim.settings import EXAMPLE_SITE_OVERRIDES
 
-    cmd = backhoe_command()
-    port = free_port()
-    url = f"ws://127.0.0.1:{port}/"
-    bus_set = ["--set", "can.interface=remote", "--set", f"can.channel={url}"]
-    bus_set += [x for o in HUB_TOLERANCE_OVERRIDES for x in ("--set", o)]
-    bus_set += ["--set", f"service.recording_dir={out / 'can'}", "--set", f"service.state_dir={out / 'state'}"]
-    machine = ["--machine", args.machine] if args.machine else []
-    extra = [x for o in args.overrides for x in ("--set", o)]
+    procs = DemoProcesses(args, out)
     sim_site = [x for o in EXAMPLE_SITE_OVERRIDES for x in ("--sim-set", o)]
-    seed = ["--seed", str(args.seed)] if args.seed is not None else []
     status_path = out / "status.json"
     print(f"backhoe demo: the job of {job_path} on the example site")
-    print(f"  CAN hub {url} (python-can-remote, loopback), logs in {out}/")
-    children: list[Child] = []
+    print(f"  CAN hub {procs.url} (python-can-remote, loopback), logs in {out}/")
+
+    def line() -> str:
+        try:
+            status = json.loads(status_path.read_text())
+        except (OSError, ValueError):
+            status = None
+        return status_line(status) if status else "starting"
+
     rc = 1
     try:
-        hub = Child("hub", cmd + ["can", "hub", "--port", str(port)], out / "hub.log", stdout=subprocess.PIPE)
-        children.append(hub)
-        ready = hub.proc.stdout.readline().strip()
-        if ready != url:
-            raise BackhoeError(f"the CAN hub did not start: {hub.tail() or ready}")
-        sim = Child("sim", cmd + ["sim"] + machine + extra + bus_set + sim_site + seed + ["--report", str(out / "sim-report.json")],
-                    out / "sim.log")
-        children.append(sim)
-        run = Child("run", cmd + ["run"] + machine + extra + bus_set
-                    + ["--job", str(job_path), "--exit-when-done", "--report", str(out / "run-report.json"),
-                       "--status", str(status_path)], out / "run.log")
-        children.append(run)
-        tty = sys.stdout.isatty()
-        t0 = time.monotonic()
-        last_print = 0.0
-        while run.proc.poll() is None:
-            now = time.monotonic() - t0
-            if now > args.timeout:
-                raise BackhoeError(f"the job did not finish within {args.timeout:g} s; see {out}/run.log")
-            for child in (hub, sim):
-                if child.proc.poll() is not None:
-                    raise BackhoeError(f"{child.name} exited early (status {child.proc.returncode}): {child.tail()}")
-            try:
-                status = json.loads(status_path.read_text())
-            except (OSError, ValueError):
-                status = None
-            line = f"  t={now:6.1f} s  {status_line(status) if status else 'starting'}"
-            if tty:
-                print(f"\r{line}", end="", flush=True)
-            elif now - last_print >= 10.0:
-                print(line, flush=True)
-                last_print = now
-            time.sleep(0.25)
-        if tty:
-            print()
-        run_rc = run.stop()
-        time.sleep(0.5)  # let the valve nodes report what they do with no controller
-        sim.stop()
+        procs.start_hub()
+        sim = procs.start("sim", sim_site + procs.seed + ["--report", str(out / "sim-report.json")])
+        run = procs.start("run", ["--job", str(job_path), "--exit-when-done", "--report", str(out / "run-report.json"),
+                                  "--status", str(status_path)])
+        procs.wait(run, line, args.timeout, "job", print_every_s=10.0, poll_s=0.25)
+        run_rc = procs.stop(run, sim)
         report = json.loads((out / "run-report.json").read_text())
         sim_report = json.loads((out / "sim-report.json").read_text())
         outputs = sim_report.get("final_valve_outputs", {})
@@ -176,8 +139,7 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
         _write(summary, out, args.report)
         rc = 0 if run_rc == 0 and blocked and summary["state"] == "done" else 1
     finally:
-        for child in reversed(children):
-            child.stop()
+        procs.close()
     return rc
 
 

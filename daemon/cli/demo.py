@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import signal
 import socket
 import subprocess
@@ -98,6 +97,83 @@ class Child:
             return "\n".join(self.log_path.read_text(encoding="utf-8").splitlines()[-lines:])
         except OSError:
             return ""
+
+
+class DemoProcesses:
+    """The demo's processes on one loopback CAN hub: the hub first, then `backhoe sim` and
+    `backhoe run` with the bus, recording and state options of the run directory; `wait`
+    keeps a live line while `run` works; `stop` stops run first (it Blocks every valve),
+    then sim, and `close` whatever is left."""
+
+    def __init__(self, args: argparse.Namespace, out: Path):
+        from daemon.settings import HUB_TOLERANCE_OVERRIDES
+
+        self.out = out
+        self.cmd = backhoe_command()
+        self.port = free_port()
+        self.url = f"ws://127.0.0.1:{self.port}/"
+        bus = ["--set", "can.interface=remote", "--set", f"can.channel={self.url}"]
+        bus += [x for o in HUB_TOLERANCE_OVERRIDES for x in ("--set", o)]
+        bus += ["--set", f"service.recording_dir={out / 'can'}", "--set", f"service.state_dir={out / 'state'}"]
+        machine = ["--machine", args.machine] if args.machine else []
+        self.common = machine + [x for o in args.overrides for x in ("--set", o)] + bus
+        self.seed = ["--seed", str(args.seed)] if args.seed is not None else []
+        self.children: list[Child] = []
+
+    def start_hub(self) -> Child:
+        from daemon.errors import BackhoeError
+
+        hub = self._child("hub", ["can", "hub", "--port", str(self.port)], stdout=subprocess.PIPE)
+        ready = hub.proc.stdout.readline().strip()
+        if ready != self.url:
+            raise BackhoeError(f"the CAN hub did not start: {hub.tail() or ready}")
+        return hub
+
+    def start(self, name: str, options: list[str]) -> Child:
+        """`backhoe NAME` with the common options, then `options`."""
+        return self._child(name, [name] + self.common + options)
+
+    def _child(self, name: str, argv: list[str], stdout=None) -> Child:
+        child = Child(name, self.cmd + argv, self.out / f"{name}.log", stdout=stdout)
+        self.children.append(child)
+        return child
+
+    def wait(self, run: Child, line, timeout_s: float, what: str, print_every_s: float, poll_s: float) -> None:
+        """Until `run` exits: `line()` redrawn on a terminal (a line every `print_every_s`
+        otherwise); an error when another child exits or `timeout_s` passes."""
+        from daemon.errors import BackhoeError
+
+        tty = sys.stdout.isatty()
+        t0 = time.monotonic()
+        last_print = 0.0
+        while run.proc.poll() is None:
+            now = time.monotonic() - t0
+            if now > timeout_s:
+                raise BackhoeError(f"the {what} did not finish within {timeout_s:g} s; see {self.out}/run.log")
+            for child in self.children:
+                if child is not run and child.proc.poll() is not None:
+                    raise BackhoeError(f"{child.name} exited early (status {child.proc.returncode}): {child.tail()}")
+            text = f"  t={now:6.1f} s  {line()}"
+            if tty:
+                print(f"\r{text}", end="", flush=True)
+            elif now - last_print >= print_every_s:
+                print(text, flush=True)
+                last_print = now
+            time.sleep(poll_s)
+        if tty:
+            print()
+
+    def stop(self, run: Child, sim: Child) -> int:
+        """Stop the controller, let the valve nodes report what they do with no controller,
+        then stop the simulator; the controller's exit status."""
+        run_rc = run.stop()
+        time.sleep(0.5)
+        sim.stop()
+        return run_rc
+
+    def close(self) -> None:
+        for child in reversed(self.children):
+            child.stop()
 
 
 class BusMonitor:
@@ -190,7 +266,6 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _demo_moves(args: argparse.Namespace) -> int:
-    from daemon.errors import BackhoeError
     from daemon.operator.script import load_moves
 
     if args.timeout is None:
@@ -202,59 +277,18 @@ def _demo_moves(args: argparse.Namespace) -> int:
     if args.lockstep:
         return _demo_lockstep(settings, moves, out, args)
 
-    cmd = backhoe_command()
-    port = free_port()
-    url = f"ws://127.0.0.1:{port}/"
-    from daemon.settings import HUB_TOLERANCE_OVERRIDES
-
-    bus_set = ["--set", "can.interface=remote", "--set", f"can.channel={url}"]
-    bus_set += [x for o in HUB_TOLERANCE_OVERRIDES for x in ("--set", o)]
-    bus_set += ["--set", f"service.recording_dir={out / 'can'}", "--set", f"service.state_dir={out / 'state'}"]
-    machine = ["--machine", args.machine] if args.machine else []
-    extra = [x for o in args.overrides for x in ("--set", o)]
-    seed = ["--seed", str(args.seed)] if args.seed is not None else []
+    procs = DemoProcesses(args, out)
     print(f"backhoe demo: {len(moves)} joint moves from {moves_path}")
-    print(f"  CAN hub {url} (python-can-remote, loopback), logs in {out}/")
-    children: list[Child] = []
+    print(f"  CAN hub {procs.url} (python-can-remote, loopback), logs in {out}/")
     monitor = None
     rc = 1
     try:
-        hub = Child("hub", cmd + ["can", "hub", "--port", str(port)], out / "hub.log", stdout=subprocess.PIPE)
-        children.append(hub)
-        ready = hub.proc.stdout.readline().strip()
-        if ready != url:
-            raise BackhoeError(f"the CAN hub did not start: {hub.tail() or ready}")
-        sim = Child("sim", cmd + ["sim"] + machine + extra + bus_set + seed + ["--report", str(out / "sim-report.json")], out / "sim.log")
-        children.append(sim)
-        monitor = BusMonitor(settings, url)
-        run = Child(
-            "run",
-            cmd + ["run"] + machine + extra + bus_set
-            + ["--moves", str(moves_path), "--exit-when-done", "--report", str(out / "run-report.json")],
-            out / "run.log",
-        )
-        children.append(run)
-        tty = sys.stdout.isatty()
-        t0 = time.monotonic()
-        last_print = 0.0
-        while run.proc.poll() is None:
-            now = time.monotonic() - t0
-            if now > args.timeout:
-                raise BackhoeError(f"the demo did not finish within {args.timeout:g} s; see {out}/run.log")
-            for child in (hub, sim):
-                if child.proc.poll() is not None:
-                    raise BackhoeError(f"{child.name} exited early (status {child.proc.returncode}): {child.tail()}")
-            if tty:
-                print(f"\r  t={now:5.1f} s  {monitor.line()}", end="", flush=True)
-            elif now - last_print >= 2.0:
-                print(f"  t={now:5.1f} s  {monitor.line()}", flush=True)
-                last_print = now
-            time.sleep(0.1)
-        if tty:
-            print()
-        run_rc = run.stop()
-        time.sleep(0.5)  # let the valve nodes report what they do with no controller
-        sim.stop()
+        procs.start_hub()
+        sim = procs.start("sim", procs.seed + ["--report", str(out / "sim-report.json")])
+        monitor = BusMonitor(settings, procs.url)
+        run = procs.start("run", ["--moves", str(moves_path), "--exit-when-done", "--report", str(out / "run-report.json")])
+        procs.wait(run, monitor.line, args.timeout, "demo", print_every_s=2.0, poll_s=0.1)
+        run_rc = procs.stop(run, sim)
         report = json.loads((out / "run-report.json").read_text())
         sim_report = json.loads((out / "sim-report.json").read_text())
         print(f"  controller exited with status {run_rc}; moves {report['script'].get('state')}")
@@ -283,8 +317,7 @@ def _demo_moves(args: argparse.Namespace) -> int:
     finally:
         if monitor is not None:
             monitor.close()
-        for child in reversed(children):
-            child.stop()
+        procs.close()
     return rc
 
 
