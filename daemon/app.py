@@ -275,14 +275,21 @@ async def serve(
     return await FieldService(settings, site, operator, stop, exit_when, on_status, protection, cycle).run()
 
 
-def load_protection(settings: Settings, site: SiteSettings, design_path: Path | str):
-    """Design protection for a J-LandXML design file (its zone checked against the site)."""
+def load_design(site: SiteSettings, design_path: Path | str):
+    """The design surface of a J-LandXML file as a `Tin` (its zone checked against the site)."""
     from daemon.product_model.landxml import read_landxml
-    from daemon.product_model.protection import DesignProtection
     from daemon.product_model.tin import Tin
 
     surface = read_landxml(design_path, site.site.zone).surface()
-    return DesignProtection.from_geometry(Tin(surface.points_xyh, surface.triangles, surface.name), settings.geometry)
+    return Tin(surface.points_xyh, surface.triangles, surface.name)
+
+
+def load_protection(settings: Settings, site: SiteSettings, design):
+    """Design protection for a design: a J-LandXML file, or a `Tin` already read."""
+    from daemon.product_model.protection import DesignProtection
+
+    tin = load_design(site, design) if isinstance(design, (str, Path)) else design
+    return DesignProtection.from_geometry(tin, settings.geometry)
 
 
 def write_report(report: ServiceReport, path: Path | str) -> None:
@@ -423,18 +430,14 @@ def run_lockstep(
 # A whole job (the work cycle)
 
 
-def build_work_cycle(settings: Settings, site: SiteSettings, design_path: Path | str, terrain_path: Path | str,
+def build_work_cycle(settings: Settings, site: SiteSettings, design, terrain_path: Path | str,
                      centre_xy: tuple[float, float] | None = None, cell_m: float = 0.1):
-    """The work cycle for a design and a present terrain file: the terrain as a grid of
-    `cell_m` (around `centre_xy` within 12 m, else the whole file), the design as a TIN."""
+    """The work cycle for a design (a `Tin`, `load_design`) and a present terrain file: the
+    terrain as a grid of `cell_m` (around `centre_xy` within 12 m, else the whole file)."""
     from daemon.cycle.cycle import WorkCycle
     from daemon.cycle.site import SiteModel
-    from daemon.product_model.landxml import read_landxml
     from daemon.product_model.terrain import TerrainGrid, load_terrain
-    from daemon.product_model.tin import Tin
 
-    surface = read_landxml(design_path, site.site.zone).surface()
-    design = Tin(surface.points_xyh, surface.triangles, surface.name)
     ground = load_terrain(terrain_path, site.site.zone)
     if isinstance(ground, TerrainGrid):
         terrain = ground.copy()
@@ -445,6 +448,18 @@ def build_work_cycle(settings: Settings, site: SiteSettings, design_path: Path |
             extent = (x - 12.0, x + 12.0, y - 12.0, y + 12.0)
         terrain = TerrainGrid.from_tin(ground, cell_m, extent)
     return WorkCycle(settings, SiteModel(design, terrain, settings.cycle.region_half_width_m))
+
+
+def job_cycle(settings: Settings, site: SiteSettings, job_file: Any, depth_changes: list[tuple[int, float]] | None = None):
+    """The work cycle and its scripted operator for a job file (`daemon.cycle.job.JobFile`):
+    the design read once, the terrain grid around the work (the truck and the start point
+    bound where the machine stands)."""
+    from daemon.cycle.operator import JobScript
+
+    design = load_design(site, job_file.design_path)
+    cycle = build_work_cycle(settings, site, design, job_file.terrain_path, (job_file.truck.x_m, job_file.job.y_m))
+    cycle.unload_speed = job_file.unload_speed
+    return cycle, JobScript(cycle, job_file.job, job_file.truck, depth_changes)
 
 
 @dataclass
@@ -465,15 +480,11 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     operator's (pass, depth) changes; `wrap_operator(script)`: a command source around the
     script (tests use it to pause or e-stop mid-job)."""
     from daemon.cycle.job import load_job_file
-    from daemon.cycle.operator import JobScript
 
     site = site or load_site_file()
-    job_file = load_job_file(job_path)
-    cycle = build_work_cycle(settings, site, job_file.design_path, job_file.terrain_path, (job_file.truck.x_m, job_file.job.y_m))
-    cycle.unload_speed = job_file.unload_speed
-    script = JobScript(cycle, job_file.job, job_file.truck, depth_changes)
+    cycle, script = job_cycle(settings, site, load_job_file(job_path), depth_changes)
     operator = wrap_operator(script) if wrap_operator is not None else script
-    protection = load_protection(settings, site, job_file.design_path) if protect else None
+    protection = load_protection(settings, site, cycle.site.design) if protect else None
     truth = JobTruth(cycle)
     next_report = [1.0]
 
@@ -527,9 +538,11 @@ def cycle_report(cycle: Any) -> dict:
 
 def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth) -> dict:
     """The job's figures: cycles and their times, volumes, productivity, tracking, and the
-    finished surface against the design in the region (the simulator's terrain: the truth)."""
-    durations = [c.duration_s for c in cycle.cycles]
-    volume = float(sum(c.cut_m3 for c in cycle.cycles))
+    finished surface against the design in the region (the simulator's terrain: the truth),
+    on top of the cycle's own account (`cycle_report`)."""
+    own = cycle_report(cycle)
+    durations = [c["duration_s"] for c in own["cycles"]]
+    volume = own["volume_m3"]
     sim = result.sim
     grade = cycle.site.grade(sim.plant.terrain.heights_at)
     t_work = (script.progress.t_done_s or result.sim_seconds) - (script.progress.t_started_s or 0.0)
@@ -540,20 +553,20 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "reason": script.progress.reason,
         "cycles": len(cycle.cycles),
         "passes": cycle.passes,
-        "mean_cycle_s": float(np.mean(durations)) if durations else None,
-        "best_cycle_s": float(np.min(durations)) if durations else None,
+        "mean_cycle_s": own["mean_cycle_s"],
+        "best_cycle_s": own["best_cycle_s"],
         "cycle_times_s": durations,
         "volume_m3": volume,
         "m3_per_h": volume / t_work * 3600.0 if t_work > 0 else None,
-        "remaining_m3": cycle.remaining_m3,
+        "remaining_m3": own["remaining_m3"],
         "truck_m3": truck_m3,
         "grade_rms_m": grade["rms_m"],
         "grade_max_m": grade["max_m"],
         "grade_cells": grade["cells"],
         "overdig_max_m": max(truth.overdig_m, grade["overdig_m"]),
         "overdig_estimated_m": result.controller.overdig_max_m,
-        "tracking": cycle.tracking.to_dict(),
-        "stalls": cycle.stalls,
+        "tracking": own["tracking"],
+        "stalls": own["stalls"],
         "slowed_s": cycle.slowed_s,
         "sim_seconds": result.sim_seconds,
         "wall_seconds": result.wall_seconds,

@@ -68,16 +68,16 @@ def _run(args: argparse.Namespace) -> int:
             raise UsageError("--exit-when-done needs --setpoint, --moves or --job")
         operator = HoldStill()
     cycle = None
+    job_design = None  # the job's design, read once: the work cycle's serves design protection too
     if args.job:
-        from daemon.app import build_work_cycle
+        from daemon.app import job_cycle
         from daemon.cycle.job import load_job_file
-        from daemon.cycle.operator import JobScript
 
         job_file = load_job_file(args.job)
-        cycle = build_work_cycle(settings, site, job_file.design_path, job_file.terrain_path, (job_file.truck.x_m, job_file.job.y_m))
-        cycle.unload_speed = job_file.unload_speed
-        operator = JobScript(cycle, job_file.job, job_file.truck)
-        args.design = args.design or str(job_file.design_path)
+        cycle, operator = job_cycle(settings, site, job_file)
+        if not args.design:
+            args.design = str(job_file.design_path)
+            job_design = cycle.site.design
         log.info("job %s: %s from X=%.3f Y=%.3f, truck at X=%.3f Y=%.3f", args.job, job_file.job.mode, job_file.job.x_m,
                  job_file.job.y_m, job_file.truck.x_m, job_file.truck.y_m)
 
@@ -101,7 +101,7 @@ def _run(args: argparse.Namespace) -> int:
     if design:
         from daemon.app import load_protection
 
-        protection = load_protection(settings, site, design)
+        protection = load_protection(settings, site, job_design if job_design is not None else design)
         log.info("design protection on: %s", design)
     try:
         store.save(state)

@@ -152,6 +152,7 @@ class WorkCycle:
         self.loads = 0
         self.passes = 0
         self.pass_cut_m3 = 0.0
+        self.plan_start_x_m = math.nan  # body x of the start point of the pass under way
         self.cycles: list[CycleRecord] = []
         self.events: list[dict] = []
         self.tracking = Tracking()
@@ -176,7 +177,7 @@ class WorkCycle:
         plan, dig_swing, start_x = self._plan_dig(state, job, job.depth_m)
         self.job, self.depth_m = job, job.depth_m
         self.plan, self.plan_t, self.dig_swing = plan, 0.0, dig_swing
-        self._plan_start_x = start_x
+        self.plan_start_x_m = start_x
         self.parking = False
         self.phase = Phase.SELECT
         pose = state.pose
@@ -373,7 +374,7 @@ class WorkCycle:
                 self._set_phase(Phase.UNLOAD, t_s)
         elif phase is Phase.UNLOAD:
             if at_end:
-                self._finish_cycle(state, measured, t_s)
+                self._finish_cycle(state, t_s)
 
     def _finish_pass(self, t_s: float) -> None:
         self.stalled, self.stopped_s = False, 0.0
@@ -412,10 +413,10 @@ class WorkCycle:
         self.swing_gate_z = top.z_m + 0.5 * self.cfg.clearance_m
         self._set_phase(Phase.SWING_TO_TRUCK, t_s)
 
-    def _finish_cycle(self, state, measured, t_s: float) -> None:
+    def _finish_cycle(self, state, t_s: float) -> None:
         self.loads += 1
         record = CycleRecord(self.cycle_index, self.job.mode if self.job else "", self.cycle_start_s or t_s, t_s,
-                             self.pass_cut_m3, getattr(self, "_plan_start_x", math.nan),
+                             self.pass_cut_m3, self.plan_start_x_m,
                              self.depth_m if self.depth_m is not None else math.nan, self.loads - 1)
         self.cycles.append(record)
         self._event("cycle_done", **record.to_dict(), remaining_m3=self.remaining_m3)
@@ -423,7 +424,7 @@ class WorkCycle:
         if job is not None and job.advance and self.passes < self.cfg.max_passes:
             nxt = self._next_pass(state)
             if nxt is not None:
-                self.plan, self.plan_t, self._plan_start_x = nxt
+                self.plan, self.plan_t, self.plan_start_x_m = nxt
                 self.cycle_start_s = t_s
                 self.cycle_index += 1
                 self.swing_target = self.dig_swing
@@ -435,7 +436,7 @@ class WorkCycle:
         else:
             done_why = ""
         # back over the dig area: up, swing clear of the truck, then the rest of the loading plan
-        self._park(state, t_s)
+        self._park()
         if job is not None and job.advance:
             self.message = f"job done: {done_why}"
             self._set_phase(Phase.DONE, t_s)
@@ -447,7 +448,7 @@ class WorkCycle:
             self.message = "waiting for the operator: next pattern and start point"
             self._set_phase(Phase.SELECT, t_s)
 
-    def _park(self, state, t_s: float) -> None:
+    def _park(self) -> None:
         if self.plan is not None and self.plan.mode == "loading":
             end = self._segment_end(self.plan, "dumping")
             self.plan_t = end
