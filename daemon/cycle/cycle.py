@@ -12,7 +12,8 @@ motion whose gains apply. What happens in each phase (numbers as in seed 2.3 and
    coming back from the truck, not before the bucket has swung clear of the truck's sides.
 3. EXCAVATE: the pass's cutting, pull or shaping, scooping and lift. `set_depth` regenerates
    the rest of the pass from the measured tip pose (seed 3.3(3), `planning.regenerate`). The
-   executed path of the cutting edge lowers the machine's terrain (`SiteModel.record_pass`).
+   executed path of the cutting edge lowers the machine's terrain (`SiteModel.sweep`, a
+   sample per tick; `record_sweep` at the pass's end).
 4. SWING_TO_TRUCK: the target azimuth from the truck's and the machine's positions and the
    machine's azimuth; the swing starts once the bucket is above the truck's sides.
 5. TO_UNLOAD: the bucket to the unloading position, chosen from the truck's position, its
@@ -192,8 +193,7 @@ class WorkCycle:
         self.cycles: list[CycleRecord] = []
         self.events: list[dict] = []
         self.tracking = Tracking()
-        self.edge_left: list[np.ndarray] = []
-        self.edge_right: list[np.ndarray] = []
+        self.sweep = site.sweep()  # the pass's cutting edge, a sample per tick
         self.remaining_m3: float | None = None
         self.message = "waiting for the operator: select_pattern, set_truck, start"
         self.clock_speed = 1.0
@@ -462,9 +462,7 @@ class WorkCycle:
 
     def _finish_pass(self, t_s: float) -> None:
         self.stalled, self.stopped_s = False, 0.0
-        cut = self.site.record_pass(np.array(self.edge_left), np.array(self.edge_right))
-        self.edge_left.clear()
-        self.edge_right.clear()
+        cut = self.site.record_sweep(self.sweep)
         self.passes += 1
         self.pass_cut_m3 = cut.volume_m3 if cut is not None else 0.0
         self.remaining_m3 = self.site.remaining_m3()
@@ -719,8 +717,7 @@ class WorkCycle:
             return
         frame = self._frame(state, state.joints["swing"].angle_rad)
         left, right = cutting_edge_site(frame, tip.x_m, tip.z_m, self.geometry.bucket_width_m)
-        self.edge_left.append(left)
-        self.edge_right.append(right)
+        self.sweep.add(left, right)
 
     def _track(self, state) -> None:
         plan, tip = self.plan, state.tip_body
@@ -767,8 +764,7 @@ class WorkCycle:
         self.parking = False
         self.swing_target = None
         self.truck_sector = None
-        self.edge_left.clear()
-        self.edge_right.clear()
+        self.sweep.clear()
         self.message = why + "; select_pattern and start again"
         self._event("cycle_aborted", reason=why)
         self._set_phase(Phase.SELECT, t_s)

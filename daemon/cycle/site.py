@@ -24,6 +24,7 @@ from daemon.geometry import frames
 from daemon.planning import Polyline
 from daemon.product_model import volumes
 from daemon.product_model.section import boom_plane_section
+from daemon.product_model.terrain import EdgeSweep
 
 REACH_M = 11.0  # body x beyond which no start point is looked for (the machine's reach)
 SECTION_STEP_M = 0.05
@@ -156,13 +157,27 @@ class SiteModel:
         return out
 
     # -- the work done ---------------------------------------------------------------------
-    def record_pass(self, left_xyh: np.ndarray, right_xyh: np.ndarray):
-        """Lower the terrain along an executed cutting-edge path; the `Cut` it made."""
-        if len(left_xyh) < 2:
+    def sweep(self):
+        """An empty `EdgeSweep` over the machine's terrain: a pass's cutting edge, added every
+        tick (`record_sweep` at the pass's end lowers the terrain along it)."""
+        return EdgeSweep(self.terrain)
+
+    def record_sweep(self, sweep: EdgeSweep):
+        """Lower the terrain along a pass's swept edge; the `Cut` it made (None: fewer than
+        two samples, no pass)."""
+        if sweep.samples < 2:
+            sweep.clear()
             return None
-        cut = self.terrain.cut_swept_edge(np.asarray(left_xyh), np.asarray(right_xyh))
+        cut = sweep.cut()
         self.cut_m3 += cut.volume_m3
         return cut
+
+    def record_pass(self, left_xyh: np.ndarray, right_xyh: np.ndarray):
+        """Lower the terrain along an executed cutting-edge path given whole; the `Cut` it made."""
+        sweep = self.sweep()
+        for a, b in zip(np.asarray(left_xyh), np.asarray(right_xyh)):
+            sweep.add(a, b)
+        return self.record_sweep(sweep)
 
 
 def depth_below(surface: Any, x: float, y: float, h: float, vertical_m: float, step_m: float = 0.01) -> float:

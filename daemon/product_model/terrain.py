@@ -13,7 +13,8 @@ cell_m, h_m, zone, format = "backhoe-terrain-grid-1").
 Work updates it: `cut_swept_edge` takes the executed path of the bucket's cutting edge (its two
 ends, site frame, one row per sample) and lowers every cell whose centre lies in the plan area
 the edge swept between consecutive samples to the edge's height there (the swept quad is split
-into two triangles; heights are linear over each). Cells are only ever lowered by a cut: soil
+into two triangles; heights are linear over each); `EdgeSweep` does it a sample at a time,
+as the bucket moves. Cells are only ever lowered by a cut: soil
 that the bucket carries away is gone from the terrain; dumping (raising) is not modelled. The
 returned `Cut` lists the cells changed, old and new heights: the pass's as-built points.
 """
@@ -143,19 +144,18 @@ class TerrainGrid:
         samples of the executed path. Cells whose centres lie in the swept area get
         min(their height, the edge's height there), and so do the cells under the edge at
         each sample (a bucket plunging straight down sweeps no plan area, but cuts the cells
-        it stands in). Returns the cells changed."""
+        it stands in). Returns the cells changed. `EdgeSweep` does the same a sample at a time."""
         left = np.asarray(left_xyh, dtype=float).reshape(-1, 3)
         right = np.asarray(right_xyh, dtype=float).reshape(-1, 3)
         if left.shape != right.shape:
             raise ProductModelError("cutting edge path: left and right ends need the same number of samples")
-        ni, nj = self.shape
-        c = self.cell_m
-        lowest: dict[int, float] = {}
-        for k in range(len(left) - 1):
-            for a, b, d in ((left[k], right[k], right[k + 1]), (left[k], right[k + 1], left[k + 1])):
-                self._raster_triangle(a, b, d, lowest, ni, nj, c)
-        for k in range(len(left)):
-            self._raster_edge(left[k], right[k], lowest, ni, nj, c)
+        sweep = EdgeSweep(self)
+        for a, b in zip(left, right):
+            sweep.add(a, b)
+        return sweep.cut()
+
+    def _lower_to(self, lowest: dict[int, float]) -> Cut:
+        """Cells (flat index -> height) lowered to those heights where they are higher."""
         if not lowest:
             return Cut(np.empty(0, np.int64), np.empty(0), np.empty(0), self.cell_area_m2)
         cells = np.fromiter(lowest.keys(), dtype=np.int64, count=len(lowest))
@@ -330,6 +330,49 @@ class TerrainGrid:
         if site_zone is not None and zone != site_zone:
             raise DesignFileError(f"{path}: terrain grid is in zone {zone} but the site file says zone {site_zone}")
         return grid
+
+
+class EdgeSweep:
+    """The cells a cutting edge sweeps over a terrain grid, gathered a sample at a time.
+
+    `add` takes the edge's two ends (site X, Y, H) at the next sample of the executed path
+    and rasters what it swept since the last one (two triangles) and the cells under it (a
+    few hundred microseconds); `cut` lowers the terrain to the lowest edge height per cell
+    and returns the `Cut`, as `TerrainGrid.cut_swept_edge` does for the whole path at once.
+    The work cycle adds a sample every control tick, so that the end of a pass is not one
+    long tick rastering the whole pass (a 40-60 ms tick delays the sensor frames queued
+    behind it past their staleness bound). The terrain is not touched until `cut`."""
+
+    def __init__(self, terrain: TerrainGrid):
+        self.terrain = terrain
+        self.lowest: dict[int, float] = {}
+        self.samples = 0
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def add(self, left_xyh, right_xyh) -> None:
+        t = self.terrain
+        left = np.asarray(left_xyh, dtype=float).reshape(3)
+        right = np.asarray(right_xyh, dtype=float).reshape(3)
+        ni, nj = t.shape
+        c = t.cell_m
+        if self._last is not None:
+            pl, pr = self._last
+            for a, b, d in ((pl, pr, right), (pl, right, left)):
+                t._raster_triangle(a, b, d, self.lowest, ni, nj, c)
+        t._raster_edge(left, right, self.lowest, ni, nj, c)
+        self._last = (left, right)
+        self.samples += 1
+
+    def cut(self) -> Cut:
+        """Lower the terrain along what was swept; the sweep starts again empty."""
+        cut = self.terrain._lower_to(self.lowest)
+        self.clear()
+        return cut
+
+    def clear(self) -> None:
+        self.lowest = {}
+        self.samples = 0
+        self._last = None
 
 
 def _split_finite(s: np.ndarray, h: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -11,7 +11,7 @@ import pytest
 from daemon.geometry.frames import BodyFrame, BodyPoint, BoomFoot, MachinePose
 from daemon.planning.profile import Polyline
 from daemon.product_model import protection, section, volumes
-from daemon.product_model.terrain import TerrainGrid
+from daemon.product_model.terrain import EdgeSweep, TerrainGrid
 from daemon.product_model.tin import Tin, grid_tin
 
 # A trench along Y: profile in X (northing) 0..8 m, floor 2 m down between X = 3 and 5.
@@ -97,6 +97,24 @@ def test_cut_swept_edge_lowers_the_swept_cells_only():
     right2 = np.array([[1.0, 6.0, 9.5], [3.0, 6.0, 8.5]])
     t.cut_swept_edge(left2, right2)
     assert t.h_m[5, 9] == pytest.approx(9.5 - 0.5 * (2.75 - 1.0))
+
+
+def test_an_edge_sweep_gathered_sample_by_sample_lowers_the_terrain_only_when_cut():
+    t = flat_terrain(cell_m=0.5)
+    sweep = EdgeSweep(t)
+    before = t.h_m.copy()
+    # the edge of the test above, dragged from X = 1 to X = 3 in ten ticks
+    for x in np.linspace(1.0, 3.0, 10):
+        sweep.add([x, 4.0, 9.5], [x, 6.0, 9.5])
+    assert sweep.samples == 10 and np.array_equal(t.h_m, before)  # nothing lowered while the pass runs
+    cut = sweep.cut()
+    assert len(cut.cells) == 16 and cut.volume_m3 == pytest.approx(2.0)
+    assert t.height_at(2.0, 5.0) == pytest.approx(9.5)
+    # the sweep starts again empty: the next pass's first sample joins nothing of the last one
+    assert sweep.samples == 0 and len(sweep.cut().cells) == 0
+    sweep.add([3.0, 4.0, 9.0], [3.0, 6.0, 9.0])
+    sweep.add([1.0, 4.0, 9.0], [1.0, 6.0, 9.0])
+    assert sweep.cut().volume_m3 == pytest.approx(16 * 0.25 * 0.5)  # the same 16 cells, half a metre lower
 
 
 def test_a_bucket_plunging_straight_down_cuts_the_cells_under_its_edge():
