@@ -24,6 +24,7 @@ import numpy as np
 from daemon.cycle.site import depth_below
 from daemon.loop import CommandSource, Controller, TimingStats
 from daemon.safety.lifecycle import Lifecycle
+from daemon.service.gcwatch import GcPauses
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings, can_bus_kwargs, load_site_file
 from drivers.machine import codec_for
 from drivers.frames import Frame
@@ -32,6 +33,10 @@ log = logging.getLogger("backhoe.run")
 
 SHUTDOWN_BLOCK_CYCLES = 5
 SOURCE_CHECK_S = 0.5  # how often source staleness is logged (edges only)
+# A tick that computes this long is logged with what the work cycle was doing and whether a
+# garbage collection ran in it (a tick of 100 ms leaves the frames queued behind it old).
+SLOW_TICK_S = 0.03
+SLOW_TICKS_KEPT = 50
 
 
 # ----------------------------------------------------------------------------------------
@@ -44,6 +49,8 @@ class ServiceReport:
 
     lifecycle: str = Lifecycle.INACTIVE.value
     timing: dict[str, Any] = field(default_factory=dict)
+    slow_ticks: list[dict[str, Any]] = field(default_factory=list)  # ticks over SLOW_TICK_S: when, how long, in what
+    gc: dict[str, Any] = field(default_factory=dict)  # the garbage collector's pauses by generation
     frames_sent: int = 0
     frames_received: int = 0
     bits_sent: int = 0
@@ -107,6 +114,8 @@ class FieldService:
         self.handler_cpu_s = 0.0  # decoding, ticks and sending, on the loop thread
         self.send_cpu_s = 0.0  # of which handing frames to python-can
         self.stale_sources: set[str] = set()
+        self.gc_pauses = GcPauses()
+        self.slow_ticks = 0
 
     # -- the hot path --------------------------------------------------------------------
 
@@ -133,8 +142,23 @@ class FieldService:
             self.stop.set()
         self.health.tick(t_start)
         self.t_last_tick = t_start
-        self.stats.record(t_start, None if by_deadline else self.clock() - t_trigger_s,
-                          time.perf_counter() - t0, time.thread_time() - c0, by_deadline)
+        compute, cpu = time.perf_counter() - t0, time.thread_time() - c0
+        self.stats.record(t_start, None if by_deadline else self.clock() - t_trigger_s, compute, cpu, by_deadline)
+        if compute > SLOW_TICK_S:
+            self._slow_tick(t_start, t0, compute, cpu)
+
+    def _slow_tick(self, t_s: float, t0_perf: float, compute_s: float, cpu_s: float) -> None:
+        self.slow_ticks += 1
+        gc_pause = self.gc_pauses.during(t0_perf)
+        where = ""
+        if self.cycle is not None:
+            status = self.cycle.status()
+            where = f" in {status['phase']}" + (f"/{status['segment']}" if status.get("segment") else "")
+        collected = f", a generation-{gc_pause[0]} collection of {1e3 * gc_pause[1]:.0f} ms in it" if gc_pause else ""
+        log.warning("slow tick: %.0f ms (cpu %.0f ms)%s%s", 1e3 * compute_s, 1e3 * cpu_s, where, collected)
+        if len(self.report.slow_ticks) < SLOW_TICKS_KEPT:
+            self.report.slow_ticks.append({"t_s": round(t_s, 3), "compute_ms": round(1e3 * compute_s, 2), "cpu_ms": round(1e3 * cpu_s, 2),
+                                           "where": where.strip(), "gc_ms": round(1e3 * gc_pause[1], 2) if gc_pause else None})
 
     def _on_frame(self, frame: Frame, t_rx_s: float) -> None:
         c0 = time.thread_time()
@@ -185,6 +209,7 @@ class FieldService:
         # generations so that a full collection never walks it inside a tick.
         gc.collect()
         gc.freeze()
+        self.gc_pauses.install()
         t_begin, cpu_begin = clock(), time.process_time()
         self._send(controller.startup_frames(t_begin), t_begin)
         self.port.start(self._on_frame)
@@ -252,6 +277,8 @@ class FieldService:
             report.send_cpu_s = self.send_cpu_s
             report.lifecycle = controller.tick_fn.lifecycle.value
             report.timing = self.stats.summary()
+            self.gc_pauses.remove()
+            report.gc = self.gc_pauses.summary()
             report.drops = dict(self.codec.drops)
             report.alarms = [f"{t:.3f} {text}" for t, text in controller.alarms]
             report.final_angles_rad = dict(controller.last.measured_rad) if controller.last else {}
