@@ -76,8 +76,8 @@ class ServiceReport:
 class FieldService:
     """The controller as an asyncio service on a real bus: `run()` until stopped.
 
-    Ticks run in the frame callback as soon as a complete set of joint readings has arrived;
-    a deadline tick (1.5 periods after the last one) keeps valve commands flowing as Block
+    Ticks run as soon as a complete set of joint readings has arrived, once the frames waiting
+    with it are all taken in (`CanPort`'s batch); a deadline tick (1.5 periods after the last one) keeps valve commands flowing as Block
     when the set does not complete. Around the ticks: systemd notification (READY, STATUS,
     WATCHDOG only while the loop is healthy, STOPPING), the CAN recording, staleness logging,
     and on the way out Block on every valve for several cycles before the bus closes.
@@ -115,6 +115,7 @@ class FieldService:
         self.send_cpu_s = 0.0  # of which handing frames to python-can
         self.stale_sources: set[str] = set()
         self.gc_pauses = GcPauses()
+        self.t_set_complete: float | None = None  # a set of joint frames completed in this batch, received then
         self.slow_ticks = 0
 
     # -- the hot path --------------------------------------------------------------------
@@ -164,9 +165,18 @@ class FieldService:
         c0 = time.thread_time()
         if self.recorder is not None:
             self.recorder.received(frame, t_rx_s)
-        if self.controller.on_frame(frame, t_rx_s):
-            self._tick(t_rx_s, by_deadline=False)
+        if self.controller.on_frame(frame, t_rx_s) and self.t_set_complete is None:
+            self.t_set_complete = t_rx_s
         self.handler_cpu_s += time.thread_time() - c0
+
+    def _on_batch(self) -> None:
+        """The frames that were waiting are all in: a set completed among them ticks now, on
+        the freshest of every source (not on the first set, with the rest still queued)."""
+        t_trigger, self.t_set_complete = self.t_set_complete, None
+        if t_trigger is not None:
+            c0 = time.thread_time()
+            self._tick(t_trigger, by_deadline=False)
+            self.handler_cpu_s += time.thread_time() - c0
 
     # -- the slow loop -------------------------------------------------------------------
 
@@ -212,7 +222,7 @@ class FieldService:
         self.gc_pauses.install()
         t_begin, cpu_begin = clock(), time.process_time()
         self._send(controller.startup_frames(t_begin), t_begin)
-        self.port.start(self._on_frame)
+        self.port.start(self._on_frame, self._on_batch)
         self.t_last_tick = clock()
         log.info("bus %s:%s open; INACTIVE, valves Block", settings.can.interface, settings.can.channel)
         self.notifier.ready(status="INACTIVE, valves Block")

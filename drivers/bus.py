@@ -14,6 +14,7 @@ import asyncio
 import logging
 import threading
 import time
+from collections import deque
 from typing import Any, Callable
 
 import can
@@ -54,10 +55,16 @@ def from_message(msg: can.Message) -> Frame | None:
 class CanPort:
     """An open bus serving one asyncio loop.
 
-    ``start(handler)`` delivers every received data frame to ``handler(frame, t_rx_s)`` on
-    the loop thread, ``t_rx_s`` being ``clock()`` at reception (the loop's monotonic clock by
-    default). Buses with a file descriptor are read by the loop itself; others (virtual)
-    by one reader thread that hands frames over with ``call_soon_threadsafe``.
+    ``start(handler, batch_done)`` delivers every received data frame to
+    ``handler(frame, t_rx_s)`` on the loop thread, ``t_rx_s`` being ``clock()`` at reception
+    (the loop's monotonic clock by default), and calls ``batch_done()`` once the frames
+    waiting at that moment have all been delivered. Buses with a file descriptor are read by
+    the loop itself (every frame the socket holds, then the batch is done); others (virtual,
+    the remote hub) by one reader thread that queues frames and has the loop take the whole
+    queue in one call. A loop held up for a while thus takes in everything that came
+    meanwhile before it acts on any of it: a controller that ticked on the first complete
+    set of joint frames would find the inclinometer frame still queued behind them, and
+    read it as silent for as long as the loop was held up.
     """
 
     def __init__(self, bus: can.BusABC, name: str = "can", clock: Callable[[], float] = time.monotonic):
@@ -77,12 +84,17 @@ class CanPort:
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
         self.reader_error: BaseException | None = None
+        self._batch_done: Callable[[], None] | None = None
+        self._queue: deque[can.Message] = deque()
+        self._queue_lock = threading.Lock()
+        self._drain_scheduled = False
 
     # -- receiving -----------------------------------------------------------------------
 
-    def start(self, handler: FrameHandler) -> None:
+    def start(self, handler: FrameHandler, batch_done: Callable[[], None] | None = None) -> None:
         self._loop = asyncio.get_running_loop()
         self._handler = handler
+        self._batch_done = batch_done
         fd = -1
         try:
             fd = self.bus.fileno()
@@ -108,10 +120,25 @@ class CanPort:
 
     def _drain(self) -> None:
         try:
+            batch = []
             while (msg := self.bus.recv(0)) is not None:
-                self._deliver(msg)
+                batch.append(msg)
         except Exception as exc:  # a broken bus must not kill the loop silently
             self._fail(exc)
+        self._deliver_batch(batch)
+
+    def _deliver_batch(self, batch: list[can.Message]) -> None:
+        for msg in batch:
+            self._deliver(msg)
+        if batch and self._batch_done is not None:
+            self._batch_done()
+
+    def _drain_queue(self) -> None:
+        with self._queue_lock:
+            batch = list(self._queue)
+            self._queue.clear()
+            self._drain_scheduled = False
+        self._deliver_batch(batch)
 
     def _reader_thread(self) -> None:
         assert self._loop is not None
@@ -123,10 +150,15 @@ class CanPort:
                     self._loop.call_soon_threadsafe(self._fail, exc)
                 return
             if msg is not None:
-                try:
-                    self._loop.call_soon_threadsafe(self._deliver, msg)
-                except RuntimeError:  # loop closed during shutdown
-                    return
+                with self._queue_lock:
+                    self._queue.append(msg)
+                    schedule = not self._drain_scheduled
+                    self._drain_scheduled = True
+                if schedule:
+                    try:
+                        self._loop.call_soon_threadsafe(self._drain_queue)
+                    except RuntimeError:  # loop closed during shutdown
+                        return
 
     def _fail(self, exc: BaseException) -> None:
         if self.reader_error is None:
