@@ -63,6 +63,7 @@ class ServiceReport:
     final_angles_rad: dict[str, float] = field(default_factory=dict)  # estimated, body frame
     script: dict[str, Any] = field(default_factory=dict)
     job: dict[str, Any] = field(default_factory=dict)  # the work cycle's status, cycles and tracking (a job ran)
+    asbuilt: dict[str, Any] = field(default_factory=dict)  # the as-built writer's report (a work cycle ran)
     shutdown_s: float = 0.0
     duration_s: float = 0.0
     process_cpu_s: float = 0.0  # CPU of the whole process over the run
@@ -86,9 +87,10 @@ class FieldService:
     def __init__(self, settings: Settings, site: SiteSettings, operator: CommandSource,
                  stop: asyncio.Event | None = None, exit_when: Callable[[], bool] | None = None,
                  on_status: Callable[[Controller], None] | None = None, protection: Any = None, cycle: Any = None,
-                 view_dir: Path | str | None = None):
+                 view_dir: Path | str | None = None, asbuilt: Any = None):
         """`view_dir`: where the work cycle's planned passes and the design go for the 3D view
-        on the way out (`write_view_inputs`), when a cycle runs."""
+        on the way out (`write_view_inputs`), when a cycle runs. `asbuilt`: the started
+        `AsBuiltWriter` of the cycle's passes, closed once the valves are Blocked."""
         from daemon.service import service_settings
         from daemon.service.notify import ServiceNotifier
         from daemon.service.watchdog import LoopHealth, Watchdog
@@ -101,6 +103,7 @@ class FieldService:
         self.codec = codec_for(settings)
         self.cycle = cycle
         self.view_dir = Path(view_dir) if view_dir is not None else None
+        self.asbuilt = asbuilt
         self.controller = Controller(settings, self.codec, operator, site, protection, cycle)
         self.stats = TimingStats(self.period)
         self.report = ServiceReport()
@@ -281,6 +284,10 @@ class FieldService:
                 self.recorder.close()
             self.notifier.close()
             report.shutdown_s = clock() - t_stop
+            if self.asbuilt is not None:
+                # after the Block frames and outside shutdown_s: the last pass's commit may
+                # wait for the disk, and the valves must not wait for it
+                report.asbuilt = self.asbuilt.close()
             report.duration_s = t_stop - t_begin
             report.process_cpu_s = time.process_time() - cpu_begin
             report.handler_cpu_s = self.handler_cpu_s
@@ -318,11 +325,15 @@ async def serve(
     protection: Any = None,
     cycle: Any = None,
     view_dir: Path | str | None = None,
+    asbuilt: Any = None,
 ) -> ServiceReport:
     """Run the controller on the configured bus until `stop` is set (SIGTERM/SIGINT set it
     too) or `exit_when()` turns true; then Block every valve for several cycles and close.
-    `view_dir`: the work cycle's planned passes and the design go there for the 3D view."""
-    return await FieldService(settings, site, operator, stop, exit_when, on_status, protection, cycle, view_dir).run()
+    `view_dir`: the work cycle's planned passes and the design go there for the 3D view;
+    `asbuilt`: the cycle's `AsBuiltWriter`, closed after the Block frames (its report in
+    the service's)."""
+    return await FieldService(settings, site, operator, stop, exit_when, on_status, protection, cycle, view_dir,
+                              asbuilt).run()
 
 
 def load_design(site: SiteSettings, design_path: Path | str):
@@ -523,7 +534,7 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
                      duration_s: float = 900.0, progress: Callable[[float, Any], None] | None = None,
                      transport: str = "direct", protect: bool = True, depth_changes: list[tuple[int, float]] | None = None,
                      wrap_operator: Callable[[Any], CommandSource] | None = None,
-                     view_dir: Path | str | None = None) -> JobRun:
+                     view_dir: Path | str | None = None, asbuilt: Path | str | None = None) -> JobRun:
     """The job of a job file, dug in lockstep against the simulator: the work cycle with the
     scripted job operator (`daemon.cycle.operator.JobScript`), design protection on (unless
     `protect` is false), until the job is done or fails or `duration_s` of simulated time.
@@ -531,11 +542,21 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     operator's (pass, depth) changes; `wrap_operator(script)`: a command source around the
     script (tests use it to pause or e-stop mid-job). `view_dir`: the 3D replay of the run goes
     there (the simulator's trace at 10 Hz, the planned passes and the design: trace.json,
-    replay.html, snapshot.png, planned.json, design.json)."""
+    replay.html, snapshot.png, planned.json, design.json). `asbuilt`: the as-built store the
+    passes are recorded in, at once in the tick (`AsBuiltWriter`, threaded=False; times in
+    simulated seconds); a store with earlier work on this terrain is the cycle's terrain at
+    the start (the simulated ground starts as it always does). Its report is the summary's
+    `asbuilt`."""
     from daemon.cycle.job import load_job_file
 
     site = site or load_site_file()
     cycle, script = job_cycle(settings, site, load_job_file(job_path), depth_changes)
+    writer = None
+    if asbuilt is not None:
+        from daemon.service.asbuilt_writer import AsBuiltWriter
+
+        writer = AsBuiltWriter.for_cycle(cycle, asbuilt, settings.machine.id, site.site.zone, created_s=0.0,
+                                         threaded=False)
     operator = wrap_operator(script) if wrap_operator is not None else script
     protection = load_protection(settings, site, cycle.site.design) if protect else None
     truth = JobTruth(cycle)
@@ -555,9 +576,14 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
             next_report[0] += 1.0
             progress(t_s, cycle)
 
-    result = run_lockstep(settings, sim_settings, operator, duration_s, site, transport, protection,
-                          until=lambda _: script.finished, on_step=on_step, cycle=cycle)
+    try:
+        result = run_lockstep(settings, sim_settings, operator, duration_s, site, transport, protection,
+                              until=lambda _: script.finished, on_step=on_step, cycle=cycle)
+    finally:
+        asbuilt_report = writer.close() if writer is not None else None
     summary = job_summary(cycle, script, result, truth)
+    if asbuilt_report is not None:
+        summary["asbuilt"] = asbuilt_report
     if view_dir is not None:
         from sim.view import write_replay
 

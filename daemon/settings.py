@@ -538,9 +538,12 @@ def load_file(path: Path | str | None = None, overrides: typing.Iterable[str] = 
 # milliseconds when the machine is busy; a real bus does not. Processes that talk over the hub
 # (the demo, the end-to-end tests) widen the staleness bounds by these overrides, so that the
 # hub's jitter is not taken for a silent sensor. The lockstep safety tests keep the shipped
-# bounds, and so does a machine on SocketCAN.
+# bounds, and so does a machine on SocketCAN. The sensors' bound is 20 periods (200 ms): the
+# shared 2-core hosts the demo and CI run on stop every process for up to 130 ms every two
+# minutes (measured: a 5 ms sleep took 49 ms, then 28 and 23 ms; the controller's ticks ran
+# up to 127 ms late), and 10 periods faulted the real-time demo on SENSOR_SILENT there.
 HUB_TOLERANCE_OVERRIDES = (
-    "control.stale_after_periods=10",
+    "control.stale_after_periods=20",
     "safety.valve_flow_timeout_s=0.2",
     "safety.estop_timeout_s=0.5",
     "safety.overrun_streak=50",

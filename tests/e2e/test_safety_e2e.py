@@ -15,6 +15,7 @@ import time
 import can
 import pytest
 
+from daemon.settings import HUB_TOLERANCE_OVERRIDES
 from drivers.bus import from_message
 from drivers.codec import ValveCommandReading, ValveState
 from drivers.machine import codec_for
@@ -181,10 +182,12 @@ def _pgn(frame):
 
 # (fault spec, the frames that fall silent, the lifecycle it ends in, the detection window
 # on the hub in s (staleness bounds widened for the hub), the same on SocketCAN)
+# The sensors' staleness bound over the hub: HUB_TOLERANCE_OVERRIDES' periods of 10 ms.
+HUB_STALE_S = 0.01 * int(next(o for o in HUB_TOLERANCE_OVERRIDES if o.startswith("control.stale_after_periods=")).split("=")[1])
 FAULTS = [
     ("estop.pressed", None, "ESTOP", 0.0, 0.0),
-    ("encoder.arm.silent", lambda f: not f.is_extended_id and f.arbitration_id == 0x192, "FAULT", 0.10, 0.03),
-    ("slope.silent", lambda f: _pgn(f) == 0xF029, "FAULT", 0.10, 0.03),
+    ("encoder.arm.silent", lambda f: not f.is_extended_id and f.arbitration_id == 0x192, "FAULT", HUB_STALE_S, 0.03),
+    ("slope.silent", lambda f: _pgn(f) == 0xF029, "FAULT", HUB_STALE_S, 0.03),
     ("valve_flow.silent", lambda f: _pgn(f) is not None and 0xFE11 <= _pgn(f) <= 0xFE14, "FAULT", 0.20, 0.04),
     ("estop.silent", lambda f: _pgn(f) == 0xFF10, "ESTOP", 0.50, 0.11),
 ]
