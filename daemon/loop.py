@@ -281,7 +281,7 @@ class ControlTick:
             if alarm.reaction is Reaction.INHIBIT:
                 for name in ([alarm.joint] if alarm.joint is not None else JOINT_NAMES):
                     flows[name] = 0.0
-                    if alarm.joint is None and name in measured:
+                    if (alarm.joint is None or alarm.code == "DESIGN_SURFACE") and name in measured:
                         # stopped at the design or a zone: the reference waits where the joint
                         # is, so that it does not run away from it (and read as a tracking error)
                         self.refs[name].reset(measured[name])

@@ -77,6 +77,10 @@ class BusHealth:
 
 # Transmission periods of the message set (DESIGN.md); the one place the daemon keeps them
 # (the simulator, which may not import the daemon's runtime, has its own for sending).
+ARM_JOINTS = ("boom", "arm", "bucket")
+# Below the design tolerance, a joint whose own motion brings the bucket this much closer to
+# (deeper under) the design in the lookahead is stopped (m; a rounding floor, not a margin).
+DEEPER_M = 1e-4
 ENCODER_PERIOD_S = 0.010
 ENCODER_HEARTBEAT_PERIOD_S = 0.100
 SLOPE_PERIOD_S = 0.010
@@ -199,6 +203,30 @@ class Supervisor:
             rates[name] = math.copysign(share * joint.max_rate_rad_s, flow)
         return rates
 
+    def _deepening_joints(self, now: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
+        """Below the tolerance already, with a motion that as a whole would lift the bucket
+        out: each arm joint whose own motion takes the bucket deeper is stopped, the others
+        go on. The whole motion's prediction assumes every joint moves as commanded, and a
+        joint held back (the pump shared with the others, soil on the bucket) does not: a
+        curling bucket whose boom lags presses its plate on into a slope while the prediction
+        reads "leaving". Judged a joint at a time, the bucket only leaves the design by
+        motions that each leave it (or do not go deeper)."""
+        base = predict_clearance({})  # where the present rates coast to with every valve closed
+        if base is None:
+            return []
+        out = []
+        for name in ARM_JOINTS:
+            rate = commanded.get(name, 0.0)
+            if rate == 0.0:
+                continue
+            alone = predict_clearance({name: rate})
+            if alone is not None and alone < base - DEEPER_M:
+                out.append(Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
+                                 f"bucket {now:+.3f} m from the design: {name} alone would take it to {alone:+.3f} m; "
+                                 "stopped while the others lift it out", t_s,
+                                 {"clearance_m": now, "clearance_ahead_m": alone}, joint=name))
+        return out
+
     def after_control(self, measured: dict[str, float], joint_angles: dict[str, float], references: dict[str, float], flows: dict[str, float],
                       sensors: Any, moving: bool, t_s: float, state: Any = None,
                       predict_clearance: Any = None, predict_tip: Any = None) -> list[Alarm]:
@@ -206,27 +234,6 @@ class Supervisor:
         joint's own frame (its range in the machine file)."""
         alarms: list[Alarm] = []
         s = self.safety
-        now = getattr(state, "clearance_m", None)
-        if moving and now is not None and predict_clearance is not None:
-            # Design protection: judged on the motion the valves are about to command, so a
-            # motion that takes the bucket deeper below the design than the tolerance is not
-            # made, and one that lifts it out is.
-            ahead = predict_clearance(self._commanded_rates(flows))
-            if ahead is not None and ahead < -s.design_tolerance_m and ahead < now:
-                alarms.append(Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
-                                    f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s: stopped at the design", t_s,
-                                    {"clearance_m": now, "clearance_ahead_m": ahead}, joint=None))
-        if moving and self.exclusion_zones and predict_tip is not None:
-            commanded = self._commanded_rates(flows)
-            tip_now, tip_ahead = predict_tip(None), predict_tip(commanded)
-            if tip_now is not None and tip_ahead is not None:
-                for zone in self.exclusion_zones:
-                    deeper = zone.intrusion_m(*tip_ahead, s.exclusion_margin_m)
-                    if deeper > 0.0 and deeper > zone.intrusion_m(*tip_now, s.exclusion_margin_m):
-                        alarms.append(Alarm("EXCLUSION_ZONE", Reaction.INHIBIT,
-                                            f"bucket would enter exclusion zone {zone.name!r} (by {deeper:.2f} m): stopped", t_s,
-                                            {"tip_xyh": tip_now, "zone": zone.name}, joint=None))
-                        break
         for name, joint in self.settings.joints.items():
             angle = measured.get(name)
             if angle is None:
@@ -271,4 +278,31 @@ class Supervisor:
                                             {"commanded_pct": commanded, "reported_pct": reported}))
                 else:
                     self._disagree_since.pop(joint.valve, None)
+        stopped = {a.joint for a in alarms if a.reaction is Reaction.INHIBIT and a.joint is not None}
+        sent = {n: (0.0 if n in stopped else f) for n, f in flows.items()}
+        now = getattr(state, "clearance_m", None)
+        if moving and now is not None and predict_clearance is not None:
+            # Design protection: judged on the motion the valves are about to command (a joint
+            # this tick stops at its end stop's margin counted as standing), so a motion that
+            # takes the bucket deeper below the design than the tolerance is not made, and one
+            # that lifts it out is.
+            commanded = self._commanded_rates(sent)
+            ahead = predict_clearance(commanded)
+            if ahead is not None and ahead < -s.design_tolerance_m and ahead < now:
+                alarms.append(Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
+                                    f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s: stopped at the design", t_s,
+                                    {"clearance_m": now, "clearance_ahead_m": ahead}, joint=None))
+            elif now < -s.design_tolerance_m:
+                alarms.extend(self._deepening_joints(now, commanded, predict_clearance, t_s))
+        if moving and self.exclusion_zones and predict_tip is not None:
+            commanded = self._commanded_rates(sent)
+            tip_now, tip_ahead = predict_tip(None), predict_tip(commanded)
+            if tip_now is not None and tip_ahead is not None:
+                for zone in self.exclusion_zones:
+                    deeper = zone.intrusion_m(*tip_ahead, s.exclusion_margin_m)
+                    if deeper > 0.0 and deeper > zone.intrusion_m(*tip_now, s.exclusion_margin_m):
+                        alarms.append(Alarm("EXCLUSION_ZONE", Reaction.INHIBIT,
+                                            f"bucket would enter exclusion zone {zone.name!r} (by {deeper:.2f} m): stopped", t_s,
+                                            {"tip_xyh": tip_now, "zone": zone.name}, joint=None))
+                        break
         return alarms

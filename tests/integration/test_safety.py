@@ -385,3 +385,70 @@ def test_exclusion_zone_is_not_entered(settings, sim_settings):
     assert "EXCLUSION_ZONE" in codes
     assert abs(result.sim.joints["swing"].angle_rad - 1.0) > 0.1  # stopped short of the cab, not at the 1.5 rad target
     assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE
+
+
+def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_back(settings, sim_settings):
+    """The bucket already below the design tolerance; the operator raises the boom and curls
+    the bucket, which presses the bucket deeper. The boom's valve sticks closed, so the boom
+    does not move: the motion as a whole predicts "leaving the design" (the boom's lift is
+    counted), the bucket alone does not. The bucket's valve is Blocked from the next tick and
+    the bucket goes no deeper than its closing spool's coast (the stuck valve itself then
+    faults the machine on VALVE_DISAGREES)."""
+    import numpy as np
+
+    from daemon.geometry import frames as fr
+    from daemon.geometry.kinematics import forward
+    from daemon.product_model.protection import DesignProtection
+    from daemon.product_model.tin import grid_tin
+
+    tol = settings.safety.design_tolerance_m
+    geo = settings.geometry
+    bucket_only = DesignProtection(grid_tin(np.array([-50.0, 50.0]), np.array([-50.0, 50.0]), np.zeros((2, 2))),
+                                   geo.bucket_width_m, 0.55 * geo.bucket_length_m)
+
+    def lowest_z(b, a, k):  # the bucket's lowest sample in the boom plane (body z)
+        return bucket_only.samples_body(*forward(b, a, k, geo))[:, 2].min()
+
+    boom, arm, bucket, curl = 0.6, -1.6, -1.8, -1.2
+    # the bucket's tip is its lowest point here, and goes down all the way from -1.8 to -1.2
+    zs = [lowest_z(boom, arm, k) for k in np.linspace(bucket, curl, 7)]
+    assert all(b < a for a, b in zip(zs, zs[1:])), zs
+    moves = [Move(boom_rad=boom, arm_rad=arm, bucket_rad=bucket, hold_s=0.5, timeout_s=10.0),
+             Move(boom_rad=boom + 0.4, bucket_rad=curl, hold_s=5.0, timeout_s=6.0)]
+    op = ScriptedOperator(moves)
+    seen = {"design_at": None, "deepest": 0.0, "open_s": 0.0, "codes": set(), "bucket_blocked_by_design": 0}
+
+    def on_step(t, ctl, sim):
+        last = ctl.last
+        if last is None or last.state is None or last.state.tip_body is None:
+            return
+        seen["codes"].update(a.code for a in last.alarms)
+        if seen["design_at"] is None:
+            if op.progress.index == 1 and last.flow_pct["boom"] > 20.0 and last.flow_pct["bucket"] > 20.0:
+                # both moving: the boom's valve sticks, and the design is put 1 cm more than the
+                # tolerance above the bucket's lowest point, as the controller sees it
+                sim.faults.inject("valve.boom.stuck_closed", t)
+                pose = last.state.pose
+                xs, ys = np.linspace(pose.x_m - 30, pose.x_m + 30, 3), np.linspace(pose.y_m - 30, pose.y_m + 30, 3)
+                frame = fr.BodyFrame(ctl.estimator._machine, geo)
+                h = DesignProtection.from_geometry(grid_tin(xs, ys, np.zeros((3, 3))), geo).clearance(frame, *last.state.tip_body).distance_m
+                ctl.estimator.protection = DesignProtection.from_geometry(grid_tin(xs, ys, np.full((3, 3), h + tol + 0.01)), geo)
+                seen["design_at"] = t
+            return
+        c = last.state.clearance_m
+        if c is not None:
+            seen["deepest"] = min(seen["deepest"], c)
+        if any(a.code == "DESIGN_SURFACE" and a.joint == "bucket" for a in last.alarms):
+            seen["bucket_blocked_by_design"] += 1
+        if sim.valve_outputs()["bucket"] != 0.0 and t - seen["design_at"] > 0.02:
+            seen["open_s"] += sim.step_s
+
+    result = run_lockstep(settings, sim_settings, op, 6.0, on_step=on_step)
+    assert seen["design_at"] is not None, f"boom and bucket never moved together: {op.progress}"
+    # the bucket alone was judged and stopped (not every valve, as for a motion deeper as a whole)
+    assert seen["bucket_blocked_by_design"] > 0, seen
+    # its valve Blocked within 20 ms (a tick, and the node's frame) and stays so
+    assert seen["open_s"] == 0.0, seen
+    # no deeper than where it was (-tol - 1 cm) plus the closing spool's coast
+    assert seen["deepest"] >= -tol - 0.01 - 0.005, seen
+    assert "VALVE_DISAGREES" in seen["codes"]  # the stuck boom valve is found in its own time
