@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
+from typing import Any, Callable
 
 import numpy as np
 
@@ -68,6 +69,21 @@ PLAN_RANGE_MARGIN_RAD = 0.01
 STALL_SPEED = 0.05
 # A planned pass is kept for the 3D view with at most about this many points.
 PLANNED_POINTS = 200
+
+
+@dataclass(frozen=True)
+class PassDone:
+    """A finished pass, as the as-built record takes it (`WorkCycle.on_pass`): the cells its
+    cutting edge lowered in the machine's terrain (a `terrain.Cut`), when it started and
+    ended (the tick's clock), its pattern, the smallest clearance of the bucket above the
+    design that design protection saw during it (None without a design), its cycle."""
+
+    cut: Any
+    t_start_s: float
+    t_end_s: float
+    mode: str
+    min_clearance_m: float | None
+    cycle: int
 
 
 @dataclass
@@ -206,6 +222,11 @@ class WorkCycle:
         self._recorded_plan: Plan | None = None
         self.last_dig_depth_m: float | None = None  # the depth the last pass was planned for
         self.refused: list[str] = []  # why the last search for a next start point found none
+        # Told of every finished pass that cut something (the as-built record). It is called
+        # in the tick: it must only hand the pass on (a queue), never write to disk itself.
+        self.on_pass: Callable[[PassDone], None] | None = None
+        self.pass_t_start_s: float | None = None
+        self.pass_min_clearance_m: float | None = None
 
     # -- the operator's decisions (Table 1, man) -------------------------------------------
     def select_pattern(self, job: JobRequest) -> dict:
@@ -299,6 +320,8 @@ class WorkCycle:
     def stop(self) -> dict:
         """End the job: the machine holds where it is, the plan is dropped."""
         self.started = False
+        self._record_cut(self.t_last_s or 0.0)
+        self.remaining_m3 = self.site.remaining_m3()
         self.plan = None
         self._set_phase(Phase.DONE, self.t_last_s or 0.0)
         self.message = "stopped by the operator"
@@ -431,6 +454,9 @@ class WorkCycle:
         if phase is Phase.EXCAVATE:
             self._record_edge(state)
             self._track(state)
+            clearance = getattr(state, "clearance_m", None)
+            if clearance is not None and (self.pass_min_clearance_m is None or clearance < self.pass_min_clearance_m):
+                self.pass_min_clearance_m = clearance
         # transitions
         if self.parking:
             if at_end and swing_arrived and self.plan_t >= plan.duration_s - 1e-9:
@@ -460,9 +486,19 @@ class WorkCycle:
             if at_end:
                 self._finish_cycle(state, t_s)
 
+    def _record_cut(self, t_s: float):
+        """The pass's swept cutting edge lowers the machine's terrain (also a pass cut short:
+        the bucket did cut what it swept); the as-built record is told. The `Cut`, or None."""
+        cut = self.site.record_sweep(self.sweep)
+        if cut is not None and len(cut.cells) and self.on_pass is not None:
+            self.on_pass(PassDone(cut, self.pass_t_start_s if self.pass_t_start_s is not None else t_s, t_s,
+                                  self.plan.mode if self.plan else "", self.pass_min_clearance_m, self.cycle_index))
+        self.pass_t_start_s, self.pass_min_clearance_m = None, None
+        return cut
+
     def _finish_pass(self, t_s: float) -> None:
         self.stalled, self.stopped_s = False, 0.0
-        cut = self.site.record_sweep(self.sweep)
+        cut = self._record_cut(t_s)
         self.passes += 1
         self.pass_cut_m3 = cut.volume_m3 if cut is not None else 0.0
         self.remaining_m3 = self.site.remaining_m3()
@@ -759,17 +795,20 @@ class WorkCycle:
         self._event("pass_moved", start_x_m=tip.x_m, start_z_m=tip.z_m, reason="approach held in soil")
 
     def _abort(self, t_s: float, why: str) -> None:
+        self._record_cut(t_s)
+        self.remaining_m3 = self.site.remaining_m3()
         self.plan = None
         self.started = False
         self.parking = False
         self.swing_target = None
         self.truck_sector = None
-        self.sweep.clear()
         self.message = why + "; select_pattern and start again"
         self._event("cycle_aborted", reason=why)
         self._set_phase(Phase.SELECT, t_s)
 
     def _set_phase(self, phase: Phase, t_s: float) -> None:
+        if phase is Phase.EXCAVATE and self.phase is not Phase.EXCAVATE:
+            self.pass_t_start_s, self.pass_min_clearance_m = t_s, None
         if phase is not self.phase:
             self._event("phase", phase=phase.value, previous=self.phase.value, cycle=self.cycle_index)
             self.phase = phase
