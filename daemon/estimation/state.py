@@ -159,11 +159,19 @@ class Estimator:
         return tip.x_m, tip.y_m, tip.h_m
 
     def clearance_after(self, rates_rad_s: dict[str, float]) -> float | None:
-        """Clearance above the design where the given joint rates take the bucket in the
-        lookahead time and its stopping distance, from the last estimate (None without a
-        design, pose or estimate)."""
+        """Clearance above the design where the given joint rates (the swing's included) take
+        the bucket in the lookahead time and its stopping distance, from the last estimate
+        (None without a design, pose or estimate)."""
         if self.protection is None or self._frame is None:
             return None
         tip = forward(*(self._ahead(n, rates_rad_s) for n in ("boom", "arm", "bucket")), self.geometry)
-        c = self.protection.clearance(self._frame, *tip)
+        frame = self._frame
+        m = self._machine
+        if m is not None and "swing" in self._joints:
+            # the swing too: a bucket swung sideways out of a trench goes through its wall
+            swing = self._ahead("swing", rates_rad_s)
+            if swing != m.swing_rad:
+                frame = frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, swing, m.pitch_rad, m.roll_rad),
+                                         self.geometry)
+        c = self.protection.clearance(frame, *tip)
         return c.distance_m if math.isfinite(c.distance_m) else None

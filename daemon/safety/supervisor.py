@@ -77,7 +77,8 @@ class BusHealth:
 
 # Transmission periods of the message set (DESIGN.md); the one place the daemon keeps them
 # (the simulator, which may not import the daemon's runtime, has its own for sending).
-ARM_JOINTS = ("boom", "arm", "bucket")
+# The joints whose motion moves the bucket against the design (the swing's sideways).
+DESIGN_JOINTS = ("boom", "arm", "bucket", "swing")
 # Below the design tolerance, a joint whose own motion brings the bucket this much closer to
 # (deeper under) the design in the lookahead is stopped (m; a rounding floor, not a margin).
 DEEPER_M = 1e-4
@@ -203,29 +204,55 @@ class Supervisor:
             rates[name] = math.copysign(share * joint.max_rate_rad_s, flow)
         return rates
 
-    def _deepening_joints(self, now: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
-        """Below the tolerance already, with a motion that as a whole would lift the bucket
-        out: each arm joint whose own motion takes the bucket deeper is stopped, the others
-        go on. The whole motion's prediction assumes every joint moves as commanded, and a
-        joint held back (the pump shared with the others, soil on the bucket) does not: a
-        curling bucket whose boom lags presses its plate on into a slope while the prediction
-        reads "leaving". Judged a joint at a time, the bucket only leaves the design by
-        motions that each leave it (or do not go deeper)."""
+    def _deepening_joints(self, commanded: dict[str, float], predict_clearance: Any) -> list[tuple[str, float]]:
+        """The joints whose own commanded motion takes the bucket closer to (deeper under) the
+        design than coasting to a stop would, each with the clearance it alone leads to."""
         base = predict_clearance({})  # where the present rates coast to with every valve closed
         if base is None:
             return []
         out = []
-        for name in ARM_JOINTS:
+        for name in DESIGN_JOINTS:
             rate = commanded.get(name, 0.0)
             if rate == 0.0:
                 continue
             alone = predict_clearance({name: rate})
             if alone is not None and alone < base - DEEPER_M:
-                out.append(Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
-                                 f"bucket {now:+.3f} m from the design: {name} alone would take it to {alone:+.3f} m; "
-                                 "stopped while the others lift it out", t_s,
-                                 {"clearance_m": now, "clearance_ahead_m": alone}, joint=name))
+                out.append((name, alone))
         return out
+
+    def _design_alarms(self, now: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
+        """Design protection, on the motion the valves are about to command.
+
+        A motion that as a whole takes the bucket deeper than the tolerance below the design
+        is not made: the joints whose own motion goes deeper are stopped, and the others go on
+        when what they do together is not deeper (a boom lifting the bucket out while the swing
+        would turn it into a trench wall); else every joint stops.
+
+        Below the tolerance already, with a motion that as a whole would lift the bucket out,
+        each joint whose own motion takes it deeper is stopped all the same: the whole
+        motion's prediction assumes every joint moves as commanded, and a joint held back (the
+        pump shared with the others, soil on the bucket, a stuck valve) does not. A curling
+        bucket whose boom lags presses its plate on into a slope while the prediction reads
+        "leaving"; judged a joint at a time, the bucket only leaves the design by motions that
+        each leave it or do not go deeper."""
+        s = self.safety
+        ahead = predict_clearance(commanded)
+        if ahead is None:
+            return []
+        deeper_as_a_whole = ahead < -s.design_tolerance_m and ahead < now
+        if not deeper_as_a_whole and now >= -s.design_tolerance_m:
+            return []
+        deepening = self._deepening_joints(commanded, predict_clearance)
+        if deeper_as_a_whole:
+            rest = {n: r for n, r in commanded.items() if n not in {j for j, _ in deepening}}
+            rest_ahead = predict_clearance(rest) if deepening else None
+            if rest_ahead is None or (rest_ahead < -s.design_tolerance_m and rest_ahead < now):
+                return [Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
+                              f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s: stopped at the design", t_s,
+                              {"clearance_m": now, "clearance_ahead_m": ahead}, joint=None)]
+        return [Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
+                      f"bucket {now:+.3f} m from the design: {name} alone would take it to {alone:+.3f} m; stopped, the others go on", t_s,
+                      {"clearance_m": now, "clearance_ahead_m": alone}, joint=name) for name, alone in deepening]
 
     def after_control(self, measured: dict[str, float], joint_angles: dict[str, float], references: dict[str, float], flows: dict[str, float],
                       sensors: Any, moving: bool, t_s: float, state: Any = None,
@@ -286,14 +313,7 @@ class Supervisor:
             # this tick stops at its end stop's margin counted as standing), so a motion that
             # takes the bucket deeper below the design than the tolerance is not made, and one
             # that lifts it out is.
-            commanded = self._commanded_rates(sent)
-            ahead = predict_clearance(commanded)
-            if ahead is not None and ahead < -s.design_tolerance_m and ahead < now:
-                alarms.append(Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
-                                    f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s: stopped at the design", t_s,
-                                    {"clearance_m": now, "clearance_ahead_m": ahead}, joint=None))
-            elif now < -s.design_tolerance_m:
-                alarms.extend(self._deepening_joints(now, commanded, predict_clearance, t_s))
+            alarms.extend(self._design_alarms(now, self._commanded_rates(sent), predict_clearance, t_s))
         if moving and self.exclusion_zones and predict_tip is not None:
             commanded = self._commanded_rates(sent)
             tip_now, tip_ahead = predict_tip(None), predict_tip(commanded)

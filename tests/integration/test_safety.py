@@ -452,3 +452,62 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
     # no deeper than where it was (-tol - 1 cm) plus the closing spool's coast
     assert seen["deepest"] >= -tol - 0.01 - 0.005, seen
     assert "VALVE_DISAGREES" in seen["codes"]  # the stuck boom valve is found in its own time
+
+
+def test_design_protection_stops_a_swing_into_a_design_wall(settings, sim_settings):
+    """The bucket low beside a wall of the design (a trench's side): the operator swings it
+    toward the wall. The swing is stopped before the bucket enters it (the swing's stopping
+    distance counted), and the boom's lift goes on."""
+    import numpy as np
+
+    from daemon.geometry import frames as fr
+    from daemon.geometry.kinematics import forward
+    from daemon.product_model.protection import DesignProtection
+    from daemon.product_model.tin import grid_tin
+    from daemon.settings import load_site_file
+    from drivers.machine import codec_for
+    from sim.machine import SimMachine
+
+    geo = settings.geometry
+    tol = settings.safety.design_tolerance_m
+    probe = SimMachine(settings, sim_settings, codec_for(settings), load_site_file())
+    pose, ang = probe.machine_pose(), probe.body_angles()
+    tip = forward(ang["boom"], ang["arm"], ang["bucket"], geo)
+    wall_at = 0.6  # swing angle (rad) of the wall's face
+
+    def at_swing(s):
+        return fr.BodyFrame(fr.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, s, pose.pitch_rad, pose.roll_rad), geo)
+
+    face = at_swing(wall_at)
+    side = np.sign(face.to_body(at_swing(1.2).tip_pose(*tip)).y_m)  # the side of the face the swing goes to
+    floor = DesignProtection.from_geometry(grid_tin(np.array([pose.x_m - 40, pose.x_m + 40]), np.array([pose.y_m - 40, pose.y_m + 40]),
+                                                    np.zeros((2, 2))), geo).clearance(at_swing(0.0), *tip).distance_m
+    xs = np.linspace(pose.x_m - 20, pose.x_m + 20, 161)
+    ys = np.linspace(pose.y_m - 20, pose.y_m + 20, 161)
+    xx, yy = np.meshgrid(xs, ys, indexing="ij")
+    beyond = np.array([[side * face.to_body(fr.SitePoint(x, y, 0.0)).y_m > 0.0 for y in ys] for x in xs])
+    # the floor 0.3 m under the bucket, the wall 1 m above it
+    h = np.where(beyond, floor + 1.0, floor - 0.3)
+    protection = DesignProtection.from_geometry(grid_tin(xs, ys, h), geo)
+    seen = {"deepest": math.inf, "codes": set(), "swing_stopped": 0}
+
+    def on_step(t, ctl, sim):
+        last = ctl.last
+        if last is None or last.state is None:
+            return
+        if last.state.clearance_m is not None:
+            seen["deepest"] = min(seen["deepest"], last.state.clearance_m)
+        for a in last.alarms:
+            seen["codes"].add(a.code)
+            if a.code == "DESIGN_SURFACE" and a.joint == "swing":
+                seen["swing_stopped"] += 1
+
+    op = ScriptedOperator([Move(swing_rad=1.2, boom_rad=ang["boom"] + 0.15, hold_s=1.0, timeout_s=5.0)])
+    result = run_lockstep(settings, sim_settings, op, 5.0, protection=protection, on_step=on_step)
+    assert seen["swing_stopped"] > 0, seen
+    # stopped at the wall: never into it beyond the tolerance and the coast
+    assert seen["deepest"] >= -tol - 0.01, seen
+    swing = result.sim.joints["swing"].angle_rad
+    assert swing < wall_at, swing
+    assert result.sim.body_angles()["boom"] > ang["boom"] + 0.1  # the lift went on
+    assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE

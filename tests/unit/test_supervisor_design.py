@@ -15,11 +15,12 @@ from daemon.safety.supervisor import Reaction, Supervisor
 GAIN = {"boom": 0.05, "arm": 0.0, "bucket": -0.02}
 
 
-def judge(settings, now_m: float, flows: dict[str, float]):
+def judge(settings, now_m: float, flows: dict[str, float], coast_m: float = 0.0):
+    """`coast_m`: where the joints' present rates carry the bucket with every valve closed."""
     sup = Supervisor(settings)
 
     def predict(rates: dict[str, float]) -> float:
-        return now_m + sum(GAIN.get(n, 0.0) * r for n, r in rates.items())
+        return now_m + coast_m + sum(GAIN.get(n, 0.0) * r for n, r in rates.items())
 
     state = SimpleNamespace(clearance_m=now_m)
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
@@ -42,11 +43,19 @@ def test_within_the_tolerance_the_whole_motion_is_judged(settings):
     assert judge(settings, -0.5 * tol, {"boom": 60.0, "bucket": 60.0}) == []
 
 
-def test_a_motion_that_takes_the_bucket_deeper_below_the_tolerance_stops_every_joint(settings):
+def test_a_motion_that_takes_the_bucket_deeper_stops_the_joint_that_does_it(settings):
     tol = settings.safety.design_tolerance_m
-    alarms = judge(settings, -0.5 * tol, {"boom": -100.0, "bucket": 0.0})
-    assert [a.joint for a in alarms] == [None]  # None: every valve
+    # the boom lowers the bucket through the design; the bucket's own motion lifts it: it goes on
+    alarms = judge(settings, -0.5 * tol, {"boom": -100.0, "bucket": -60.0})
+    assert [a.joint for a in alarms] == ["boom"]
     assert alarms[0].readings["clearance_ahead_m"] < -tol
+
+
+def test_a_bucket_carried_deeper_by_its_own_momentum_stops_every_joint(settings):
+    tol = settings.safety.design_tolerance_m
+    # the present motion alone coasts 3 cm on: stopping the boom is not enough
+    alarms = judge(settings, -0.5 * tol, {"boom": -100.0, "bucket": -60.0}, coast_m=-0.03)
+    assert [a.joint for a in alarms] == [None]  # None: every valve
 
 
 @pytest.mark.parametrize("flows", [{"boom": 60.0, "bucket": 0.0}, {"boom": 60.0, "bucket": -60.0}])
