@@ -284,6 +284,8 @@ class FieldService:
                 self.recorder.close()
             self.notifier.close()
             report.shutdown_s = clock() - t_stop
+            if self.cycle is not None:
+                self.cycle.flush_pass(t_stop)  # a pass under way: recorded as far as it went
             if self.asbuilt is not None:
                 # after the Block frames and outside shutdown_s: the last pass's commit may
                 # wait for the disk, and the valves must not wait for it
@@ -544,8 +546,8 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     there (the simulator's trace at 10 Hz, the planned passes and the design: trace.json,
     replay.html, snapshot.png, planned.json, design.json). `asbuilt`: the as-built store the
     passes are recorded in, at once in the tick (`AsBuiltWriter`, threaded=False; times in
-    simulated seconds); a store with earlier work on this terrain is the cycle's terrain at
-    the start (the simulated ground starts as it always does). Its report is the summary's
+    simulated seconds); a store with earlier work gives the cycle its latest terrain to start
+    from (the simulated ground starts as it always does). Its report is the summary's
     `asbuilt`."""
     from daemon.cycle.job import load_job_file
 
@@ -580,6 +582,7 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
         result = run_lockstep(settings, sim_settings, operator, duration_s, site, transport, protection,
                               until=lambda _: script.finished, on_step=on_step, cycle=cycle)
     finally:
+        cycle.flush_pass(cycle.t_last_s or 0.0)  # a pass under way when the run ends: as far as it went
         asbuilt_report = writer.close() if writer is not None else None
     summary = job_summary(cycle, script, result, truth)
     if asbuilt_report is not None:
@@ -706,6 +709,7 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
     return {
         "state": script.progress.state,
         "reason": script.progress.reason,
+        "phase": cycle.phase.value,  # where the work cycle stood when the run ended
         "cycles": len(cycle.cycles),
         "passes": cycle.passes,
         "mean_cycle_s": own["mean_cycle_s"],

@@ -14,6 +14,7 @@ from daemon.cli._common import load_settings
 # The summary's keys (docs/work-cycle.md): what `--report` writes at least.
 SUMMARY_KEYS = ("cycles", "mean_cycle_s", "best_cycle_s", "volume_m3", "m3_per_h", "grade_rms_m", "grade_max_m",
                 "overdig_max_m", "run_dir")
+ASBUILT_FILE = "asbuilt.sqlite"  # in the run directory: the as-built store of the demo's passes
 
 
 def _job_path(args: argparse.Namespace) -> Path:
@@ -55,6 +56,13 @@ def print_summary(summary: dict) -> None:
     replay = Path(summary["run_dir"]) / "replay.html"
     if replay.exists():
         print(f"  3D replay: {replay} (offline; snapshot.png beside it; backhoe view {summary['run_dir']} redraws it)")
+    asbuilt = summary.get("asbuilt") or {}
+    if asbuilt.get("path"):
+        trouble = ""
+        if asbuilt.get("errors") or asbuilt.get("pending"):
+            trouble = f", {asbuilt.get('pending', 0)} NOT recorded ({asbuilt.get('last_error')})"
+        print(f"  as-built record: {asbuilt['path']}, {asbuilt.get('passes_written', 0)} passes{trouble} "
+              f"(backhoe asbuilt info --store {asbuilt['path']})")
     print(f"  logs and reports: {summary['run_dir']}/")
 
 
@@ -96,7 +104,8 @@ def _job_lockstep(settings, job_path: Path, out: Path, args: argparse.Namespace)
             last[0] = t_s
             print(line, flush=True)
 
-    run = run_job_lockstep(settings, sim_settings, job_path, duration_s=args.timeout, progress=progress, view_dir=out)
+    run = run_job_lockstep(settings, sim_settings, job_path, duration_s=args.timeout, progress=progress, view_dir=out,
+                           asbuilt=out / ASBUILT_FILE)
     if tty:
         print()
     summary = dict(run.summary, run_dir=str(out), grade_source="the simulator's terrain")
@@ -156,7 +165,8 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
         procs.start_hub()
         sim = procs.start("sim", sim_site + procs.seed + ["--report", str(out / "sim-report.json"), "--trace", str(out)])
         run = procs.start("run", ["--job", str(job_path), "--zenoh", str(CONFIG_DIR / "zenoh-router.json5"),
-                                  "--zenoh-listen", endpoint, "--report", str(out / "run-report.json"), "--view", str(out)])
+                                  "--zenoh-listen", endpoint, "--report", str(out / "run-report.json"), "--view", str(out),
+                                  "--asbuilt", str(out / ASBUILT_FILE)])
         client = connect_when_up(make_client, CONNECT_TIMEOUT_S, alive=lambda: run.proc.poll() is None)
         script = JobClient(client, job_file.job, job_file.truck, job_file.unload_speed)
         script.start()
@@ -223,5 +233,6 @@ def _process_summary(report: dict, script: dict, out: Path, blocked: bool) -> di
         "alarms": report.get("alarms", []),
         "latency_ms": report.get("timing", {}).get("latency", {}),
         "valves_blocked_after_stop": blocked,
+        "asbuilt": report.get("asbuilt", {}),
         "run_dir": str(out),
     }

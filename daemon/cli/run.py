@@ -11,6 +11,11 @@ With ``--zenoh`` and a work cycle (a ``--job`` file's design and terrain, or ``-
 with ``--terrain``), the operator's job verbs (select_pattern, set_truck, set_depth,
 set_unload_speed, end_pass, start, stop) act on the work cycle (docs/operator-api.md); the
 job file's own scripted operator is then not used: the operator decides.
+
+A work cycle's passes go to the as-built store (``--asbuilt FILE``, by default
+``asbuilt.sqlite`` in the state directory), one transaction per pass; the store's path is
+kept in the state file, and a restart opens the same store and goes on from the terrain it
+records (docs/work-cycle.md, "The as-built record").
 """
 
 from __future__ import annotations
@@ -58,11 +63,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="with a work cycle: write its planned passes and the design (planned.json, design.json) "
                              "to DIR on exit, for the 3D view (backhoe view DIR)")
     parser.add_argument("--status", metavar="FILE", help="with --job: keep the work cycle's status in this JSON file (rewritten each second)")
+    parser.add_argument("--asbuilt", metavar="FILE",
+                        help="with a work cycle: record its passes in this as-built store (SQLite; created if missing, "
+                        "else the work goes on from the terrain it records); default: the one recovered from the state "
+                        "directory, else asbuilt.sqlite there (backhoe asbuilt info --store FILE)")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from daemon.app import serve, write_report
+    from daemon.app import write_report
     from daemon.errors import UsageError
     from daemon.loop import HoldStill
     from daemon.operator.script import ScriptedOperator, load_moves, parse_setpoint
@@ -77,6 +86,8 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError("--terrain is for --design without a job: a --job file names its own terrain")
     if args.terrain and not args.zenoh:
         raise UsageError("--terrain is for the operator's work cycle: it needs --zenoh CONFIG")
+    if args.asbuilt and not (args.job or args.terrain):
+        raise UsageError("--asbuilt records a work cycle's passes: it needs --job FILE, or --design FILE with --terrain FILE")
     if args.zenoh and args.exit_when_done:
         raise UsageError("--exit-when-done with --zenoh: the operator decides when the work ends; stop the daemon instead")
     if args.setpoint:
@@ -141,37 +152,33 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError("--terrain needs a design (--design FILE, or one recovered from the state directory)")
     if args.zenoh and cycle is None:
         log.info("no work cycle (give --job, or --design with --terrain): the job verbs are stored, not acted on")
+    # The as-built store opens before the operator interface does: the first pattern the
+    # operator selects is planned on the terrain the store recovers.
+    asbuilt = None
+    if cycle is not None:
+        asbuilt, state = _open_asbuilt(args, settings, site, cycle, store, state)
     try:
         store.save(state)
     except OSError as exc:
         log.warning("state directory %s: %s; a restart will not recover this run", store.path, exc)
 
     zenoh_operator = None
-    if args.zenoh:
-        from daemon.operator.zenoh_iface import ZenohOperator, session_config
-
-        motion = operator if not isinstance(operator, HoldStill) else None
-        conf = session_config(mode=None, config_file=args.zenoh, listen=args.zenoh_listen or ())
-        zenoh_operator = ZenohOperator(settings, conf, motion=motion, cycle=cycle)
-        operator = zenoh_operator
-        zenoh_operator.start()
-        log.info("operator interface on Zenoh (%s), key space backhoe/%s/", args.zenoh, settings.machine.id)
-
-    async def main():
-        stop = asyncio.Event()
-        if args.duration is not None:
-            asyncio.get_running_loop().call_later(args.duration, stop.set)
-        finished = getattr(operator, "finished", None)
-        exit_when = (lambda: operator.finished) if args.exit_when_done and finished is not None else None
-        on_status = _job_status_writer(cycle, args.status) if cycle is not None and args.status else None
-        return await serve(settings, site, operator, stop, exit_when=exit_when, protection=protection, cycle=cycle,
-                           on_status=on_status, view_dir=args.view if cycle is not None else None)
-
     try:
-        report = asyncio.run(main())
+        if args.zenoh:
+            from daemon.operator.zenoh_iface import ZenohOperator, session_config
+
+            motion = operator if not isinstance(operator, HoldStill) else None
+            conf = session_config(mode=None, config_file=args.zenoh, listen=args.zenoh_listen or ())
+            zenoh_operator = ZenohOperator(settings, conf, motion=motion, cycle=cycle)
+            operator = zenoh_operator
+            zenoh_operator.start()
+            log.info("operator interface on Zenoh (%s), key space backhoe/%s/", args.zenoh, settings.machine.id)
+        report = _serve(args, settings, site, operator, protection, cycle, asbuilt)
     finally:
         if zenoh_operator is not None:
             zenoh_operator.close()
+        if asbuilt is not None:
+            asbuilt.close()  # the service closed it (no-op then), unless it never ran
     if args.report:
         write_report(report, args.report)
     lat = report.timing.get("latency", {})
@@ -189,6 +196,51 @@ def _run(args: argparse.Namespace) -> int:
         log.error("%s failed: %s", "job" if args.job else "moves", script.get("reason"))
         return 1
     return 0
+
+
+def _open_asbuilt(args, settings, site, cycle, store, state):
+    """The work cycle's as-built writer, started (the cycle's terrain recovered from the store
+    when it holds earlier work), and the state with the store's path. The store: --asbuilt,
+    else the one the state file names, else asbuilt.sqlite in the state directory."""
+    import dataclasses
+    import time
+    from pathlib import Path
+
+    from daemon.service.asbuilt_writer import DEFAULT_NAME, AsBuiltWriter, StoreMismatchError
+
+    if args.asbuilt:
+        path, source = Path(args.asbuilt), "given by --asbuilt"
+    elif state.as_built_path:
+        path, source = Path(state.as_built_path), f"recovered from {store.path}"
+    else:
+        path, source = store.directory / DEFAULT_NAME, "the state directory's default"
+    # The ticks' clock is the monotonic one; the store keeps wall-clock (UTC) seconds, which
+    # stay in order across a reboot.
+    offset_s = time.time() - time.monotonic()
+    try:
+        writer = AsBuiltWriter.for_cycle(cycle, path, settings.machine.id, site.site.zone, created_s=time.time(),
+                                         t_offset_s=offset_s)
+    except StoreMismatchError as exc:
+        raise StoreMismatchError(f"{exc} (the store {source}; give --asbuilt NEW_FILE to start a new record "
+                                 f"for this terrain)") from exc
+    return writer, dataclasses.replace(state, as_built_path=str(path.resolve()))
+
+
+def _serve(args, settings, site, operator, protection, cycle, asbuilt):
+    """The service, until it stops; its report."""
+    from daemon.app import serve
+
+    async def main():
+        stop = asyncio.Event()
+        if args.duration is not None:
+            asyncio.get_running_loop().call_later(args.duration, stop.set)
+        finished = getattr(operator, "finished", None)
+        exit_when = (lambda: operator.finished) if args.exit_when_done and finished is not None else None
+        on_status = _job_status_writer(cycle, args.status) if cycle is not None and args.status else None
+        return await serve(settings, site, operator, stop, exit_when=exit_when, protection=protection, cycle=cycle,
+                           on_status=on_status, view_dir=args.view if cycle is not None else None, asbuilt=asbuilt)
+
+    return asyncio.run(main())
 
 
 def _job_status_writer(cycle, path: str):

@@ -327,6 +327,14 @@ class WorkCycle:
         self.message = "stopped by the operator"
         return {"phase": self.phase.value}
 
+    def flush_pass(self, t_s: float) -> None:
+        """The controller stops with a pass under way (SIGTERM, the end of a run): what the
+        bucket swept so far lowers the machine's terrain and goes to the as-built record, as
+        a pass cut short does; the cycle is not otherwise changed."""
+        if self.phase is Phase.EXCAVATE and self.sweep.samples >= 2:
+            self._record_cut(t_s)
+            self.remaining_m3 = self.site.remaining_m3()
+
     @property
     def finished(self) -> bool:
         return self.phase is Phase.DONE and self.plan is None and self.swing_target is None

@@ -107,10 +107,15 @@ class PassWriter:
         return self._store.pass_record(self.pass_id)
 
     def abort(self) -> None:
-        if not self._done:
-            self._store._conn.execute("ROLLBACK")
-            self._done = True
-            self._store._writer = None
+        if self._done:
+            return
+        self._done = True
+        self._store._writer = None
+        conn = self._store._conn
+        # SQLite may have rolled the transaction back itself (SQLITE_FULL, SQLITE_IOERR): a
+        # ROLLBACK then fails, and must not leave the store believing a pass is still open.
+        if conn.in_transaction:
+            conn.execute("ROLLBACK")
 
 
 class AsBuiltStore:
@@ -191,9 +196,15 @@ class AsBuiltStore:
             raise StoreError(f"{self.path}: pass {self._writer.pass_id} is still open")
         conn = self._conn
         conn.execute("BEGIN IMMEDIATE")
-        cur = conn.execute(
-            "INSERT INTO passes (t_start_s, t_end_s, mode, machine_id, n_points, cut_m3, meta_json) "
-            "VALUES (?, ?, ?, ?, 0, 0.0, ?)", (t_start_s, t_start_s, mode, machine_id, json.dumps(meta or {}, sort_keys=True)))
+        try:
+            cur = conn.execute(
+                "INSERT INTO passes (t_start_s, t_end_s, mode, machine_id, n_points, cut_m3, meta_json) "
+                "VALUES (?, ?, ?, ?, 0, 0.0, ?)", (t_start_s, t_start_s, mode, machine_id, json.dumps(meta or {}, sort_keys=True)))
+        except BaseException:
+            # a full disk here would leave the transaction open: every later BEGIN would fail
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            raise
         self._writer = PassWriter(self, int(cur.lastrowid))
         return self._writer
 

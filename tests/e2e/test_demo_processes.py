@@ -35,4 +35,9 @@ def test_the_processes_demo_is_driven_by_a_zenoh_operator(tmp_path, capsys):
     assert "pattern selected: trench" in log and "running: the work cycle starts" in log
     daemon_report = json.loads((run_dir / "run-report.json").read_text())
     assert daemon_report["job"]["cycles"], "the daemon's work cycle completed a cycle"
+    store = run_dir / "asbuilt.sqlite"  # the daemon's thread wrote every pass it finished
+    asbuilt = daemon_report["asbuilt"]
+    assert asbuilt["path"] == str(store) and asbuilt["errors"] == 0 and asbuilt["pending"] == 0
+    assert asbuilt["passes_written"] >= 1 and summary["asbuilt"] == asbuilt
+    assert f"as-built record: {store}, {asbuilt['passes_written']} passes" in out
     assert json.loads((run_dir / "summary.json").read_text()) == summary

@@ -127,3 +127,22 @@ def test_store_errors(tmp_path):
     AsBuiltStore.create(tmp_path / "a.sqlite", base_grid(), 9, 0.0).close()
     with pytest.raises(StoreError, match="already exists"):
         AsBuiltStore.create(tmp_path / "a.sqlite", base_grid(), 9, 0.0)
+
+
+def test_a_pass_the_database_rolled_back_itself_leaves_the_store_usable(tmp_path):
+    """SQLite rolls a transaction back by itself on SQLITE_FULL or SQLITE_IOERR: the pass's
+    abort must not fail on it and leave the store believing the pass is still open."""
+    with AsBuiltStore.create(tmp_path / "s.sqlite", TerrainGrid(0.0, 0.0, 0.5, np.full((20, 20), 10.0)), 9, 0.0) as store:
+        writer = store.begin_pass(0.0, "excavation", "ex01")
+        store._conn.execute("ROLLBACK")  # as the database does on a full disk
+        writer.abort()
+        rec = store.record_pass(pass_cut(0, 10), 1.0, 2.0, "excavation", "ex01")
+        assert rec.n_points == 10 and [p.pass_id for p in store.passes()] == [rec.pass_id]
+        # a full disk in the middle of a pass: the transaction it opened does not outlive it
+        pages = store._conn.execute("PRAGMA page_count").fetchone()[0]
+        store._conn.execute(f"PRAGMA max_page_count = {pages}")
+        with pytest.raises(Exception, match="full"):
+            store.record_pass(pass_cut(1, 4000), 3.0, 4.0, "excavation", "ex01")
+        assert not store._conn.in_transaction and store._writer is None
+        store._conn.execute("PRAGMA max_page_count = 1000000")
+        assert store.record_pass(pass_cut(1, 10), 5.0, 6.0, "excavation", "ex01").n_points == 10

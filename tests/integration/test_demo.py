@@ -8,6 +8,7 @@ import json
 
 from daemon.cli import main
 from daemon.cli._demo_job import SUMMARY_KEYS
+from daemon.product_model.asbuilt import AsBuiltStore
 
 
 def test_the_demo_moves_complete_in_lockstep(tmp_path, capsys):
@@ -30,3 +31,11 @@ def test_the_demo_job_reports_its_summary(tmp_path, capsys):
     assert summary["run_dir"] == str(tmp_path / "run")
     assert "phase" in out and "cycles" in out
     assert json.loads((tmp_path / "run" / "summary.json").read_text()) == summary
+    store = tmp_path / "run" / "asbuilt.sqlite"
+    written = summary["asbuilt"]["passes_written"]
+    # every finished pass, and the one under way when the timeout stopped the run (if any)
+    cut_short = 1 if summary["phase"] == "excavate" else 0
+    assert summary["asbuilt"]["path"] == str(store) and written == summary["passes"] + cut_short
+    with AsBuiltStore.open(store) as asbuilt:
+        assert len(asbuilt.passes()) == written
+    assert f"as-built record: {store}, {written} passes (backhoe asbuilt info --store {store})" in out
