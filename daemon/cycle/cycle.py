@@ -196,6 +196,9 @@ class WorkCycle:
         self.truck_sector: tuple[float, float] | None = None  # swing offsets from truck_swing the bucket is over the truck
         self.swing_target: float | None = None
         self.swing_gate_z: float | None = None  # the swing waits for the tip to be this high (body z)
+        # the way round to the truck was held fast: back to the dig azimuth, round again only
+        # once the tip is above the truck's sides (swing_gate_z)
+        self.backing_off = False
         self.hold: dict[str, float] = {}
         self.refs: dict[str, tuple[float, float]] = {}
         self.last_state = None
@@ -379,6 +382,15 @@ class WorkCycle:
                 self._start_here(state, t_s)
                 if self.plan is None:
                     return CycleOutput({}, None, self.phase)
+            elif self.phase is Phase.SWING_TO_TRUCK and not self.backing_off and self.swing_gate_z is not None:
+                # Held fast on the way round below the truck's sides: the bucket swung into
+                # ground the terrain model does not have (a trench's wall, spill beside the
+                # cut). It goes back the way it came, to the dig azimuth, while the lift goes
+                # on, and round again only above the truck's sides, where nothing is in the way.
+                self.backing_off = True
+                self.stalled, self.stopped_s = False, 0.0
+                self.message = "the swing to the truck was held fast low down: back, up, and round above the truck's sides"
+                self._event("swing_backed_off", segment=seg, swing_rad=measured["swing"])
             else:
                 self._abort(t_s, f"the bucket is held fast in {seg} ({self.phase.value}), not in a cut: "
                                  "something the terrain model does not know is in the way")
@@ -416,6 +428,9 @@ class WorkCycle:
             target = self.swing_target
             if gate_open:
                 self.swing_gate_z = None
+                self.backing_off = False
+            elif self.backing_off and self.dig_swing is not None:
+                target = self.dig_swing  # back out the way it came while the bucket rises
             else:
                 # Below the truck's sides: the swing may turn up to the edge of the sector over
                 # the truck while the bucket rises (a fence it stops at, not the truck), and on
@@ -537,6 +552,7 @@ class WorkCycle:
         self.truck_sector = self._sector(state, swing)
         self.swing_target = swing
         self.swing_gate_z = top.z_m + 0.5 * self.cfg.clearance_m
+        self.backing_off = False
         self._set_phase(Phase.SWING_TO_TRUCK, t_s)
 
     def _finish_cycle(self, state, t_s: float) -> None:

@@ -106,8 +106,8 @@ def test_silent_machine_blocks_the_controllers_valve_commands(transport, setting
                 if p.poll() is None:
                     os.kill(p.pid, signal.SIGCONT)
                 stop(p)
-    # staleness window (the hub tolerance: 10 periods) plus a tick plus the hub's delay
-    bound = (10 if transport.interface == "remote" else 3) * settings.control.period_s + 0.06
+    # staleness window (over the hub, HUB_TOLERANCE_OVERRIDES' periods) plus a tick plus the hub's delay
+    bound = (HUB_STALE_S if transport.interface == "remote" else 3 * settings.control.period_s) + 0.06
     assert reaction <= bound, reaction
     assert report["lifecycle"] == "FAULT"
     assert any("SENSOR_SILENT" in a for a in report["alarms"])

@@ -225,3 +225,24 @@ def test_a_swing_that_coasts_past_the_truck_fence_keeps_its_ramp_held_to_it():
     cycle._advance(state, {"swing": 1.45}, 0.01, 1.0, 0.0)  # ... and the swing coasted into the sector
     lead = SWING_LEAD_SHARE * cycle.cfg.stop_error_rad
     assert abs(cycle.swing_ref.angle_rad - 1.45) <= lead + 1e-9  # not left 0.25 rad behind (TRACKING_ERROR)
+
+
+def test_a_swing_held_fast_low_down_backs_out_the_way_it_came_and_goes_round_above_the_truck():
+    from daemon.cycle.phases import Phase
+
+    cycle = WorkCycle(load_file(), _flat_site())
+    cycle.phase, cycle.plan = Phase.SWING_TO_TRUCK, None
+    cycle.dig_swing, cycle.truck_swing, cycle.truck_sector = 0.0, 1.5, (-0.3, 0.2)
+    cycle.swing_target, cycle.swing_gate_z = 1.5, 2.0  # the truck's sides 2 m up (body z)
+    cycle.backing_off = True  # the stall branch of `step` set it: held fast at 0.8 rad
+    cycle.swing_ref.reset(0.8)
+    low = SimpleNamespace(tip_body=SimpleNamespace(z_m=-1.0), joints={"swing": SimpleNamespace(rate_rad_s=0.0)})
+    for _ in range(50):
+        cycle._advance(low, {"swing": cycle.swing_ref.angle_rad}, 0.01, 1.0, 0.0)
+    assert cycle.swing_ref.angle_rad < 0.8 - 0.01 and cycle.backing_off  # back toward the dig azimuth
+    back = cycle.swing_ref.angle_rad
+    high = SimpleNamespace(tip_body=SimpleNamespace(z_m=2.5), joints={"swing": SimpleNamespace(rate_rad_s=0.0)})
+    for _ in range(200):
+        cycle._advance(high, {"swing": cycle.swing_ref.angle_rad}, 0.01, 1.0, 0.0)
+    assert not cycle.backing_off and cycle.swing_gate_z is None
+    assert cycle.swing_ref.angle_rad > back + 0.3  # above the sides: round to the truck
