@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import pkgutil
 import sys
 
@@ -89,6 +90,14 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_status
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # the reader went away (`backhoe asbuilt info | head`): no traceback; stdout is
+        # pointed at /dev/null so that the interpreter's own flush at exit does not fail again
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass  # no file descriptor behind stdout (a test's capture)
+        return 141
 
 
 if __name__ == "__main__":

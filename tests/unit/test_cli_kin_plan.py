@@ -268,3 +268,16 @@ def test_console_script_plan_json_and_plot(tmp_path):
     data = json.loads(proc.stdout)
     assert data["mode"] == "trench" and data["samples"] and math.isfinite(data["duration_s"])
     assert png.exists()
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly(monkeypatch, capsys):
+    class Gone:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", Gone())
+    assert main(["kin", "fk", "0.3", "-1.2", "-1.0"]) == 141  # 128 + SIGPIPE, as a shell reports it
+    assert "Traceback" not in capsys.readouterr().err
