@@ -228,7 +228,7 @@ class ControlTick:
         self.t_last_s = t_s
         measured = {name: e.angle_rad for name, e in state.joints.items()}
         rates = {name: e.rate_rad_s for name, e in state.joints.items()}
-        if (predict_clearance is not None or self.supervisor.exclusion_zones) and not commands.design_relative:
+        if (predict_clearance is not None or self.supervisor.zones) and not commands.design_relative:
             # A design is loaded or zones are fenced off in the site frame: the work is
             # site-relative, so nothing moves without the machine's pose.
             commands = replace(commands, design_relative=True)
@@ -394,6 +394,7 @@ class Controller:
             if self.cycle is not None:
                 out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)
                 commands = replace(commands, references=out.references, motion=out.motion)
+                self.tick_fn.supervisor.work_zones = self.cycle.exclusion_zones
             result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.tip_after)
             frames = [self.codec.encode_valve_command(cmd) for cmd in result.valve_commands]
         except Exception as exc:  # noqa: BLE001 - any failure must end in Block

@@ -67,6 +67,8 @@ PATH_WINDOW_SAMPLES = 100
 PLAN_RANGE_MARGIN_RAD = 0.01
 # The plan's clock slower than this share of real time counts toward a stall.
 STALL_SPEED = 0.05
+# ... and so does a swing slower than this that should be turning (rad/s).
+SWING_STILL_RAD_S = 0.02
 # A planned pass is kept for the 3D view with at most about this many points.
 PLANNED_POINTS = 200
 
@@ -228,6 +230,8 @@ class WorkCycle:
         # Told of every finished pass that cut something (the as-built record). It is called
         # in the tick: it must only hand the pass on (a queue), never write to disk itself.
         self.on_pass: Callable[[PassDone], None] | None = None
+        # what the supervisor keeps the bucket out of for this work (the truck's cab)
+        self.exclusion_zones: list = []
         self.pass_t_start_s: float | None = None
         self.pass_min_clearance_m: float | None = None
 
@@ -263,6 +267,7 @@ class WorkCycle:
         if d < 3.0:
             raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre: too close to dump into")
         self.truck = truck
+        self.exclusion_zones = [truck.cab_zone()]
         self._event("truck_set", x_m=truck.x_m, y_m=truck.y_m, heading_rad=truck.heading_rad)
         return {"distance_m": d}
 
@@ -370,7 +375,7 @@ class WorkCycle:
             self.slowed_s += dt
         # a clock creeping at a few per cent is as stalled as one standing still
         moving = self.plan is not None and not self.parking and self.phase in MOVING_PHASES
-        self.stopped_s = self.stopped_s + dt if speed < STALL_SPEED and moving else 0.0
+        self.stopped_s = self.stopped_s + dt if (speed < STALL_SPEED or self._swing_stuck(state)) and moving else 0.0
         if self.stopped_s >= self.cfg.stall_s and not self.stalled:
             self.stalled = True
             self.stalls += 1
@@ -378,6 +383,13 @@ class WorkCycle:
             self._event("stalled", segment=seg, phase=self.phase.value, depth_m=self.current_depth_m())
             if self.phase is Phase.EXCAVATE:
                 self.message = f"the pass stalled in {seg}: the soil holds the bucket; change the depth (set_depth)"
+            elif self.phase is Phase.TRAVEL and self._swing_stuck(state):
+                # the swing back to the dig stands still short of it: the pass cannot start here
+                self._abort(t_s, f"the swing back to the dig is held at {measured['swing']:.2f} rad (target "
+                                 f"{self.swing_target:.2f} rad): something the terrain model does not know is in the "
+                                 "way, or the supervisor stopped it (an exclusion zone such as the truck's cab)")
+                self._hold_at(measured)
+                return CycleOutput({}, None, self.phase)
             elif self.phase is Phase.TRAVEL:
                 self._start_here(state, t_s)
                 if self.plan is None:
@@ -393,7 +405,8 @@ class WorkCycle:
                 self._event("swing_backed_off", segment=seg, swing_rad=measured["swing"])
             else:
                 self._abort(t_s, f"the bucket is held fast in {seg} ({self.phase.value}), not in a cut: "
-                                 "something the terrain model does not know is in the way")
+                                 "something the terrain model does not know is in the way, or the supervisor "
+                                 "stopped it (an exclusion zone such as the truck's cab, the design)")
                 self._hold_at(measured)
                 return CycleOutput({}, None, self.phase)
         self._advance(state, measured, dt, speed, t_s)
@@ -402,6 +415,18 @@ class WorkCycle:
             if self.plan is not None and self.plan.mode != "loading" and self.dig_swing is not None:
                 self._record_plan(state, t_s)
         return self._output(state, measured, speed)
+
+    def _swing_stuck(self, state) -> bool:
+        """The swing should be turning (a target not reached, its gate open) and stands still:
+        held fast, or stopped by the supervisor (an exclusion zone, the design), while the
+        front waits for it at the end of its way. Counted toward a stall like a stopped clock."""
+        if self.swing_target is None or self.swing_gate_z is not None or self.swing_ref.angle_rad is None:
+            return False
+        swing = state.joints.get("swing")
+        if swing is None:
+            return False
+        far = abs(math.remainder(swing.angle_rad - self.swing_target, 2 * math.pi)) > 2.0 * self.cfg.arrive_tolerance_rad
+        return far and abs(swing.rate_rad_s) < SWING_STILL_RAD_S
 
     def _record_plan(self, state, t_s: float) -> None:
         self.last_dig_depth_m = self.plan.request.depth_m

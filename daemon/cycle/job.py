@@ -70,11 +70,19 @@ class JobRequest:
             _finite("tip_angle_rad", self.tip_angle_rad, TIP_ANGLE_MIN_RAD, TIP_ANGLE_MAX_RAD)
 
 
+# The cab of a 10 t class dump truck ahead of its bed [E]: 1.75 m long, 2.3 m wide, its roof
+# 2.9 m above the ground, 0.2 m between the bed's front board and the cab.
+CAB_LENGTH_M = 1.75
+CAB_WIDTH_M = 2.3
+CAB_HEIGHT_M = 2.9
+CAB_GAP_M = 0.2
+
+
 @dataclass(frozen=True)
 class TruckSpec:
     x_m: float  # bed centre, site X
     y_m: float  # site Y
-    heading_rad: float  # grid azimuth of the bed's long axis
+    heading_rad: float  # grid azimuth of the bed's long axis, toward the cab
     ground_h_m: float  # ground under the truck, site H
     length_m: float = 5.1  # inner bed [E, 10 t class]
     width_m: float = 2.2
@@ -99,6 +107,17 @@ class TruckSpec:
         """Bed coordinates (u along the long axis, v to its left) -> site (X, Y)."""
         c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
         return self.x_m + u_m * c + v_m * s, self.y_m + u_m * s - v_m * c
+
+    def cab_zone(self):
+        """The truck's cab as an exclusion zone for the supervisor (`ExclusionZone`): a
+        cylinder round the cab ahead of the bed (+u), up to the cab's roof. The bucket is never
+        to come near the cab, where the driver sits (it is the one zone a loading machine's
+        operator must keep the bucket out of: the bucket goes round over the bed's rear end)."""
+        from daemon.safety.supervisor import ExclusionZone
+
+        x, y = self.to_site(0.5 * self.length_m + CAB_GAP_M + 0.5 * CAB_LENGTH_M, 0.0)
+        radius = math.hypot(0.5 * CAB_LENGTH_M, 0.5 * max(self.width_m, CAB_WIDTH_M))
+        return ExclusionZone("truck cab", x, y, radius, self.ground_h_m + CAB_HEIGHT_M)
 
     def corners(self) -> list[tuple[float, float]]:
         hl, hw = 0.5 * self.length_m, 0.5 * self.width_m

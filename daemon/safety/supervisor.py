@@ -75,13 +75,13 @@ class BusHealth:
     failed: str | None = None  # the receive or send error that stopped the bus
 
 
-# Transmission periods of the message set (DESIGN.md); the one place the daemon keeps them
-# (the simulator, which may not import the daemon's runtime, has its own for sending).
 # The joints whose motion moves the bucket against the design (the swing's sideways).
 DESIGN_JOINTS = ("boom", "arm", "bucket", "swing")
 # Below the design tolerance, a joint whose own motion brings the bucket this much closer to
 # (deeper under) the design in the lookahead is stopped (m; a rounding floor, not a margin).
 DEEPER_M = 1e-4
+# Transmission periods of the message set (DESIGN.md); the one place the daemon keeps them
+# (the simulator, which may not import the daemon's runtime, has its own for sending).
 ENCODER_PERIOD_S = 0.010
 ENCODER_HEARTBEAT_PERIOD_S = 0.100
 SLOPE_PERIOD_S = 0.010
@@ -111,8 +111,10 @@ class Supervisor:
         self._sent: dict[str, float] = {}
         self.overrun_streak = 0
         self.deadband_pct = settings.valves.deadband_pct
-        # Set at run time by whoever knows them (the work cycle from the operator's truck).
+        # Set at run time by whoever knows them: fixed ones, and the work's own (the work
+        # cycle's, from the operator's truck: its cab), which the controller sets every tick.
         self.exclusion_zones: list[ExclusionZone] = []
+        self.work_zones: list[ExclusionZone] = []
 
     # -- inputs the service hands over -----------------------------------------------------
 
@@ -203,6 +205,10 @@ class Supervisor:
             share = max(0.0, abs(flow) - self.deadband_pct) / (100.0 - self.deadband_pct)
             rates[name] = math.copysign(share * joint.max_rate_rad_s, flow)
         return rates
+
+    @property
+    def zones(self) -> list[ExclusionZone]:
+        return self.exclusion_zones + self.work_zones
 
     def _deepening_joints(self, commanded: dict[str, float], predict_clearance: Any) -> list[tuple[str, float]]:
         """The joints whose own commanded motion takes the bucket closer to (deeper under) the
@@ -314,11 +320,12 @@ class Supervisor:
             # takes the bucket deeper below the design than the tolerance is not made, and one
             # that lifts it out is.
             alarms.extend(self._design_alarms(now, self._commanded_rates(sent), predict_clearance, t_s))
-        if moving and self.exclusion_zones and predict_tip is not None:
+        zones = self.zones
+        if moving and zones and predict_tip is not None:
             commanded = self._commanded_rates(sent)
             tip_now, tip_ahead = predict_tip(None), predict_tip(commanded)
             if tip_now is not None and tip_ahead is not None:
-                for zone in self.exclusion_zones:
+                for zone in zones:
                     deeper = zone.intrusion_m(*tip_ahead, s.exclusion_margin_m)
                     if deeper > 0.0 and deeper > zone.intrusion_m(*tip_now, s.exclusion_margin_m):
                         alarms.append(Alarm("EXCLUSION_ZONE", Reaction.INHIBIT,

@@ -209,3 +209,48 @@ def test_a_short_job_reaches_the_design_without_over_dig(tmp_path):
     assert s["remaining_m3"] < 0.05, s["reason"]
     assert s["overdig_max_m"] <= 0.03  # the issue's bound, the true tip normal to the design
     assert s["grade_rms_m"] < 0.05  # the simulator's terrain over the region against the design
+
+
+def test_the_truck_cab_on_the_swing_path_stops_the_swing_and_the_cycle_says_why(tmp_path):
+    """The truck the other way round (its cab at the end the bucket comes round to): the
+    supervisor keeps the bucket out of the cab's zone (from the operator's set_truck), the
+    swing stops short of it, and the cycle aborts with the reason instead of waiting for ever
+    (or starting a pass where the swing stopped)."""
+    import math
+
+    job = JOB.read_text().replace("heading_rad = 3.14159", "heading_rad = 0.0")
+    job = job.replace('"example-design.xml"', f'"{CONFIG_DIR / "example-design.xml"}"').replace(
+        '"example-terrain.xml"', f'"{CONFIG_DIR / "example-terrain.xml"}"')
+    path = tmp_path / "cab-job.toml"
+    path.write_text(job)
+    sim = sim_config.load_file(None, list(sim_config.EXAMPLE_SITE_OVERRIDES) + ["truck.heading_offset_rad=0.0"])
+    seen = {"inside": 0, "closest": math.inf, "zone": None, "faults": 0, "inhibited": 0}
+
+    class Watch:
+        def __init__(self, script):
+            self.script = script
+
+        @property
+        def finished(self):
+            return self.script.finished
+
+        def commands(self, result, t_s):
+            zones = self.script.cycle.exclusion_zones
+            if result is not None and zones and result.state is not None and result.state.tip_site is not None:
+                zone, tip = zones[0], result.state.tip_site
+                seen["zone"] = zone
+                d = math.hypot(tip.x_m - zone.x_m, tip.y_m - zone.y_m)
+                if tip.h_m < zone.top_h_m:
+                    seen["closest"] = min(seen["closest"], d)
+                    seen["inside"] += d < zone.radius_m
+                seen["inhibited"] += any(a.code == "EXCLUSION_ZONE" for a in result.alarms)
+                seen["faults"] += result.lifecycle.latched
+            return self.script.commands(result, t_s)
+
+    run = run_job_lockstep(load_file(), sim, path, duration_s=40.0, wrap_operator=Watch)
+    assert seen["zone"] is not None and seen["zone"].name == "truck cab"
+    assert seen["inhibited"] > 0, seen  # the supervisor stopped the swing at the cab's zone
+    assert seen["inside"] == 0, seen  # the bucket never in the cab's cylinder below its roof
+    assert seen["faults"] == 0, seen  # stopped, not faulted
+    aborted = [e for e in run.cycle.events if e["event"] == "cycle_aborted"]
+    assert aborted and "exclusion zone" in aborted[0]["reason"], run.cycle.events[-3:]
