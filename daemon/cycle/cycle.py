@@ -201,6 +201,9 @@ class WorkCycle:
         # the way round to the truck was held fast: back to the dig azimuth, round again only
         # once the tip is above the truck's sides (swing_gate_z)
         self.backing_off = False
+        # the bucket's lowest point stays above this (body z) while it is over the truck
+        self.truck_top_z: float | None = None
+        self._above_truck: tuple[Plan, float] | None = None
         self.hold: dict[str, float] = {}
         self.refs: dict[str, tuple[float, float]] = {}
         self.last_state = None
@@ -486,7 +489,9 @@ class WorkCycle:
         phase = self.phase
         if phase is Phase.TRAVEL or (self.parking and phase in (Phase.SELECT, Phase.DONE)):
             if self.truck_sector is not None and self._over_truck(swing_now):
-                limit = 0.0  # not down while the bucket is still over the truck
+                # not down while the bucket is still over the truck: the plan goes on only as
+                # far as it keeps the bucket above the truck's sides
+                limit = min(limit, self._above_truck_until(plan))
             elif not swing_arrived:
                 limit = min(limit, self._segment_end(plan, "approach"))
         elif phase in (Phase.SWING_TO_TRUCK, Phase.TO_UNLOAD):
@@ -577,6 +582,7 @@ class WorkCycle:
         self.truck_sector = self._sector(state, swing)
         self.swing_target = swing
         self.swing_gate_z = top.z_m + 0.5 * self.cfg.clearance_m
+        self.truck_top_z = self.swing_gate_z
         self.backing_off = False
         self._set_phase(Phase.SWING_TO_TRUCK, t_s)
 
@@ -722,6 +728,23 @@ class WorkCycle:
             return None
         edge = hi if off > hi else lo
         return math.remainder(self.truck_swing + edge, 2 * math.pi)
+
+    def _above_truck_until(self, plan: Plan) -> float:
+        """How far the plan's clock may run while the bucket is over the truck: to the last
+        sample before the bucket's lowest point (its outline) first comes down below the
+        truck's sides and half the clearance (0 without a truck height)."""
+        if self.truck_top_z is None:
+            return 0.0
+        if self._above_truck is None or self._above_truck[0] is not plan:
+            path = plan.path
+            _, oz = kin.bucket_outline_array(path.x_m, path.z_m, path.phi_rad, self.geometry)
+            below = np.flatnonzero(oz.min(axis=1) < self.truck_top_z)
+            if not len(below):
+                until = plan.duration_s
+            else:
+                until = float(plan.t_s[below[0] - 1]) if below[0] > 0 else 0.0
+            self._above_truck = (plan, until)
+        return self._above_truck[1]
 
     def _over_truck(self, swing_now: float) -> bool:
         lo, hi = self.truck_sector

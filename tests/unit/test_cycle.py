@@ -246,3 +246,23 @@ def test_a_swing_held_fast_low_down_backs_out_the_way_it_came_and_goes_round_abo
         cycle._advance(high, {"swing": cycle.swing_ref.angle_rad}, 0.01, 1.0, 0.0)
     assert not cycle.backing_off and cycle.swing_gate_z is None
     assert cycle.swing_ref.angle_rad > back + 0.3  # above the sides: round to the truck
+
+
+def test_over_the_truck_the_way_back_goes_on_only_while_the_bucket_stays_above_its_sides():
+    from daemon.geometry import kinematics as kin
+
+    cycle = WorkCycle(load_file(), _flat_site())
+    n = 31
+    path = SimpleNamespace(x_m=np.full(n, 6.0), z_m=np.linspace(3.0, 0.0, n), phi_rad=np.full(n, -1.2))
+    plan = SimpleNamespace(path=path, t_s=np.linspace(0.0, 3.0, n), duration_s=3.0)
+    cycle.truck_top_z = 1.5
+    until = cycle._above_truck_until(plan)
+    _, oz = kin.bucket_outline_array(path.x_m, path.z_m, path.phi_rad, cycle.geometry)
+    bottom = oz.min(axis=1)
+    i = int(np.searchsorted(plan.t_s, until))
+    assert 0.0 < until < 3.0
+    assert bottom[i] >= 1.5 and bottom[i + 1] < 1.5  # up to the last sample above the sides
+    path.z_m = np.linspace(6.0, 5.0, n)  # a way back that stays high: no limit
+    assert cycle._above_truck_until(SimpleNamespace(path=path, t_s=plan.t_s, duration_s=3.0)) == 3.0
+    cycle.truck_top_z = None  # no truck height known: nothing moves over the truck
+    assert cycle._above_truck_until(plan) == 0.0
