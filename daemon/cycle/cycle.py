@@ -203,7 +203,7 @@ class WorkCycle:
         self.backing_off = False
         # the bucket's lowest point stays above this (body z) while it is over the truck
         self.truck_top_z: float | None = None
-        self._above_truck: tuple[Plan, float] | None = None
+        self._above_truck: tuple[Plan, np.ndarray] | None = None  # a plan and its bucket's lowest point per sample
         self.hold: dict[str, float] = {}
         self.refs: dict[str, tuple[float, float]] = {}
         self.last_state = None
@@ -731,20 +731,21 @@ class WorkCycle:
 
     def _above_truck_until(self, plan: Plan) -> float:
         """How far the plan's clock may run while the bucket is over the truck: to the last
-        sample before the bucket's lowest point (its outline) first comes down below the
-        truck's sides and half the clearance (0 without a truck height)."""
+        sample before the bucket's lowest point (its outline) comes down below the truck's
+        sides and half the clearance, from where the clock stands (0 without a truck height)."""
         if self.truck_top_z is None:
             return 0.0
         if self._above_truck is None or self._above_truck[0] is not plan:
             path = plan.path
             _, oz = kin.bucket_outline_array(path.x_m, path.z_m, path.phi_rad, self.geometry)
-            below = np.flatnonzero(oz.min(axis=1) < self.truck_top_z)
-            if not len(below):
-                until = plan.duration_s
-            else:
-                until = float(plan.t_s[below[0] - 1]) if below[0] > 0 else 0.0
-            self._above_truck = (plan, until)
-        return self._above_truck[1]
+            self._above_truck = (plan, oz.min(axis=1))
+        bottom = self._above_truck[1]
+        i0 = plan.index_at(self.plan_t) if self.plan is plan else 0
+        below = np.flatnonzero(bottom[i0:] < self.truck_top_z)
+        if not len(below):
+            return plan.duration_s
+        i = i0 + int(below[0])
+        return float(plan.t_s[i - 1]) if i > 0 else 0.0
 
     def _over_truck(self, swing_now: float) -> bool:
         lo, hi = self.truck_sector
