@@ -78,8 +78,8 @@ class FieldService:
     """The controller as an asyncio service on a real bus: `run()` until stopped.
 
     Ticks run as soon as a complete set of joint readings has arrived, once the frames waiting
-    with it are all taken in (`CanPort`'s batch); a deadline tick (1.5 periods after the last one) keeps valve commands flowing as Block
-    when the set does not complete. Around the ticks: systemd notification (READY, STATUS,
+    with it are all taken in (`CanPort`'s batch); a deadline tick (1.5 periods after the last
+    one) keeps valve commands flowing as Block when the set does not complete. Around the ticks: systemd notification (READY, STATUS,
     WATCHDOG only while the loop is healthy, STOPPING), the CAN recording, staleness logging,
     and on the way out Block on every valve for several cycles before the bus closes.
     """
@@ -119,7 +119,6 @@ class FieldService:
         self.stale_sources: set[str] = set()
         self.gc_pauses = GcPauses()
         self.t_set_complete: float | None = None  # a set of joint frames completed in this batch, received then
-        self.slow_ticks = 0
 
     # -- the hot path --------------------------------------------------------------------
 
@@ -152,7 +151,6 @@ class FieldService:
             self._slow_tick(t_start, t0, compute, cpu)
 
     def _slow_tick(self, t_s: float, t0_perf: float, compute_s: float, cpu_s: float) -> None:
-        self.slow_ticks += 1
         gc_pause = self.gc_pauses.during(t0_perf)
         where = ""
         if self.cycle is not None:

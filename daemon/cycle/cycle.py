@@ -332,7 +332,6 @@ class WorkCycle:
         """End the job: the machine holds where it is, the plan is dropped."""
         self.started = False
         self._record_cut(self.t_last_s or 0.0)
-        self.remaining_m3 = self.site.remaining_m3()
         self.plan = None
         self._set_phase(Phase.DONE, self.t_last_s or 0.0)
         self.message = "stopped by the operator"
@@ -344,7 +343,6 @@ class WorkCycle:
         a pass cut short does; the cycle is not otherwise changed."""
         if self.phase is Phase.EXCAVATE and self.sweep.samples >= 2:
             self._record_cut(t_s)
-            self.remaining_m3 = self.site.remaining_m3()
 
     @property
     def finished(self) -> bool:
@@ -378,7 +376,8 @@ class WorkCycle:
             self.slowed_s += dt
         # a clock creeping at a few per cent is as stalled as one standing still
         moving = self.plan is not None and not self.parking and self.phase in MOVING_PHASES
-        self.stopped_s = self.stopped_s + dt if (speed < STALL_SPEED or self._swing_stuck(state)) and moving else 0.0
+        swing_stuck = self._swing_stuck(state)
+        self.stopped_s = self.stopped_s + dt if (speed < STALL_SPEED or swing_stuck) and moving else 0.0
         if self.stopped_s >= self.cfg.stall_s and not self.stalled:
             self.stalled = True
             self.stalls += 1
@@ -386,7 +385,7 @@ class WorkCycle:
             self._event("stalled", segment=seg, phase=self.phase.value, depth_m=self.current_depth_m())
             if self.phase is Phase.EXCAVATE:
                 self.message = f"the pass stalled in {seg}: the soil holds the bucket; change the depth (set_depth)"
-            elif self.phase is Phase.TRAVEL and self._swing_stuck(state):
+            elif self.phase is Phase.TRAVEL and swing_stuck:
                 # the swing back to the dig stands still short of it: the pass cannot start here
                 self._abort(t_s, f"the swing back to the dig is held at {measured['swing']:.2f} rad (target "
                                  f"{self.swing_target:.2f} rad): something the terrain model does not know is in the "
@@ -541,11 +540,14 @@ class WorkCycle:
 
     def _record_cut(self, t_s: float):
         """The pass's swept cutting edge lowers the machine's terrain (also a pass cut short:
-        the bucket did cut what it swept); the as-built record is told. The `Cut`, or None."""
+        the bucket did cut what it swept), the region's remaining volume follows, the as-built
+        record is told. The `Cut`, or None."""
         cut = self.site.record_sweep(self.sweep)
-        if cut is not None and len(cut.cells) and self.on_pass is not None:
-            self.on_pass(PassDone(cut, self.pass_t_start_s if self.pass_t_start_s is not None else t_s, t_s,
-                                  self.plan.mode if self.plan else "", self.pass_min_clearance_m, self.cycle_index))
+        if cut is not None:
+            self.remaining_m3 = self.site.remaining_m3()
+            if len(cut.cells) and self.on_pass is not None:
+                self.on_pass(PassDone(cut, self.pass_t_start_s if self.pass_t_start_s is not None else t_s, t_s,
+                                      self.plan.mode if self.plan else "", self.pass_min_clearance_m, self.cycle_index))
         self.pass_t_start_s, self.pass_min_clearance_m = None, None
         return cut
 
@@ -554,7 +556,6 @@ class WorkCycle:
         cut = self._record_cut(t_s)
         self.passes += 1
         self.pass_cut_m3 = cut.volume_m3 if cut is not None else 0.0
-        self.remaining_m3 = self.site.remaining_m3()
         self._event("pass_done", passes=self.passes, cut_m3=self.pass_cut_m3, remaining_m3=self.remaining_m3,
                     mode=self.plan.mode if self.plan else None)
 
@@ -869,7 +870,6 @@ class WorkCycle:
 
     def _abort(self, t_s: float, why: str) -> None:
         self._record_cut(t_s)
-        self.remaining_m3 = self.site.remaining_m3()
         self.plan = None
         self.started = False
         self.parking = False

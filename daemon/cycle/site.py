@@ -174,10 +174,11 @@ class SiteModel:
 
     def record_pass(self, left_xyh: np.ndarray, right_xyh: np.ndarray):
         """Lower the terrain along an executed cutting-edge path given whole; the `Cut` it made."""
-        sweep = self.sweep()
-        for a, b in zip(np.asarray(left_xyh), np.asarray(right_xyh)):
-            sweep.add(a, b)
-        return self.record_sweep(sweep)
+        if len(left_xyh) < 2:
+            return None
+        cut = self.terrain.cut_swept_edge(np.asarray(left_xyh), np.asarray(right_xyh))
+        self.cut_m3 += cut.volume_m3
+        return cut
 
 
 def depth_below(surface: Any, x: float, y: float, h: float, vertical_m: float, step_m: float = 0.01) -> float:
