@@ -3,7 +3,9 @@ the upward, downward and trench modes of Fig. 4.
 
 A pass runs toward the machine (x decreasing) from the start point. With xi the horizontal
 distance travelled from the start and S the present terrain shifted to pass through the start
-(the start itself when it lies on the terrain), the tip runs at a depth delta(xi) below S:
+(the start itself when it lies on the terrain), its roughness smoothed out over the bucket's
+length (ridges, dips and low steps that earlier passes left are cut through; walls and faces
+stay: `guide_surface`), the tip runs at a depth delta(xi) below S:
 
 - cutting (3.5(1)): from the surface down to the depth, entering along the bucket's bottom
   plate (`ENTRY_CLEARANCE_RAD` steeper than it) and levelling out, as wide as and sweeping the
@@ -92,6 +94,14 @@ BLEND_PER_RAD = 2.0
 # A regenerated pass may end this much over one bucket load (the soil already in the bucket
 # cannot be undone); beyond it the change is refused.
 RESUME_OVERFILL = 1.10
+# The depth is measured from the terrain smoothed over this share of the bucket length (pin to
+# tip): ridges and dips shorter than the bucket, which earlier passes leave, are cut through
+# and not followed (following them turns the bucket to and fro and slows the pass by a
+# third); sampled this fine; heights this far apart count for exp(-1) toward each other's
+# mean (a step of 0.4 m that a pass left counts for 0.85, a trench's side of 1.5 m for 0.1).
+GUIDE_WINDOW_SHARE = 1.0
+GUIDE_STEP_M = 0.05
+GUIDE_STEP_HEIGHT_M = 1.0
 # Steepest terrain gradient the bucket attitude follows.
 MAX_FOLLOWED_SLOPE_RAD = math.radians(35.0)
 
@@ -131,9 +141,37 @@ class ExcavationResult:
 
 
 def reference_surface(terrain, x_start_m: float, z_start_m: float):
-    """The terrain shifted to pass through the start: the surface the depth is measured from."""
+    """The terrain shifted to pass through the start: the surface the area is measured under."""
     dz = z_start_m - terrain.z_at(x_start_m)
     return terrain if abs(dz) < 1e-12 else terrain.shifted(dz, "terrain through the start")
+
+
+def depth_reference(terrain, x_start_m: float, z_start_m: float, geometry):
+    """The line a pass's depth is measured from: the terrain through the start, its
+    roughness smoothed out over the bucket's length (`guide_surface`)."""
+    surface = reference_surface(terrain, x_start_m, z_start_m)
+    return guide_surface(surface, x_start_m, z_start_m, GUIDE_WINDOW_SHARE * geometry.bucket_length_m)
+
+
+def guide_surface(surface, x_start_m: float, z_start_m: float, window_m: float):
+    """The reference surface with its roughness smoothed out, still through the start: the
+    line the depth is measured from and the bucket's attitude follows. Each point is the mean
+    of the surface within `window_m`, weighted by how near in height each part is
+    (exp(-(dz / GUIDE_STEP_HEIGHT_M)^2)): ridges and dips a few decimetres high are averaged
+    away, while a wall, a face or a trench's side, metres high, stays where it is, and a
+    straight slope stays straight."""
+    if window_m <= GUIDE_STEP_M:
+        return surface
+    x = np.arange(surface.x_m[0], surface.x_m[-1] + 0.5 * GUIDE_STEP_M, GUIDE_STEP_M)
+    if x.size < 3:
+        return surface
+    half = int(round(0.5 * window_m / GUIDE_STEP_M))
+    z = surface.z_at(x)
+    pad = np.concatenate([np.full(half, z[0]), z, np.full(half, z[-1])])
+    near = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)  # (n, window)
+    w = np.exp(-(((near - z[:, None]) / GUIDE_STEP_HEIGHT_M) ** 2))
+    line = Polyline(x, (w * near).sum(axis=1) / w.sum(axis=1), "terrain through the start, smoothed")
+    return line.shifted(z_start_m - line.z_at(x_start_m), line.name)
 
 
 def entry_length_m(depth_m: float, radius_m: float, slope: float) -> float:
@@ -302,6 +340,8 @@ class _Context:
     def __init__(self, spec, surface, terrain, design, geometry, joints, resume, spacing_m):
         self.spec = spec
         self.surface = surface
+        # the line the depth is measured from (depth_reference); the area is the surface's
+        self.guide = guide_surface(surface, spec.x_start_m, spec.z_start_m, GUIDE_WINDOW_SHARE * geometry.bucket_length_m)
         self.terrain = terrain
         self.design = design
         self.geometry = geometry
@@ -335,7 +375,7 @@ class _Context:
         if not blocked.any():
             return limit
         x_wall = float(xs[int(np.argmax(blocked))])
-        extra = 0.0 if self.resume is None else blend_length_m(d - (self.surface.z_at(x0) - self.resume.z_m), self.resume.depth_slope)  # at least
+        extra = 0.0 if self.resume is None else blend_length_m(d - (self.guide.z_at(x0) - self.resume.z_m), self.resume.depth_slope)  # at least
         return max(0.0, x0 - x_wall - extra - r - 0.1)
 
     def _slope_angle(self, x):
@@ -344,7 +384,7 @@ class _Context:
         not walls."""
         xs = np.asarray(x, dtype=float)
         w = self.window
-        slope = (self.surface.z_at(xs + w) - self.surface.z_at(xs)) / w
+        slope = (self.guide.z_at(xs + w) - self.guide.z_at(xs)) / w
         return np.clip(np.arctan(slope), -MAX_FOLLOWED_SLOPE_RAD, MAX_FOLLOWED_SLOPE_RAD)
 
     def _n(self, length_m: float) -> int:
@@ -403,7 +443,7 @@ class _Context:
         else:
             res = self.resume
             xi_c = x0 - res.x_m
-            delta_c = self.surface.z_at(res.x_m) - res.z_m
+            delta_c = self.guide.z_at(res.x_m) - res.z_m
             alpha_c = kin.tip_angle_rad(res.phi_rad) - float(self._slope_angle(res.x_m))
             blend_d = blend_length_m(d - delta_c, res.depth_slope)
             # the bucket turns to the new tip angle over a way of its own, at least the depth's
@@ -428,7 +468,7 @@ class _Context:
 
         xi = np.concatenate(xis)
         x = x0 - xi
-        z = self.surface.z_at(x) - np.concatenate(deltas)
+        z = self.guide.z_at(x) - np.concatenate(deltas)
         slope = self._slope_angle(x)
         alpha = np.concatenate(alphas) + slope
         # While entering and pulling, the bottom plate trails above the ground just cut and the
@@ -470,7 +510,7 @@ class _Context:
     def floor(self, xs):
         """The pull's floor (the pass's depth under the reference surface), never below the
         design: what the curling bucket stays above while scooping."""
-        lower = self.surface.z_at(xs) - self.spec.depth_m
+        lower = self.guide.z_at(xs) - self.spec.depth_m
         return lower if self.design is None else np.maximum(lower, self.design.z_at(xs))
 
     def settle(self, path: Path) -> Path:

@@ -381,9 +381,10 @@ def regenerate(plan: Plan, t_s: float, depth_m: float, pose: kin.Pose | None = N
     dig = np.array([s not in ("approach",) for s in plan.path.segment[: i + 1]])
     xs = np.concatenate([plan.path.x_m[: i + 1][dig], [here.x_m]])
     zs = np.concatenate([plan.path.z_m[: i + 1][dig], [here.z_m]])
-    from daemon.planning.excavation import reference_surface
+    from daemon.planning.excavation import depth_reference, reference_surface
 
     surface = reference_surface(r.terrain, r.start_x_m, r.start_z_m)
+    guide = depth_reference(r.terrain, r.start_x_m, r.start_z_m, geometry)
     done = swept_area(xs, zs, surface)
     alpha = _tip_angle(r.tip_angle_rad, r.soil, float(depth_m), geometry, r.kd)
     spec = ExcavationSpec(r.mode, r.start_x_m, r.start_z_m, float(depth_m), alpha, plan.info["target_area_m2"], None)
@@ -392,7 +393,7 @@ def regenerate(plan: Plan, t_s: float, depth_m: float, pose: kin.Pose | None = N
                                  now_rates, geometry)
     depth_slope = alpha_slope = 0.0
     if vx < -0.02:
-        ground_slope = (surface.z_at(here.x_m + 0.01) - surface.z_at(here.x_m - 0.01)) / 0.02
+        ground_slope = (guide.z_at(here.x_m + 0.01) - guide.z_at(here.x_m - 0.01)) / 0.02
         depth_slope = max(-3.0, min(3.0, vz / vx - ground_slope))
         alpha_slope = max(-5.0, min(5.0, vphi / -vx))
     resume = Resume(here.x_m, here.z_m, here.phi_rad, done, depth_slope, alpha_slope, (xs[:-1], zs[:-1]))

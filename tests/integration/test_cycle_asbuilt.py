@@ -76,5 +76,6 @@ def test_a_run_on_the_same_store_starts_from_the_as_built_terrain(first, tmp_pat
     shutil.copy(path, again)  # the store as a restart finds it (closed: no WAL left beside it)
     run = _run(again, 3.0)
     report = run.summary["asbuilt"]
-    assert report["created"] is False and report["passes_before"] == fresh.cycle.passes
+    # every pass the first run wrote, the one cut short where its clock stopped included
+    assert report["created"] is False and report["passes_before"] == fresh.summary["asbuilt"]["passes_written"]
     assert _remaining_at_start(run) < _remaining_at_start(fresh) - 0.5 * fresh.cycle.site.cut_m3

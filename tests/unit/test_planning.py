@@ -202,7 +202,7 @@ def test_a_design_floor_above_the_pass_depth_clips_the_pass():
 def test_excavation_stays_within_the_pass_depth(case_id):
     plan = planned(case_id)
     r = plan.request
-    surface = excavation.reference_surface(r.terrain, r.start_x_m, r.start_z_m)
+    surface = excavation.depth_reference(r.terrain, r.start_x_m, r.start_z_m, G)
     dig = np.array([s != "approach" for s in plan.segment])
     x, z, phi = plan.path.x_m[dig], plan.path.z_m[dig], plan.path.phi_rad[dig]
     assert np.all(z >= surface.z_at(x) - r.depth_m - 1e-9)
@@ -294,6 +294,36 @@ def test_cutting_turns_the_bucket_and_the_pull_holds_the_tip_angle():
     assert plan.path.z_m[pull] == pytest.approx(np.full(pull.size, GROUND - 0.25))  # horizontal
 
 
+# What earlier passes leave: low ridges between their cuts and a step down where the last one
+# started.
+_X = np.arange(-5.0, 14.0, 0.05)
+ROUGH = Polyline(_X, GROUND - 0.4 * (_X < 6.0) + 0.15 * np.exp(-(((_X - 5.2) / 0.1) ** 2))
+                 + 0.12 * np.exp(-(((_X - 4.4) / 0.12) ** 2)), "rough")
+
+
+@pytest.mark.parametrize("mode", excavation.EXCAVATION_MODES)
+def test_a_pass_cuts_through_the_ridges_earlier_passes_left_without_turning_the_bucket_to_and_fro(mode):
+    plan = plan_pass(mode, 6.5, 0.4, "relatively-easy", ROUGH, None, MACHINE)
+    dig = np.array([s in ("cutting", "pull") for s in plan.segment])
+    bucket = plan.q[dig, 2]
+    # the bucket joint turns about as far as its attitude has to change, not back and forth
+    # over each ridge (following the ridges: 1.5-1.9 rad more)
+    assert np.abs(np.diff(bucket)).sum() - abs(bucket[-1] - bucket[0]) < 0.8
+    guide = excavation.depth_reference(ROUGH, 6.5, ROUGH.z_at(6.5), G)
+    bump = lambda line: line.z_at(5.2) - 0.5 * (line.z_at(4.9) + line.z_at(5.5))  # noqa: E731
+    assert bump(ROUGH) == pytest.approx(0.15, abs=0.01) and abs(bump(guide)) < 0.04  # the ridge smoothed away
+    assert plan.area_m2 == pytest.approx(plan.info["target_area_m2"], rel=0.02)
+
+
+def test_the_depth_reference_keeps_walls_and_straight_slopes():
+    trench = excavation.depth_reference(TRENCH_TERRAIN, 6.8, TRENCH_TERRAIN.z_at(6.8), G)
+    assert trench.z_at(6.8) == pytest.approx(-3.2, abs=1e-9)  # through the start
+    assert trench.z_at(6.0) == pytest.approx(-3.2, abs=0.02)  # the floor, 0.8 m from the walls
+    bank = excavation.depth_reference(BANK, 6.75, BANK.z_at(6.75), G)
+    xs = np.linspace(6.3, 7.2, 10)
+    assert bank.z_at(xs) == pytest.approx(BANK.z_at(xs), abs=1e-6)  # the face's middle, straight
+
+
 @pytest.mark.parametrize("case_id", [c for c in CASE_IDS if planned(c).mode in excavation.EXCAVATION_MODES])
 def test_the_bottom_plate_trails_above_the_ground_behind_the_tip(case_id):
     plan = planned(case_id)
@@ -318,7 +348,11 @@ def test_upward_keeps_the_bucket_open_along_the_face():
     x = plan.path.x_m[pull]
     # tip angle = pull angle + the face's gradient: open, not curling, all along the face
     rel = np.array([kin.tip_angle_rad(p) for p in plan.path.phi_rad[pull]]) - math.radians(30)
-    inner = (x > 5.5 + 0.8) & (x < 8.0 - 0.8)  # away from the face's ends
+    # away from the face's ends: by half the smoothing of the surface the depth follows, and at
+    # the upper end also by the way behind the tip the gradient is taken over
+    half = 0.5 * excavation.GUIDE_WINDOW_SHARE * G.bucket_length_m + 0.05
+    inner = (x > 5.5 + half) & (x < 8.0 - half - 0.5 * G.bucket_length_m)
+    assert inner.sum() >= 5
     assert rel[inner] == pytest.approx(np.full(inner.sum(), plan.info["tip_angle_rad"]), abs=1e-6)
     # the pull runs down the face
     assert np.all(np.diff(plan.path.z_m[pull]) <= 1e-12)
