@@ -11,9 +11,14 @@ import math
 
 
 class RampReference:
-    def __init__(self, max_rate_rad_s: float, max_accel_rad_s2: float, continuous: bool = False):
+    def __init__(self, max_rate_rad_s: float, max_accel_rad_s2: float, continuous: bool = False,
+                 brake_rad_s2: float | None = None):
+        """`brake_rad_s2`: the deceleration the ramp plans its stop at a setpoint with (default
+        `max_accel_rad_s2`); less than the acceleration where the joint brakes less hard than
+        it is rated for, or lags: the ramp then starts braking early enough for it."""
         self.max_rate = max_rate_rad_s
         self.max_accel = max_accel_rad_s2
+        self.brake = max_accel_rad_s2 if brake_rad_s2 is None else min(brake_rad_s2, max_accel_rad_s2)
         self.continuous = continuous
         self.angle_rad: float | None = None
         self.rate_rad_s = 0.0
@@ -53,8 +58,8 @@ class RampReference:
         if self.continuous:
             distance = math.remainder(distance, 2.0 * math.pi)
         # Fastest rate from which the joint can still stop at the setpoint, decelerating by
-        # max_accel * dt_s per tick (the discrete form of sqrt(2 a d), which would overshoot).
-        a_dt = self.max_accel * dt_s
+        # brake * dt_s per tick (the discrete form of sqrt(2 a d), which would overshoot).
+        a_dt = self.brake * dt_s
         stoppable = a_dt * (math.sqrt(0.25 + 2.0 * abs(distance) / (a_dt * dt_s)) - 0.5) if a_dt > 0.0 else 0.0
         wanted = math.copysign(min(self.max_rate, stoppable), distance)
         step = self.max_accel * dt_s

@@ -47,7 +47,7 @@ from daemon.cycle.phases import Phase
 from daemon.cycle.site import REACH_M, SiteModel
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
-from daemon.planning import Plan, PlanningError, plan_pass, regenerate
+from daemon.planning import Plan, PlanningError, finish_here, plan_pass, regenerate
 from daemon.planning.loading import Truck
 from daemon.product_model.protection import cutting_edge_site
 from daemon.safety.lifecycle import Lifecycle
@@ -301,14 +301,28 @@ class WorkCycle:
 
     def end_pass(self) -> dict:
         """Phase 3: the operator ends the pass where the bucket is (a stalled cut the depth
-        cannot free): the bucket goes from here to the truck with what it holds."""
+        cannot free). In the cutting or pull, the bucket curls from here to hold what it has
+        cut and lifts clear (`planning.finish_here`), and the cycle goes on to the truck; a
+        bucket already curling or lifting (or held fast ending a pass) goes from here to the
+        truck with what it holds."""
         if self.phase is not Phase.EXCAVATE or self.plan is None:
             raise JobError("BAD_PHASE", f"a pass is ended in phase {Phase.EXCAVATE.value}; the cycle is in {self.phase.value}")
         state = self._need_state()
         t_s = self.t_last_s or 0.0
+        segment = self.plan.segment_at(self.plan_t)
+        if segment not in ("scooping", "lift") and "ended_at_s" not in self.plan.info:
+            rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in ARM_JOINTS))
+            try:
+                self.plan, self.plan_t = finish_here(self.plan, self.plan_t, pose=state.tip_body, rates=rates), 0.0
+            except (PlanningError, kin.KinematicsError):
+                pass  # no curl from here (the design, a joint's range): straight to the truck
+            else:
+                self.stalled, self.stopped_s, self.message = False, 0.0, "pass ended by the operator: curling and lifting out"
+                self._event("pass_ended", by="operator", curl=True)
+                return {"phase": self.phase.value}
         self._finish_pass(t_s)
         self._begin_loading(state, {n: e.angle_rad for n, e in state.joints.items()}, t_s)
-        self._event("pass_ended", by="operator")
+        self._event("pass_ended", by="operator", curl=False)
         return {"phase": self.phase.value}
 
     def set_unload_speed(self, share: float) -> dict:
@@ -443,8 +457,14 @@ class WorkCycle:
     def _begin_travel(self, t_s: float) -> None:
         self.cycle_start_s = t_s
         self.cycle_index += 1
-        self.swing_target = self.dig_swing
+        self._aim_swing(self.dig_swing)
         self._set_phase(Phase.TRAVEL, t_s)
+
+    def _aim_swing(self, target: float | None, loaded: bool = False) -> None:
+        """The swing's next target; a loaded swing brakes less hard (`loaded_brake_share`)."""
+        self.swing_target = target
+        rated = self.swing_joint.max_accel_rad_s2
+        self.swing_ref.brake = self.cfg.loaded_brake_share * rated if loaded else rated
 
     def _advance(self, state, measured, dt: float, speed: float, t_s: float) -> None:
         swing_now = measured["swing"]
@@ -527,14 +547,16 @@ class WorkCycle:
             if self.plan_t >= plan.duration_s - 1e-9:
                 self._finish_pass(t_s)
                 self._begin_loading(state, measured, t_s)
-        elif phase is Phase.SWING_TO_TRUCK:
-            if swing_arrived:
+        elif phase in (Phase.SWING_TO_TRUCK, Phase.TO_UNLOAD):
+            if swing_arrived or (at_end and self._over_bed(state)):
                 self._set_phase(Phase.TO_UNLOAD, t_s)
-        elif phase is Phase.TO_UNLOAD:
-            if swing_arrived and at_end:
-                self.swing_target = None
+            if at_end and (swing_arrived or self._over_bed(state)):
+                # At the dump pose with the whole bucket over the bed: the dump begins, the
+                # swing (still braking into the unloading position) goes on to its target.
                 self._set_phase(Phase.UNLOAD, t_s)
         elif phase is Phase.UNLOAD:
+            if swing_arrived:
+                self.swing_target = None
             if at_end:
                 self._finish_cycle(state, t_s)
 
@@ -581,7 +603,7 @@ class WorkCycle:
         self.plan, self.plan_t = plan, 0.0
         self.truck_swing = swing
         self.truck_sector = self._sector(state, swing)
-        self.swing_target = swing
+        self._aim_swing(swing, loaded=True)
         self.swing_gate_z = top.z_m + 0.5 * self.cfg.clearance_m
         self.truck_top_z = self.swing_gate_z
         self.backing_off = False
@@ -601,7 +623,7 @@ class WorkCycle:
                 self.plan, self.plan_t, self.plan_start_x_m = nxt
                 self.cycle_start_s = t_s
                 self.cycle_index += 1
-                self.swing_target = self.dig_swing
+                self._aim_swing(self.dig_swing)
                 self._set_phase(Phase.TRAVEL, t_s)
                 return
             done_why = self._why_no_pass()
@@ -631,7 +653,7 @@ class WorkCycle:
             end = self._segment_end(self.plan, "dumping")
             self.plan_t = end
         self.parking = True
-        self.swing_target = self.dig_swing
+        self._aim_swing(self.dig_swing)
 
     def _why_no_pass(self) -> str:
         remaining = self.remaining_m3 or 0.0
@@ -747,6 +769,17 @@ class WorkCycle:
             return plan.duration_s
         i = i0 + int(below[0])
         return float(plan.t_s[i - 1]) if i > 0 else 0.0
+
+    def _over_bed(self, state) -> bool:
+        """Whether the bucket (its centre, half its width inside the side boards) is over the
+        truck's bed, where what falls from it lands in the bed."""
+        tip = state.tip_body
+        if tip is None or self.truck is None:
+            return False
+        half = 0.5 * self.geometry.bucket_length_m
+        centre = (tip.x_m - half * math.cos(tip.phi_rad), 0.0, tip.z_m - half * math.sin(tip.phi_rad))
+        site = self._frame(state, state.joints["swing"].angle_rad).to_site_array(np.array([centre]))[0]
+        return self.truck.inside_bed(float(site[0]), float(site[1]), 0.5 * self.geometry.bucket_width_m)
 
     def _over_truck(self, swing_now: float) -> bool:
         lo, hi = self.truck_sector

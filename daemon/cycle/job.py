@@ -119,6 +119,17 @@ class TruckSpec:
         radius = math.hypot(0.5 * CAB_LENGTH_M, 0.5 * max(self.width_m, CAB_WIDTH_M))
         return ExclusionZone("truck cab", x, y, radius, self.ground_h_m + CAB_HEIGHT_M)
 
+    def to_bed(self, x_m: float, y_m: float) -> tuple[float, float]:
+        """Site (X, Y) -> bed coordinates (u, v): the inverse of `to_site`."""
+        dx, dy = x_m - self.x_m, y_m - self.y_m
+        c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
+        return dx * c + dy * s, dx * s - dy * c
+
+    def inside_bed(self, x_m: float, y_m: float, margin_m: float = 0.0) -> bool:
+        """Whether site (X, Y) lies over the bed, at least `margin_m` inside its side boards."""
+        u, v = self.to_bed(x_m, y_m)
+        return abs(u) <= 0.5 * self.length_m - margin_m and abs(v) <= 0.5 * self.width_m - margin_m
+
     def corners(self) -> list[tuple[float, float]]:
         hl, hw = 0.5 * self.length_m, 0.5 * self.width_m
         return [self.to_site(u, v) for u, v in ((-hl, -hw), (hl, -hw), (hl, hw), (-hl, hw))]

@@ -14,6 +14,10 @@ class CycleSettings:
     load_rate_share: float = setting(
         0.9, doc="... and the way to the truck and the dump (out of the ground: no soil to leave a margin for)", gt=0.05, le=1.0)
     swing_rate_share: float = setting(0.85, doc="share of the swing's full-flow rate a swing is planned for", gt=0.05, le=1.0)
+    loaded_brake_share: float = setting(
+        0.6, doc="share of the swing's max acceleration the loaded swing to the truck is planned to brake at: its motor turns "
+                 "the payload's inertia too, and the loop needs the rest to catch up (the empty swing brakes at the full figure)",
+        gt=0.05, le=1.0)
     slow_error_rad: float = setting(
         0.04, unit="rad", doc="a joint this far behind its reference slows the plan's clock ...", gt=0.0, le=1.0)
     stop_error_rad: float = setting(

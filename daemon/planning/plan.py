@@ -28,11 +28,11 @@ from daemon.geometry import kinematics as kin
 from daemon.planning import soil as soils
 from daemon.planning import timing
 from daemon.planning.errors import PlanningError
-from daemon.planning.excavation import EXCAVATION_MODES, ExcavationSpec, Resume, plan_excavation
+from daemon.planning.excavation import EXCAVATION_MODES, ExcavationSpec, Resume, _clear_height, plan_excavation
 from daemon.planning.loading import Truck, plan_loading
-from daemon.planning.path import SAMPLE_SPACING_M, Path, PathBuilder
+from daemon.planning.path import PIVOT_STEP_RAD, SAMPLE_SPACING_M, Path, PathBuilder, densify
 from daemon.planning.profile import Polyline
-from daemon.planning.shape import lowest_clearance, swept_area
+from daemon.planning.shape import clip_attitude, lift_above, lowest_clearance, swept_area
 from daemon.planning.shaping import SHAPING_MODES, plan_shaping
 from daemon.planning.traveling import CLEARANCE_M, standby_pose, travel
 
@@ -430,6 +430,76 @@ def _regenerate_approach(plan: Plan, t_s: float, depth_m: float, here: kin.Pose,
     info.update(tip_angle_rad=alpha, pull_m=dig.pull_m, radius_scale=dig.radius_scale,
                 limited_by_design=dig.limited_by_design, regenerated_at_s=float(t_s))
     return _timed(replace(r, depth_m=depth_m), b.build(), dig.area_m2, info, geometry, joints, rates)
+
+
+# A pass the operator ends backs out this far along its own way before it curls.
+BACK_OUT_M = 0.3
+
+
+def finish_here(plan: Plan, t_s: float, pose: kin.Pose | None = None, rates=None) -> Plan:
+    """The operator ends a pass the soil holds (seed 2.3(3)), in its cutting or pull: the
+    bucket backs out `BACK_OUT_M` along its own way, rises up the column it has cut to the
+    terrain's height curling to the carrying attitude (scooping), so that it holds what it
+    has cut on the way to the truck instead of pouring it out of an open mouth, then lifts
+    straight up clear of the terrain. No part of the bucket goes lower than where it stood,
+    nor below the design."""
+    r = plan.request
+    geometry, joints = plan.geometry, plan.joints
+    here = pose if pose is not None else plan.pose_at(t_s)
+    now_rates = rates if rates is not None else plan.rates_at(t_s)
+    b = PathBuilder()
+    # First back out along the way the bucket came, where it has cut the soil away: the soil
+    # that holds it lies ahead, and a bucket held at its relief pressure cannot curl or rise
+    # through it.
+    i = plan.index_at(t_s)
+    dig = [k for k in range(i + 1) if plan.path.segment[k] != "approach"]
+    if dig:
+        px = np.concatenate([[here.x_m], plan.path.x_m[dig][::-1]])
+        pz = np.concatenate([[here.z_m], plan.path.z_m[dig][::-1]])
+        pp = np.concatenate([[here.phi_rad], plan.path.phi_rad[dig][::-1]])
+        way = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(px), np.diff(pz)))])
+        keep = way <= BACK_OUT_M
+        if keep.sum() >= 2:
+            b.add("scooping", px[keep], pz[keep], pp[keep])
+            here = kin.Pose(float(px[keep][-1]), float(pz[keep][-1]), float(pp[keep][-1]))
+    # Then up the column it has cut, curling on the way to the terrain's height: a bucket
+    # curled about its pin would sweep its tip into the soil ahead again.
+    surface = r.terrain.z_at(here.x_m) if r.terrain is not None else here.z_m
+    rise = max(0.0, surface - here.z_m)
+    turn = kin.CARRY_PHI_RAD - here.phi_rad
+    n = max(2, int(math.ceil(max(abs(turn) / PIVOT_STEP_RAD, rise / SAMPLE_SPACING_M))) + 1)
+    f = np.linspace(0.0, 1.0, n)
+    phi = here.phi_rad + turn * (f * f * (3.0 - 2.0 * f))
+    x, z = np.full(n, here.x_m), here.z_m + rise * f
+    _, oz = kin.bucket_outline_array(np.array([here.x_m]), np.array([here.z_m]), np.array([here.phi_rad]), geometry)
+    lowest = float(oz.min())
+    design = r.design
+
+    def floor(xs):
+        level = np.full(np.shape(xs), lowest)
+        return level if design is None else np.maximum(level, design.z_at(xs))
+
+    want = phi
+    for _ in range(3):
+        # raised where the curling bucket would reach below its floor (the tip only ever
+        # rises), curled as far as the bucket joint allows there, and sampled densely again
+        # where that stretched the way
+        for _ in range(2):
+            z = np.maximum.accumulate(lift_above(x, z, phi, floor, geometry))
+            z[0] = here.z_m
+            phi = clip_attitude(x, z, want, geometry, joints)
+        rising = densify(Path(x, z, phi, ["scooping"] * len(x)))
+        if len(rising) == len(x):
+            break
+        x, z, phi = rising.x_m, rising.z_m, rising.phi_rad
+        want = phi
+    b.add("scooping", x, z, phi)
+    top = _clear_height(float(x[-1]), float(phi[-1]), r.terrain, design, geometry)
+    if top > z[-1]:
+        zl = np.linspace(float(z[-1]), top, max(2, int(math.ceil((top - z[-1]) / SAMPLE_SPACING_M)) + 1))
+        b.add("lift", np.full(zl.size, x[-1]), zl, np.full(zl.size, phi[-1]))
+    info = dict(plan.info, ended_at_s=float(t_s))
+    return _timed(plan.request, densify(b.build()), plan.area_m2, info, geometry, joints, now_rates)
 
 
 def remainder(plan: Plan, t_s: float, pose: kin.Pose | None = None, rates=None) -> Plan:

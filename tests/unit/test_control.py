@@ -103,3 +103,28 @@ def test_a_slower_joint_holds_the_ramp_back_within_the_lead():
     ref.reset(math.pi - 0.01)  # across the wrap, the short way round
     assert ref.hold_within(-math.pi + 0.2, 0.0, 0.06)
     assert ref.angle_rad == pytest.approx(math.remainder(-math.pi + 0.2 - 0.06, 2 * math.pi))
+
+
+def test_a_ramp_braking_softer_than_it_accelerates_starts_braking_early_enough_for_a_slow_braking_joint():
+    def run(brake):
+        ref = RampReference(max_rate_rad_s=1.1, max_accel_rad_s2=0.8, brake_rad_s2=brake)
+        ref.reset(0.0)
+        angle = rate = peak = 0.0
+        late = [(0.0, 0.0)] * 10
+        for _ in range(800):  # a loaded swing: its loop sees the ramp 0.1 s late, it turns at most 0.6 rad/s2
+            ref.step(1.57, 0.01)
+            ref.hold_within(angle, rate, 0.05)  # as the work cycle holds its swing ramp
+            late.append((ref.angle_rad, ref.rate_rad_s))
+            r_angle, r_rate = late.pop(0)
+            want = r_rate + 3.0 * (r_angle - angle)
+            rate += max(-0.6 * 0.01, min(0.6 * 0.01, want - rate))
+            angle += rate * 0.01
+            peak = max(peak, angle)
+        return peak - 1.57, ref
+
+    overshoot_rated, _ = run(None)
+    overshoot, ref = run(0.48)
+    assert ref.brake == 0.48 and ref.angle_rad == pytest.approx(1.57)
+    assert overshoot_rated > 0.05  # braking at the rated 0.8, the joint runs on past the target
+    assert overshoot < 0.005
+    assert RampReference(1.0, 0.8, brake_rad_s2=2.0).brake == 0.8  # never harder than the acceleration

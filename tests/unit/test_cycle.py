@@ -266,3 +266,30 @@ def test_over_the_truck_the_way_back_goes_on_only_while_the_bucket_stays_above_i
     assert cycle._above_truck_until(SimpleNamespace(path=path, t_s=plan.t_s, duration_s=3.0)) == 3.0
     cycle.truck_top_z = None  # no truck height known: nothing moves over the truck
     assert cycle._above_truck_until(plan) == 0.0
+
+
+def test_the_dump_begins_once_the_bucket_is_over_the_bed_while_the_swing_still_brakes_into_place():
+    truck = TruckSpec(100.0, 50.0, 0.3, 10.0)
+    assert truck.inside_bed(*truck.to_site(2.0, 0.5), margin_m=0.5)
+    assert not truck.inside_bed(*truck.to_site(2.3, 0.0), margin_m=0.5)  # within the margin of the rear board
+    assert not truck.inside_bed(*truck.to_site(0.0, -0.7), margin_m=0.5)
+    assert truck.to_bed(*truck.to_site(-1.2, 0.4)) == pytest.approx((-1.2, 0.4))
+
+    def at_dump_pose(over_bed: bool, swing_now: float):
+        cycle = WorkCycle(load_file(), _flat_site())
+        cycle.truck = truck
+        segments = [("to_loading", 0.0, 1.0), ("dumping", 1.0, 3.0), ("to_standby", 3.0, 5.0)]
+        cycle.plan = SimpleNamespace(duration_s=5.0, segments=lambda: segments, segment_at=lambda t: "dumping")
+        cycle.phase, cycle.plan_t = Phase.SWING_TO_TRUCK, 1.0  # the bucket is at the dump pose
+        cycle.swing_target, cycle.swing_gate_z, cycle.truck_sector = 1.5, None, None
+        cycle.swing_ref.reset(swing_now)
+        cycle._over_bed = lambda state: over_bed
+        state = SimpleNamespace(tip_body=SimpleNamespace(z_m=2.0), joints={"swing": SimpleNamespace(rate_rad_s=0.4, angle_rad=swing_now)})
+        cycle._advance(state, {"swing": swing_now}, 0.01, 1.0, 0.0)
+        return cycle
+
+    early = at_dump_pose(True, 1.3)
+    assert early.phase is Phase.UNLOAD and early.swing_target == 1.5  # dumping; the swing goes on to its place
+    assert [e["phase"] for e in early.events if e["event"] == "phase"] == ["to_unload", "unload"]
+    assert at_dump_pose(False, 1.3).phase is Phase.SWING_TO_TRUCK  # not over the bed yet: no dump
+    assert at_dump_pose(False, 1.5).phase is Phase.UNLOAD  # arrived: the dump begins as it did

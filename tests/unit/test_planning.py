@@ -26,7 +26,7 @@ from daemon.planning import (
     regenerate,
     soil_class,
 )
-from daemon.planning import excavation, shaping, soil, timing, traveling
+from daemon.planning import excavation, shape, shaping, soil, timing, traveling
 from daemon.planning.loading import Truck
 from daemon.planning.shape import lowest_clearance
 
@@ -806,3 +806,34 @@ def test_densify_puts_samples_in_where_the_path_is_stretched():
     assert np.max(np.abs(np.diff(q.phi_rad))) <= 0.03 + 1e-12
     assert q.segment[:2] == ["pull", "pull"] and set(q.segment[2:]) == {"scooping"}
     assert densify(q, 0.03, 0.03) is q  # already dense: unchanged
+
+
+@pytest.mark.parametrize("case_id", ["trench-walls", "upward-flat", "downward-fall"])
+def test_an_ended_pass_backs_out_curls_up_its_own_cut_and_lifts_clear(case_id):
+    from daemon.planning import finish_here
+    from daemon.planning.plan import BACK_OUT_M
+
+    plan = planned(case_id)
+    t = 0.5 * sum(plan.segments()[[n for n, _, _ in plan.segments()].index("pull")][1:])  # mid-pull, held fast
+    here = plan.pose_at(t)
+    done = finish_here(plan, t)
+    p = done.path
+    assert set(p.segment) == {"scooping", "lift"} and p.segment[-1] == "lift"
+    assert (p.x_m[0], p.z_m[0]) == pytest.approx((here.x_m, here.z_m), abs=1e-9)
+    # back along its own way (away from the machine), then straight up the column it has cut
+    back = int(np.argmax(p.x_m))
+    assert p.x_m[back] > here.x_m and np.hypot(p.x_m[back] - here.x_m, p.z_m[back] - here.z_m) <= BACK_OUT_M + 0.01
+    assert np.ptp(p.x_m[back:]) < 1e-9 and np.all(np.diff(p.z_m[back:]) >= -1e-9)
+    # curled to carry, or as far as the bucket joint goes there
+    carried = abs(kin.tip_angle_rad(p.phi_rad[-1]) - kin.tip_angle_rad(kin.CARRY_PHI_RAD)) < 0.05
+    assert carried or done.q[-1, 2] <= J.bucket.min_rad + shape.BUCKET_STOP_MARGIN_RAD + 0.01
+    # rising, never lower than the bucket stood once backed out, never below the design, clear
+    # of the terrain at the end
+    _, oz = kin.bucket_outline_array(p.x_m[back:back + 1], p.z_m[back:back + 1], p.phi_rad[back:back + 1], G)
+    _, all_z = kin.bucket_outline_array(p.x_m[back:], p.z_m[back:], p.phi_rad[back:], G)
+    assert all_z.min() >= oz.min() - 1e-6
+    if plan.request.design is not None:
+        assert lowest_clearance(p.x_m, p.z_m, p.phi_rad, plan.request.design.z_at, G).min() >= -0.005
+    terrain = plan.request.terrain or Polyline.flat(GROUND)
+    assert lowest_clearance(p.x_m[-1:], p.z_m[-1:], p.phi_rad[-1:], terrain.z_at, G).min() > 0.0
+    assert done.duration_s < 6.0 and done.area_m2 == plan.area_m2
