@@ -4,10 +4,13 @@ The rule is a straight line between the points. Where that line would bring any 
 bucket closer than the clearance to the terrain, the design, the truck or another obstacle,
 the path is the shortest one that keeps the clearance: the taut string over the clearance
 profile (the upper convex hull of the two points and the profile between them), made of
-straight pieces. The profile is built from the bucket's outline at the attitudes it takes on
-the way, so the whole bucket clears, not only its tip. A start point below the profile (the
-end of a dig) first rises straight up; a target on the ground (an excavation start point) is
-reached by a straight descent from above it.
+straight pieces, drawn `FILLET_CUT_M` above the clearance and its corners rounded by arcs
+that cut them by at most that much (`filleted`): the tip goes round a corner at speed
+instead of stopping at it to turn, and still keeps the clearance. The profile is built from
+the bucket's outline at the attitudes it takes on the way, so the whole bucket clears, not
+only its tip. A start point below the profile (the end of a dig) first rises straight up; a
+target on the ground (an excavation start point) is reached by a straight descent from above
+it (the corner into it rounded too).
 
 The three motions of 3.4(1): standby -> excavation start point (`approach`), end of scooping
 -> loading position (`to_loading`), end of loading -> standby (`to_standby`); `travel` plans
@@ -32,6 +35,9 @@ PROFILE_STEP_M = 0.05
 # above the ground under the tracks, bucket curled (top face horizontal).
 STANDBY_REACH_SHARE = 0.42
 STANDBY_HEIGHT_M = 1.5
+# A corner of a travel path is rounded by an arc passing at most this far inside it (a
+# fraction of the clearance).
+FILLET_CUT_M = 0.05
 
 
 def standby_pose(geometry) -> kin.Pose:
@@ -84,6 +90,60 @@ def taut_string(a: tuple[float, float], b: tuple[float, float], xs: np.ndarray, 
     return hull if a[0] == lo else hull[::-1]
 
 
+def filleted(points: list[tuple[float, float]], spacing_m: float = SAMPLE_SPACING_M) -> tuple[np.ndarray, np.ndarray]:
+    """The polyline through `points`, sampled every `spacing_m`, with each inner corner
+    rounded by an arc tangent to both pieces that passes at most `FILLET_CUT_M` inside the
+    corner (and takes at most 0.45 of either piece): a corner the tip would have to stop at
+    to turn becomes a bend it goes round at speed."""
+    pts = [np.asarray(p, dtype=float) for p in points]
+    keep = [pts[0]]
+    for p in pts[1:]:
+        if np.hypot(*(p - keep[-1])) > 1e-9:
+            keep.append(p)
+    pts = keep
+    if len(pts) < 3:
+        return line(tuple(pts[0]), tuple(pts[-1]), spacing_m) if len(pts) == 2 else (np.array([pts[0][0]]), np.array([pts[0][1]]))
+    # the tangent points of each inner corner's arc
+    pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []  # (enter, leave, centre)
+    for i in range(1, len(pts) - 1):
+        u = pts[i] - pts[i - 1]
+        v = pts[i + 1] - pts[i]
+        lu, lv = float(np.hypot(*u)), float(np.hypot(*v))
+        u, v = u / lu, v / lv
+        turn = math.acos(max(-1.0, min(1.0, float(u @ v))))
+        if turn < 1e-3 or turn > math.pi - 1e-3:
+            pieces.append((pts[i], pts[i], None))
+            continue
+        half = 0.5 * turn
+        radius = FILLET_CUT_M / (1.0 / math.cos(half) - 1.0)
+        reach = min(radius * math.tan(half), 0.45 * lu, 0.45 * lv)
+        radius = reach / math.tan(half)
+        enter, leave = pts[i] - u * reach, pts[i] + v * reach
+        normal = np.array([-u[1], u[0]]) * (1.0 if (u[0] * v[1] - u[1] * v[0]) > 0 else -1.0)
+        pieces.append((enter, leave, enter + normal * radius))
+    xs: list[np.ndarray] = []
+    zs: list[np.ndarray] = []
+    here = pts[0]
+    for enter, leave, centre in pieces:
+        x, z = line(tuple(here), tuple(enter), spacing_m)
+        xs.append(x if not xs else x[1:])
+        zs.append(z if not zs else z[1:])
+        if centre is not None:
+            a0 = math.atan2(enter[1] - centre[1], enter[0] - centre[0])
+            a1 = math.atan2(leave[1] - centre[1], leave[0] - centre[0])
+            sweep = math.remainder(a1 - a0, 2.0 * math.pi)
+            r = float(np.hypot(*(enter - centre)))
+            n = max(2, int(math.ceil(abs(sweep) * r / spacing_m)) + 1)
+            ang = a0 + sweep * np.linspace(0.0, 1.0, n)
+            xs.append((centre[0] + r * np.cos(ang))[1:])
+            zs.append((centre[1] + r * np.sin(ang))[1:])
+        here = leave
+    x, z = line(tuple(here), tuple(pts[-1]), spacing_m)
+    xs.append(x[1:])
+    zs.append(z[1:])
+    return np.concatenate(xs), np.concatenate(zs)
+
+
 def travel(a: kin.Pose, b: kin.Pose, obstacles, geometry, name: str, clearance_m: float = CLEARANCE_M,
            descend_to_target: bool = False, spacing_m: float = SAMPLE_SPACING_M, joints=None) -> Path:
     """Tip path from pose a to pose b in the traveling mode. The attitude turns from a's to
@@ -99,9 +159,12 @@ def travel(a: kin.Pose, b: kin.Pose, obstacles, geometry, name: str, clearance_m
     zs = clearance_profile(xs, obstacles, att, geometry, clearance_m) if xs.size else xs
     need_a = float(clearance_profile(np.array([a.x_m]), obstacles, [a.phi_rad], geometry, clearance_m)[0])
     need_b = float(clearance_profile(np.array([b.x_m]), obstacles, [b.phi_rad], geometry, clearance_m)[0])
-    a_up = (a.x_m, max(a.z_m, need_a))
+    # The string is drawn FILLET_CUT_M higher than the clearance asks: its rounded corners
+    # then keep the clearance.
+    zs = zs + FILLET_CUT_M
+    a_up = (a.x_m, max(a.z_m, need_a + FILLET_CUT_M) if a.z_m < need_a else a.z_m)
     if descend_to_target:
-        b_up = (b.x_m, max(b.z_m, need_b))
+        b_up = (b.x_m, max(b.z_m, need_b + FILLET_CUT_M))
     else:
         if b.z_m < need_b - 1e-9:
             raise PlanningError(
@@ -113,29 +176,18 @@ def travel(a: kin.Pose, b: kin.Pose, obstacles, geometry, name: str, clearance_m
         corners = [a_up, (b.x_m, max(a_up[1], b_up[1]))]
     else:
         corners = taut_string(a_up, b_up, xs, zs)
-    builder = PathBuilder()
-    if a_up[1] > a.z_m:
-        x, z = line((a.x_m, a.z_m), a_up, spacing_m)
-        builder.add(name, x, z, a.phi_rad)
-    xs_list, zs_list = [], []
-    for i in range(len(corners) - 1):
-        x, z = line(corners[i], corners[i + 1], spacing_m)
-        if i:
-            x, z = x[1:], z[1:]
-        xs_list.append(x)
-        zs_list.append(z)
-    x = np.concatenate(xs_list)
-    z = np.concatenate(zs_list)
+    points = [(a.x_m, a.z_m)] if a_up[1] > a.z_m + 1e-9 else []
+    points += corners
+    if abs(corners[-1][1] - b.z_m) > 1e-9:
+        points.append((b.x_m, b.z_m))  # the final descent onto a target on the ground
+    x, z = filleted(points, spacing_m)
     if abs(b.x_m - a.x_m) < 1e-9:
         s = arc_length(x, z)
         phi = a.phi_rad + (b.phi_rad - a.phi_rad) * (s / s[-1] if s[-1] > 0 else np.ones_like(s))
     else:
         phi = _attitude(x, a, b)
+    builder = PathBuilder()
     builder.add(name, x, z, phi)
-    end = corners[-1]
-    if abs(end[1] - b.z_m) > 1e-9:
-        x, z = line(end, (b.x_m, b.z_m), spacing_m)
-        builder.add(name, x, z, b.phi_rad)
     path = builder.build()
     if joints is not None:
         # A bucket that cannot curl as far as asked at some point of the way curls as far as it can.

@@ -536,8 +536,12 @@ def test_travel_keeps_clearance_over_an_obstacle():
     plan = plan_pass("upward", 8.0, 0.3, None, mound, None, MACHINE)
     idx = indices(plan, "approach")
     p = plan.path
-    ends_low = p.x_m[idx] > 8.0 - 1e-9  # the final descent onto the start point
+    # the final descent onto the start point: below its corner (drawn FILLET_CUT_M above the
+    # clearance) and the rounded corner into it
+    corner = traveling.clearance_profile(np.array([8.0]), [mound], [p.phi_rad[idx[-1]]], G)[0] + traveling.FILLET_CUT_M
+    ends_low = (p.x_m[idx] > 8.0 - 0.5) & (p.z_m[idx] < corner - 1e-9)
     keep = idx[~ends_low]
+    assert ends_low.sum() > 5 and keep.size > 20
     low = lowest_clearance(p.x_m[keep], p.z_m[keep], p.phi_rad[keep], mound.z_at, G)
     assert low.min() >= traveling.CLEARANCE_M - 0.05
     # it bends over the mound: not the straight line
@@ -837,3 +841,26 @@ def test_an_ended_pass_backs_out_curls_up_its_own_cut_and_lifts_clear(case_id):
     terrain = plan.request.terrain or Polyline.flat(GROUND)
     assert lowest_clearance(p.x_m[-1:], p.z_m[-1:], p.phi_rad[-1:], terrain.z_at, G).min() > 0.0
     assert done.duration_s < 6.0 and done.area_m2 == plan.area_m2
+
+
+def test_travel_corners_are_rounded_within_the_fillet_cut_and_the_travel_does_not_stop_at_them():
+    from daemon.planning.path import Path, line
+    from daemon.planning.plan import solve_joints
+
+    pts = [(7.0, -2.0), (7.0, 0.0), (5.5, 0.5), (4.5, -1.0)]
+    x, z = traveling.filleted(pts, 0.03)
+    assert (x[0], z[0]) == pytest.approx(pts[0]) and (x[-1], z[-1]) == pytest.approx(pts[-1])
+    # the corners are cut by the fillet's depth (to the sampling), no more
+    for cx, cz in pts[1:-1]:
+        near = np.hypot(x - cx, z - cz)
+        assert 0.5 * traveling.FILLET_CUT_M < near.min() <= traveling.FILLET_CUT_M + 0.005
+    heading = np.unwrap(np.arctan2(np.diff(z), np.diff(x)))
+    assert np.abs(np.diff(heading)).max() < 0.35  # the way turns in steps, not at once
+
+    def timed(px, pz):
+        path = Path(px, pz, np.full(px.size, -1.6), ["approach"] * px.size)
+        return timing.parametrise(solve_joints(path, G, J), J).duration_s
+
+    xs, zs = zip(*[line(pts[i], pts[i + 1], 0.03) for i in range(3)])
+    sharp = timed(np.concatenate(xs), np.concatenate(zs))
+    assert timed(x, z) < 0.9 * sharp  # it goes round the corners instead of stopping at each (4.3 -> 3.7 s)
