@@ -1,0 +1,45 @@
+"""The work cycle's time over simulator seeds 1-4 (the demo job in lockstep, one run per seed): the job is chaotic, one seed is one sample."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bench import Figure
+
+SEEDS = (1, 2, 3, 4)
+
+
+def run(quick: bool) -> list[Figure]:
+    from daemon.app import run_job_lockstep
+    from daemon.settings import CONFIG_DIR, load_file
+    from sim import settings as sim_config
+
+    seeds = SEEDS[:1] if quick else SEEDS
+    duration = 60.0 if quick else 900.0
+    figures: list[Figure] = []
+    cycles: list[float] = []
+    worst_bucket = worst_left = 0.0
+    for seed in seeds:
+        sim = sim_config.load_file(None, [*sim_config.EXAMPLE_SITE_OVERRIDES, f"sim.seed={seed}"])
+        job = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=duration)
+        s = job.summary
+        times = list(s["cycle_times_s"])
+        cycles += times
+        ledger = job.lockstep.sim.plant.ledger
+        figures += [
+            Figure(f"seed {seed}: cycles (state {s['state']})", s["cycles"], ""),
+            Figure(f"seed {seed}: cycle time, mean / median", s["mean_cycle_s"] or float("nan"), "s", "<= 15 s"),
+            Figure("  median", float(np.median(times)) if times else float("nan"), "s"),
+            Figure("  m3 left above the design in the region", s["remaining_m3"] if s["remaining_m3"] is not None else float("nan"), "m3"),
+            Figure("  soil spilled (simulator)", ledger.spilled_m3, "m3"),
+            Figure("  over-dig max, the true whole bucket", 100.0 * s["overdig_bucket_m"], "cm", "<= 3 cm"),
+        ]
+        worst_bucket = max(worst_bucket, s["overdig_bucket_m"])
+        worst_left = max(worst_left, s["remaining_m3"] or 0.0)
+    figures += [
+        Figure(f"all {len(seeds)} seeds: cycle time, mean of every cycle", float(np.mean(cycles)) if cycles else float("nan"), "s", "<= 15 s"),
+        Figure("  median of every cycle", float(np.median(cycles)) if cycles else float("nan"), "s"),
+        Figure("  worst whole-bucket over-dig", 100.0 * worst_bucket, "cm", "<= 3 cm"),
+        Figure("  most soil left", worst_left, "m3"),
+    ]
+    return figures
