@@ -548,9 +548,10 @@ class WorkCycle:
                 self._finish_pass(t_s)
                 self._begin_loading(state, measured, t_s)
         elif phase in (Phase.SWING_TO_TRUCK, Phase.TO_UNLOAD):
-            if swing_arrived or (at_end and self._over_bed(state)):
+            over_bed = at_end and self._over_bed(state)
+            if swing_arrived or over_bed:
                 self._set_phase(Phase.TO_UNLOAD, t_s)
-            if at_end and (swing_arrived or self._over_bed(state)):
+            if over_bed or (at_end and swing_arrived):
                 # At the dump pose with the whole bucket over the bed: the dump begins, the
                 # swing (still braking into the unloading position) goes on to its target.
                 self._set_phase(Phase.UNLOAD, t_s)

@@ -340,8 +340,8 @@ class _Context:
     def __init__(self, spec, surface, terrain, design, geometry, joints, resume, spacing_m):
         self.spec = spec
         self.surface = surface
-        # the line the depth is measured from (depth_reference); the area is the surface's
-        self.guide = guide_surface(surface, spec.x_start_m, spec.z_start_m, GUIDE_WINDOW_SHARE * geometry.bucket_length_m)
+        # the line the depth is measured from; the area is measured under the surface
+        self.guide = depth_reference(terrain, spec.x_start_m, spec.z_start_m, geometry)
         self.terrain = terrain
         self.design = design
         self.geometry = geometry
@@ -508,8 +508,8 @@ class _Context:
         return Path(x, z, phi, names), shape.swept_area(x, z, surface)
 
     def floor(self, xs):
-        """The pull's floor (the pass's depth under the reference surface), never below the
-        design: what the curling bucket stays above while scooping."""
+        """The pull's floor (the pass's depth under the line it is measured from), never below
+        the design: what the curling bucket stays above while scooping."""
         lower = self.guide.z_at(xs) - self.spec.depth_m
         return lower if self.design is None else np.maximum(lower, self.design.z_at(xs))
 

@@ -30,7 +30,7 @@ from daemon.planning import timing
 from daemon.planning.errors import PlanningError
 from daemon.planning.excavation import EXCAVATION_MODES, ExcavationSpec, Resume, _clear_height, plan_excavation
 from daemon.planning.loading import Truck, plan_loading
-from daemon.planning.path import PIVOT_STEP_RAD, SAMPLE_SPACING_M, Path, PathBuilder, densify
+from daemon.planning.path import PIVOT_STEP_RAD, SAMPLE_SPACING_M, Path, PathBuilder, densify, smoothstep
 from daemon.planning.profile import Polyline
 from daemon.planning.shape import clip_attitude, lift_above, lowest_clearance, swept_area
 from daemon.planning.shaping import SHAPING_MODES, plan_shaping
@@ -464,12 +464,11 @@ def finish_here(plan: Plan, t_s: float, pose: kin.Pose | None = None, rates=None
             here = kin.Pose(float(px[keep][-1]), float(pz[keep][-1]), float(pp[keep][-1]))
     # Then up the column it has cut, curling on the way to the terrain's height: a bucket
     # curled about its pin would sweep its tip into the soil ahead again.
-    surface = r.terrain.z_at(here.x_m) if r.terrain is not None else here.z_m
-    rise = max(0.0, surface - here.z_m)
+    rise = max(0.0, r.terrain.z_at(here.x_m) - here.z_m)
     turn = kin.CARRY_PHI_RAD - here.phi_rad
     n = max(2, int(math.ceil(max(abs(turn) / PIVOT_STEP_RAD, rise / SAMPLE_SPACING_M))) + 1)
     f = np.linspace(0.0, 1.0, n)
-    phi = here.phi_rad + turn * (f * f * (3.0 - 2.0 * f))
+    phi = here.phi_rad + turn * smoothstep(f)
     x, z = np.full(n, here.x_m), here.z_m + rise * f
     _, oz = kin.bucket_outline_array(np.array([here.x_m]), np.array([here.z_m]), np.array([here.phi_rad]), geometry)
     lowest = float(oz.min())

@@ -162,7 +162,7 @@ def travel(a: kin.Pose, b: kin.Pose, obstacles, geometry, name: str, clearance_m
     # The string is drawn FILLET_CUT_M higher than the clearance asks: its rounded corners
     # then keep the clearance.
     zs = zs + FILLET_CUT_M
-    a_up = (a.x_m, max(a.z_m, need_a + FILLET_CUT_M) if a.z_m < need_a else a.z_m)
+    a_up = (a.x_m, need_a + FILLET_CUT_M if a.z_m < need_a else a.z_m)
     if descend_to_target:
         b_up = (b.x_m, max(b.z_m, need_b + FILLET_CUT_M))
     else:

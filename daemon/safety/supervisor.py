@@ -311,17 +311,19 @@ class Supervisor:
                                             {"commanded_pct": commanded, "reported_pct": reported}))
                 else:
                     self._disagree_since.pop(joint.valve, None)
+        if not moving:
+            return alarms
         stopped = {a.joint for a in alarms if a.reaction is Reaction.INHIBIT and a.joint is not None}
         commanded = self._commanded_rates({n: (0.0 if n in stopped else f) for n, f in flows.items()})
         now = getattr(state, "clearance_m", None)
-        if moving and now is not None and predict_clearance is not None:
+        if now is not None and predict_clearance is not None:
             # Design protection: judged on the motion the valves are about to command (a joint
             # this tick stops at its end stop's margin counted as standing), so a motion that
             # takes the bucket deeper below the design than the tolerance is not made, and one
             # that lifts it out is.
             alarms.extend(self._design_alarms(now, commanded, predict_clearance, t_s))
         zones = self.zones
-        if moving and zones and predict_tip is not None:
+        if zones and predict_tip is not None:
             tip_now, tip_ahead = predict_tip(None), predict_tip(commanded)
             if tip_now is not None and tip_ahead is not None:
                 for zone in zones:

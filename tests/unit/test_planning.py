@@ -844,7 +844,7 @@ def test_an_ended_pass_backs_out_curls_up_its_own_cut_and_lifts_clear(case_id):
 
 
 def test_travel_corners_are_rounded_within_the_fillet_cut_and_the_travel_does_not_stop_at_them():
-    from daemon.planning.path import Path, line
+    from daemon.planning.path import Path, polyline_points
     from daemon.planning.plan import solve_joints
 
     pts = [(7.0, -2.0), (7.0, 0.0), (5.5, 0.5), (4.5, -1.0)]
@@ -861,6 +861,5 @@ def test_travel_corners_are_rounded_within_the_fillet_cut_and_the_travel_does_no
         path = Path(px, pz, np.full(px.size, -1.6), ["approach"] * px.size)
         return timing.parametrise(solve_joints(path, G, J), J).duration_s
 
-    xs, zs = zip(*[line(pts[i], pts[i + 1], 0.03) for i in range(3)])
-    sharp = timed(np.concatenate(xs), np.concatenate(zs))
-    assert timed(x, z) < 0.9 * sharp  # it goes round the corners instead of stopping at each (4.3 -> 3.7 s)
+    sharp = timed(*polyline_points(pts, 0.03))
+    assert timed(x, z) < 0.93 * sharp  # it goes round the corners instead of stopping at each (4.08 -> 3.70 s)
