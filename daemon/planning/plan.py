@@ -436,6 +436,10 @@ def _regenerate_approach(plan: Plan, t_s: float, depth_m: float, here: kin.Pose,
 BACK_OUT_M = 0.3
 
 
+# Rounds of raising and sampling again for an ended pass's way up its own cut.
+FINISH_ROUNDS = 5
+
+
 def finish_here(plan: Plan, t_s: float, pose: kin.Pose | None = None, rates=None) -> Plan:
     """The operator ends a pass the soil holds (seed 2.3(3)), in its cutting or pull: the
     bucket backs out `BACK_OUT_M` along its own way, rises up the column it has cut to the
@@ -479,7 +483,7 @@ def finish_here(plan: Plan, t_s: float, pose: kin.Pose | None = None, rates=None
         return level if design is None else np.maximum(level, design.z_at(xs))
 
     want = phi
-    for _ in range(3):
+    for _ in range(FINISH_ROUNDS):
         # raised where the curling bucket would reach below its floor (the tip only ever
         # rises), curled as far as the bucket joint allows there, and sampled densely again
         # where that stretched the way
@@ -492,11 +496,17 @@ def finish_here(plan: Plan, t_s: float, pose: kin.Pose | None = None, rates=None
             break
         x, z, phi = rising.x_m, rising.z_m, rising.phi_rad
         want = phi
+    else:
+        # still stretching after the last round: the samples it put in are raised too
+        z = np.maximum.accumulate(lift_above(x, z, phi, floor, geometry))
+        z[0] = here.z_m
     b.add("scooping", x, z, phi)
     top = _clear_height(float(x[-1]), float(phi[-1]), r.terrain, design, geometry)
     if top > z[-1]:
         zl = np.linspace(float(z[-1]), top, max(2, int(math.ceil((top - z[-1]) / SAMPLE_SPACING_M)) + 1))
-        b.add("lift", np.full(zl.size, x[-1]), zl, np.full(zl.size, phi[-1]))
+        xl = np.full(zl.size, x[-1])
+        # the attitude held, as far as the bucket joint goes while the boom rises
+        b.add("lift", xl, zl, clip_attitude(xl, zl, np.full(zl.size, phi[-1]), geometry, joints))
     info = dict(plan.info, ended_at_s=float(t_s))
     return _timed(plan.request, densify(b.build()), plan.area_m2, info, geometry, joints, now_rates)
 

@@ -863,3 +863,21 @@ def test_travel_corners_are_rounded_within_the_fillet_cut_and_the_travel_does_no
 
     sharp = timed(*polyline_points(pts, 0.03))
     assert timed(x, z) < 0.93 * sharp  # it goes round the corners instead of stopping at each (4.08 -> 3.70 s)
+
+
+@pytest.mark.parametrize("case_id", ["trench-walls", "upward-flat", "downward-fall"])
+@pytest.mark.parametrize("fraction", [0.2, 0.5, 0.8])
+def test_a_pass_can_be_ended_anywhere_in_its_pull(case_id, fraction):
+    # Late in the pull the bucket is curled far: held at that attitude while the boom lifts
+    # it, the bucket joint would have to go past its stop (the lift was refused, and the pass
+    # could not be ended there). The lift holds the attitude as far as the joint goes.
+    from daemon.planning import finish_here
+
+    plan = planned(case_id)
+    a, b = plan.segments()[[n for n, _, _ in plan.segments()].index("pull")][1:]
+    done = finish_here(plan, a + fraction * (b - a))
+    assert done.path.segment[-1] == "lift"
+    assert all(kin.within_limits(q, J) for q in done.q)
+    if plan.request.design is not None:
+        p = done.path
+        assert lowest_clearance(p.x_m, p.z_m, p.phi_rad, plan.request.design.z_at, G).min() >= -0.005
