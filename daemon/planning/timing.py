@@ -4,12 +4,21 @@ rate and acceleration limits.
 The path is the piecewise-linear joint path through the samples. Its parameter s is measured
 in "seconds at full rate": a segment's length is the time its slowest-to-finish joint needs at
 max_rate_rad_s, so ds/dt <= 1 keeps every joint within its rate limit (exactly, at every
-instant). Acceleration of joint j along the path is q_j' s'' + q_j'' s'^2: half of each joint's
-max_accel_rad_s2 is given to the first term (a bound on s'') and half to the second (a bound
-on s' where the path bends in joint space). The speed profile is the usual forward/backward
-pass: accelerate as hard as allowed, brake as late as allowed, within the speed limits
-(phase-plane method, as in time-optimal path parametrisation). Inside a segment s'' is
-constant, so s(t) is quadratic and joint targets and rates can be read at any time.
+instant). The acceleration of joint j along the path is q_j' s'' + q_j'' s'^2: speeding up or
+slowing down along the path (s'') and turning where the path bends in joint space (s'^2). At
+each sample both together are kept within ACCEL_SHARE of each joint's max_accel_rad_s2: the
+speed at a sample is at most the fastest at which some s'' keeps every joint within its limit
+there (the maximum-velocity curve), and the profile is the usual forward/backward pass of the
+phase-plane method of time-optimal path parametrisation (accelerate as hard as the joints allow
+at that speed, brake as late as they allow). Where the path bends little, speeding up gets
+nearly the whole limit; at a bend, turning does.
+
+The limits are then checked as a tick-based loop sees them: on the segments' mean rates and
+their finite differences. Where the sampled motion still asks a joint for more than its limit,
+the speed there is lowered and the passes run again (REPAIR_ROUNDS); should that not do, the
+whole profile is scaled down, which scales every acceleration by the same factor. Inside a
+segment s'' is constant, so s(t) is quadratic and joint targets and rates can be read at any
+time.
 """
 
 from __future__ import annotations
@@ -19,11 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Shares of each joint's acceleration limit given to speeding up / slowing down along the path
-# and to the bends of the path in joint space; the rest is a margin for the sampling (the
-# limits hold on the samples' finite differences, which is what a tick-based loop sees).
-TANGENTIAL_ACCEL_SHARE = 0.5
-BEND_ACCEL_SHARE = 0.5
+# Share of each joint's acceleration limit the profile is built to; the rest is a margin for
+# the sampling (the check on the samples' finite differences then rarely has to repair).
+ACCEL_SHARE = 0.9
+# Rounds of lowering the speed where the sampled accelerations exceed a limit.
+REPAIR_ROUNDS = 12
+_EPS = 1e-12
 
 
 @dataclass(frozen=True)
@@ -50,48 +60,131 @@ def parametrise(q: np.ndarray, joints, start_speed: float = 0.0, end_speed: floa
     if n < 2:
         return Timing(np.zeros(n), np.zeros(n), np.zeros(max(0, n - 1)), np.zeros(2), np.zeros((2, q.shape[1])))
     dq = np.diff(q, axis=0)
-    ds = np.max(np.abs(dq) / vmax, axis=1)
-    ds = np.maximum(ds, 1e-9)
+    ds = np.maximum(np.max(np.abs(dq) / vmax, axis=1), 1e-9)
     g = dq / ds[:, None]
-    share = TANGENTIAL_ACCEL_SHARE
-    # bound on s'' per segment
-    gabs = np.maximum(np.abs(g), 1e-12)
-    a_seg = np.min(share * amax / gabs, axis=1)
-    # bound on s'^2 per sample from the bend of the path
-    u_lim = np.ones(n)
+    # the path's tangent and bend at each sample
+    tangent = np.vstack([g[:1], 0.5 * (g[1:] + g[:-1]), g[-1:]]) if n > 2 else np.vstack([g, g])
+    bend = np.zeros_like(tangent)
     if n > 2:
-        qpp = (g[1:] - g[:-1]) / (0.5 * (ds[1:] + ds[:-1]))[:, None]
-        bend = np.min(BEND_ACCEL_SHARE * amax / np.maximum(np.abs(qpp), 1e-12), axis=1)
-        u_lim[1:-1] = np.minimum(1.0, bend)
-        # The bend at a sample is taken at the speed of the segments on either side of it,
-        # so its neighbours keep the same bound.
-        u_lim = np.minimum(u_lim, np.minimum(np.roll(u_lim, 1), np.roll(u_lim, -1)))
-    step = (2.0 * a_seg * ds).tolist()
-    lim = u_lim.tolist()
-    u = [0.0] * n
-    u[0] = min(lim[0], max(0.0, start_speed) ** 2)
-    for i in range(n - 1):
-        nxt = u[i] + step[i]
-        u[i + 1] = nxt if nxt < lim[i + 1] else lim[i + 1]
-    end = max(0.0, end_speed) ** 2
-    if u[-1] > end:
-        u[-1] = end
-    for i in range(n - 2, -1, -1):
-        back = u[i + 1] + step[i]
-        if back < u[i]:
-            u[i] = back
-    v = np.sqrt(np.array(u))
+        bend[1:-1] = (g[1:] - g[:-1]) / (0.5 * (ds[1:] + ds[:-1]))[:, None]
+    lo, hi = _accel_bounds(tangent, bend, ACCEL_SHARE * amax)
+    ceiling = np.minimum(1.0, _max_speed_sq(tangent, bend, ACCEL_SHARE * amax))
+    start = min(1.0, max(0.0, start_speed) ** 2)
+    end = min(1.0, max(0.0, end_speed) ** 2)
+    u = _profile(ds, ceiling, lo, hi, start, end)
+    for repair in range(REPAIR_ROUNDS + 1):
+        over = _excess(g, ds, u, amax)
+        worst = float(over.max())
+        if worst <= 1.0 + 1e-9:
+            break
+        if repair == REPAIR_ROUNDS:
+            u = u / worst  # every acceleration scales with the profile
+            break
+        # lower the speed where a finite difference is over its limit: at its sample and the
+        # two beside it, whose speeds make the mean rates on either side (the accelerations
+        # go with the squared speed)
+        ratio = np.maximum(over, 1.0)
+        ratio = np.maximum(ratio, np.maximum(np.concatenate([[1.0], ratio[:-1]]), np.concatenate([ratio[1:], [1.0]])))
+        ceiling = np.where(ratio > 1.0 + 1e-9, np.minimum(ceiling, 0.98 * u / ratio), ceiling)
+        u = _profile(ds, ceiling, lo, hi, min(start, ceiling[0]), end)
+    v = np.sqrt(u)
     mean = v[1:] + v[:-1]
-    dt = 2.0 * ds / np.maximum(mean, 1e-12)
+    dt = 2.0 * ds / np.maximum(mean, _EPS)
     t = np.concatenate([[0.0], np.cumsum(dt)])
     # Feedforward rates: each segment's mean rate at its middle, joined linearly, from the
     # start rate to rest at the end; their slopes are the accelerations the limits bound.
     mean_rate = dq / dt[:, None]
     knots_t = np.concatenate([[0.0], 0.5 * (t[1:] + t[:-1]), [t[-1]]])
-    start_rate = g[0] * v[0]
-    end_rate = g[-1] * v[-1]
-    knots_r = np.vstack([start_rate, mean_rate, end_rate])
+    knots_r = np.vstack([g[0] * v[0], mean_rate, g[-1] * v[-1]])
     return Timing(t, v, ds, knots_t, knots_r)
+
+
+def _accel_bounds(tangent, bend, limit):
+    """Per sample, s'' = alpha - beta * u keeps joint j within its limit for
+    -alpha_j - beta_j u <= s'' <= alpha_j - beta_j u (joints that do not move along the path
+    give no bound on s''): (alpha, beta) as arrays (n, 3), alpha = inf where unbounded."""
+    moving = np.abs(tangent) > 1e-9
+    safe = np.where(moving, tangent, 1.0)
+    alpha = np.where(moving, limit / np.abs(safe), np.inf)
+    beta = np.where(moving, bend / safe, 0.0)
+    return alpha, beta
+
+
+def _max_speed_sq(tangent, bend, limit):
+    """Largest s'^2 per sample at which some s'' keeps every joint within its limit."""
+    alpha, beta = _accel_bounds(tangent, bend, limit)
+    moving = np.isfinite(alpha)
+    # a joint the path does not move must still turn within its limit: |q''| u <= limit
+    still = np.where(~moving & (np.abs(bend) > _EPS), limit / np.maximum(np.abs(bend), _EPS), np.inf).min(axis=1)
+    # the lower bound of joint i below the upper bound of joint k: (beta_k - beta_i) u <= alpha_i + alpha_k
+    a = np.where(moving, alpha, 0.0)
+    b = np.where(moving, beta, 0.0)
+    gap = b[:, None, :] - b[:, :, None]  # [n, i, k] = beta_k - beta_i
+    room = a[:, :, None] + a[:, None, :]
+    pair = moving[:, :, None] & moving[:, None, :] & (gap > _EPS)
+    bound = np.where(pair, room / np.where(pair, gap, 1.0), np.inf).reshape(len(a), -1).min(axis=1)
+    return np.minimum(still, bound)
+
+
+def _profile(ds, ceiling, alpha, beta, start, end):
+    """Forward/backward pass on u = s'^2 under `ceiling`. Speeding up over segment i,
+    s'' = (u[i+1] - u[i]) / (2 ds[i]) must keep every joint within its limit at both of the
+    segment's samples with the speed it reaches: s'' <= alpha_j - beta_j u[i+1], so
+    u[i+1] <= (u[i] + 2 ds alpha_j) / (1 + 2 ds beta_j) (taken at the new speed, a bend
+    that tightens with speed is not overrun within the step); braking, the same backward."""
+    n = len(ceiling)
+    cap = ceiling.tolist()
+    a_list, b_list = alpha.tolist(), beta.tolist()
+    step = (2.0 * ds).tolist()
+    u = [0.0] * n
+    u[0] = min(cap[0], start)
+
+    def reach(u0, h, coeffs):
+        best = math.inf
+        for alphas, betas in coeffs:
+            for a, b in zip(alphas, betas):
+                if not math.isfinite(a):
+                    continue
+                if a - b * u0 < 0.0:  # over the limit already: hold the speed, no faster
+                    best = min(best, u0)
+                    continue
+                k = 1.0 + h * b
+                if k > 0.0:
+                    best = min(best, (u0 + h * a) / k)
+        return best
+
+    for i in range(n - 1):
+        nxt = reach(u[i], step[i], ((a_list[i], b_list[i]), (a_list[i + 1], b_list[i + 1])))
+        u[i + 1] = nxt if nxt < cap[i + 1] else cap[i + 1]
+    if u[-1] > end:
+        u[-1] = end
+    # braking: s'' >= -alpha_j - beta_j u, i.e. going backward the speed may grow by the
+    # same rule with beta negated
+    neg_b = [[-b for b in row] for row in b_list]
+    for i in range(n - 2, -1, -1):
+        back = reach(u[i + 1], step[i], ((a_list[i + 1], neg_b[i + 1]), (a_list[i], neg_b[i])))
+        if back < u[i]:
+            u[i] = back
+    return np.array(u)
+
+
+def _excess(g, ds, u, amax):
+    """Per sample, the largest ratio over the joints of the acceleration a tick-based loop sees
+    (finite differences of the segments' mean rates, and the step from the start rate into the
+    first segment and from the last into the end rate) to the limit."""
+    v = np.sqrt(np.maximum(u, 0.0))
+    mean = v[1:] + v[:-1]
+    dt = 2.0 * ds / np.maximum(mean, _EPS)
+    rate = g * (0.5 * mean)[:, None]
+    out = np.zeros(len(u))
+    if len(ds) > 1:
+        acc = np.diff(rate, axis=0) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
+        out[1:-1] = np.max(np.abs(acc) / amax, axis=1)
+    first = np.abs(rate[0] - g[0] * v[0]) / (0.5 * dt[0]) / amax
+    last = np.abs(g[-1] * v[-1] - rate[-1]) / (0.5 * dt[-1]) / amax
+    out[0] = max(out[0], float(first.max()))
+    out[-1] = max(out[-1], float(last.max()))
+    return out
 
 
 def locate(t_s: np.ndarray, t: float) -> int:

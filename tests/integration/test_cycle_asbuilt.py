@@ -59,9 +59,9 @@ def test_every_pass_is_in_the_store_and_the_store_rebuilds_the_machines_terrain(
 
 
 def test_a_pass_under_way_when_the_run_ends_is_recorded_as_far_as_it_went(tmp_path):
-    # 25 s of the demo job: the second pass is still cutting
+    # 21 s of the demo job: the second pass (18-24 s) is still cutting
     path = tmp_path / "asbuilt.sqlite"
-    run = _run(path, 25.0)
+    run = _run(path, 21.0)
     assert run.cycle.phase is Phase.EXCAVATE and run.cycle.passes == 1
     with AsBuiltStore.open(path) as store:
         passes = store.passes()

@@ -729,16 +729,52 @@ def test_polyline_slope_at_vertices_takes_the_machine_side():
 
 
 def test_single_joint_move_has_the_trapezoid_duration():
-    # the arm alone moves 1 rad: accelerate at the tangential share of its limit, cruise, brake
+    # the arm alone moves 1 rad: nothing bends, so it accelerates at the whole share of its
+    # limit, cruises, brakes
     n = 2001
     q = np.zeros((n, 3))
     q[:, 1] = np.linspace(0.0, 1.0, n)
     tm = timing.parametrise(q, J)
-    v, a = J.arm.max_rate_rad_s, timing.TANGENTIAL_ACCEL_SHARE * J.arm.max_accel_rad_s2
+    v, a = J.arm.max_rate_rad_s, timing.ACCEL_SHARE * J.arm.max_accel_rad_s2
     expected = 1.0 / v + v / a
     assert tm.duration_s == pytest.approx(expected, rel=0.01)
     assert tm.speed.max() == pytest.approx(1.0)
     assert tm.speed[0] == 0.0 and tm.speed[-1] == 0.0
+
+
+def test_a_bend_is_taken_at_the_speed_its_turn_allows():
+    # boom and arm on a circle of 0.2 rad (the bucket held): at a steady speed v along it the
+    # joints' acceleration is v^2 / r, turning only; the profile goes round at the speed that
+    # puts the tighter joint at its limit, not at a share kept back for speeding up
+    r = 0.2
+    th = np.linspace(0.0, 2.0 * math.pi, 1201)
+    q = np.zeros((th.size, 3))
+    q[:, 0], q[:, 1] = r * np.cos(th), r * np.sin(th)
+    tm = timing.parametrise(q, J)
+    dt = np.diff(tm.t_s)
+    rates = np.diff(q, axis=0) / dt[:, None]
+    middles = 0.5 * (tm.t_s[1:] + tm.t_s[:-1])
+    accel = np.diff(rates, axis=0) / np.diff(middles)[:, None]
+    assert np.all(np.abs(accel) <= AMAX * (1 + 1e-9))
+    # half way round, the rate in joint space against the circle's bound for the boom, the
+    # tighter joint (where the arm's share of the turn is small the speed may be higher)
+    speed = np.hypot(rates[:, 0], rates[:, 1])
+    bound = math.sqrt(timing.ACCEL_SHARE * J.boom.max_accel_rad_s2 * r)
+    assert 0.95 * bound <= np.median(speed[300:900]) <= 1.2 * bound  # 0.53 rad/s against 0.52 (a split
+    # keeping half the limit back for speeding up went round at 0.39)
+
+
+def test_a_reversal_is_timed_within_the_limits():
+    # the bucket turns 0.5 rad one way and straight back: the path stops dead at the cusp
+    q = np.zeros((201, 3))
+    q[:, 2] = np.concatenate([np.linspace(0.0, 0.5, 101), np.linspace(0.5, 0.0, 101)[1:]])
+    tm = timing.parametrise(q, J)
+    rates = np.diff(q, axis=0) / np.diff(tm.t_s)[:, None]
+    middles = 0.5 * (tm.t_s[1:] + tm.t_s[:-1])
+    accel = np.diff(rates, axis=0) / np.diff(middles)[:, None]
+    assert np.all(np.abs(accel) <= AMAX * (1 + 1e-9))
+    assert tm.speed[100] < 0.05  # at rest, or nearly, at the turn
+    assert tm.speed.max() > 0.5
 
 
 def test_start_speed_is_kept_when_the_limits_allow():
