@@ -688,8 +688,20 @@ def cycle_report(cycle: Any) -> dict:
         "as_built_grade": cycle.site.grade(),
         "tracking": cycle.tracking.to_dict(),
         "stalls": cycle.stalls,
+        "phase_median_s": phase_medians(cycle.events),
         "events": [e for e in cycle.events if e["event"] != "phase"],
     }
+
+
+def phase_medians(events: list[dict]) -> dict[str, float]:
+    """Median time spent in each moving phase of the work cycle (s), from its phase events:
+    where a cycle's time goes (travel, excavate, swing_to_truck, to_unload, unload)."""
+    phases = [e for e in events if e["event"] == "phase"]
+    spans: dict[str, list[float]] = {}
+    for a, b in zip(phases, phases[1:]):
+        spans.setdefault(a["phase"], []).append(b["t_s"] - a["t_s"])
+    moving = ("travel", "excavate", "swing_to_truck", "to_unload", "unload")
+    return {name: float(np.median(spans[name])) for name in moving if name in spans}
 
 
 def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth) -> dict:
@@ -728,6 +740,7 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "overdig_estimated_m": result.controller.overdig_max_m,
         "tracking": own["tracking"],
         "stalls": own["stalls"],
+        "phase_median_s": own["phase_median_s"],
         "slowed_s": cycle.slowed_s,
         "sim_seconds": result.sim_seconds,
         "wall_seconds": result.wall_seconds,

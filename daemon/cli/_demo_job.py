@@ -48,6 +48,9 @@ def print_summary(summary: dict) -> None:
           f"remaining above the design {_fmt(summary.get('remaining_m3'), '.2f', ' m3')}")
     print(f"  grade error against the design ({summary.get('grade_source', '')}): RMS {_fmt(summary['grade_rms_m'], '.3f', ' m')}, "
           f"max {_fmt(summary['grade_max_m'], '.3f', ' m')}; over-dig max {_fmt(summary['overdig_max_m'], '.3f', ' m')}")
+    phases = summary.get("phase_median_s") or {}
+    if phases:
+        print("  phase medians: " + ", ".join(f"{name} {value:.1f} s" for name, value in phases.items()))
     stalls = summary.get("stalls")
     if stalls:
         print(f"  stalled passes: {stalls} (the scripted operator eased the depth or ended the pass)")
@@ -230,6 +233,7 @@ def _process_summary(report: dict, script: dict, out: Path, blocked: bool) -> di
         "overdig_max_m": report.get("overdig_max_m", 0.0),
         "tracking": job.get("tracking", {}),
         "stalls": job.get("stalls", 0),
+        "phase_median_s": job.get("phase_median_s", {}),
         "alarms": report.get("alarms", []),
         "latency_ms": report.get("timing", {}).get("latency", {}),
         "valves_blocked_after_stop": blocked,

@@ -30,6 +30,13 @@ def test_the_demo_job_reports_its_summary(tmp_path, capsys):
     assert summary["mean_cycle_s"] > 0 and summary["m3_per_h"] > 0
     assert summary["run_dir"] == str(tmp_path / "run")
     assert "phase" in out and "cycles" in out
+    # where the cycles' time goes: each moving phase a full cycle passes through, in seconds
+    phases = summary["phase_median_s"]
+    assert {"travel", "excavate", "swing_to_truck", "unload"} <= set(phases)
+    assert all(0.0 <= v < summary["mean_cycle_s"] for v in phases.values())  # to_unload may be 0: over the bed already
+    assert all(phases[name] > 0.0 for name in ("travel", "excavate", "swing_to_truck", "unload"))
+    assert sum(phases.values()) < 1.2 * max(summary["cycle_times_s"])
+    assert "phase medians: travel " in out
     assert json.loads((tmp_path / "run" / "summary.json").read_text()) == summary
     store = tmp_path / "run" / "asbuilt.sqlite"
     written = summary["asbuilt"]["passes_written"]
