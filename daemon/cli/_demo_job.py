@@ -50,7 +50,8 @@ def print_summary(summary: dict) -> None:
           f"max {_fmt(summary['grade_max_m'], '.3f', ' m')}; over-dig max {_fmt(summary['overdig_max_m'], '.3f', ' m')}")
     phases = summary.get("phase_median_s") or {}
     if phases:
-        print("  phase medians: " + ", ".join(f"{name} {value:.1f} s" for name, value in phases.items()))
+        order = ("travel", "excavate", "swing_to_truck", "to_unload", "unload")
+        print("  phase medians: " + ", ".join(f"{name} {phases[name]:.1f} s" for name in order if name in phases))
     stalls = summary.get("stalls")
     if stalls:
         print(f"  stalled passes: {stalls} (the scripted operator eased the depth or ended the pass)")
