@@ -131,38 +131,45 @@ def _profile(ds, ceiling, alpha, beta, start, end):
     s'' = (u[i+1] - u[i]) / (2 ds[i]) must keep every joint within its limit at both of the
     segment's samples with the speed it reaches: s'' <= alpha_j - beta_j u[i+1], so
     u[i+1] <= (u[i] + 2 ds alpha_j) / (1 + 2 ds beta_j) (taken at the new speed, a bend
-    that tightens with speed is not overrun within the step); braking, the same backward."""
+    that tightens with speed is not overrun within the step); braking, the same backward
+    with beta negated."""
     n = len(ceiling)
     cap = ceiling.tolist()
-    a_list, b_list = alpha.tolist(), beta.tolist()
-    step = (2.0 * ds).tolist()
+    h = 2.0 * ds
+    # per segment, the (alpha, beta) of every moving joint at both its samples
+    a2 = np.concatenate([alpha[:-1], alpha[1:]], axis=1)  # (n - 1, 6)
+    b2 = np.concatenate([beta[:-1], beta[1:]], axis=1)
+    finite = np.isfinite(a2)
+    a2 = np.where(finite, a2, 0.0)
+    b2 = np.where(finite, b2, 0.0)
+    hs = h.tolist()
+    rows_f = [list(zip(a, b)) for a, b, f in zip(a2.tolist(), b2.tolist(), finite.tolist())]
+    rows_f = [[ab for ab, ok in zip(row, f) if ok] for row, f in zip(rows_f, finite.tolist())]
     u = [0.0] * n
     u[0] = min(cap[0], start)
 
-    def reach(u0, h, coeffs):
+    def reach(u0, hi, row, sign):
         best = math.inf
-        for alphas, betas in coeffs:
-            for a, b in zip(alphas, betas):
-                if not math.isfinite(a):
-                    continue
-                if a - b * u0 < 0.0:  # over the limit already: hold the speed, no faster
-                    best = min(best, u0)
-                    continue
-                k = 1.0 + h * b
-                if k > 0.0:
-                    best = min(best, (u0 + h * a) / k)
+        for a, b in row:
+            b = sign * b
+            if a - b * u0 < 0.0:  # over the limit already: hold the speed, no faster
+                if u0 < best:
+                    best = u0
+                continue
+            k = 1.0 + hi * b
+            if k > 0.0:
+                v = (u0 + hi * a) / k
+                if v < best:
+                    best = v
         return best
 
     for i in range(n - 1):
-        nxt = reach(u[i], step[i], ((a_list[i], b_list[i]), (a_list[i + 1], b_list[i + 1])))
+        nxt = reach(u[i], hs[i], rows_f[i], 1.0)
         u[i + 1] = nxt if nxt < cap[i + 1] else cap[i + 1]
     if u[-1] > end:
         u[-1] = end
-    # braking: s'' >= -alpha_j - beta_j u, i.e. going backward the speed may grow by the
-    # same rule with beta negated
-    neg_b = [[-b for b in row] for row in b_list]
     for i in range(n - 2, -1, -1):
-        back = reach(u[i + 1], step[i], ((a_list[i + 1], neg_b[i + 1]), (a_list[i], neg_b[i])))
+        back = reach(u[i + 1], hs[i], rows_f[i], -1.0)
         if back < u[i]:
             u[i] = back
     return np.array(u)
