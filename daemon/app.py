@@ -689,6 +689,7 @@ def cycle_report(cycle: Any) -> dict:
         "tracking": cycle.tracking.to_dict(),
         "stalls": cycle.stalls,
         "phase_median_s": phase_medians(cycle.events),
+        "clock": cycle.clock_report(),
         "events": [e for e in cycle.events if e["event"] != "phase"],
     }
 
@@ -741,6 +742,7 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "tracking": own["tracking"],
         "stalls": own["stalls"],
         "phase_median_s": own["phase_median_s"],
+        "clock": own["clock"],
         "slowed_s": cycle.slowed_s,
         "sim_seconds": result.sim_seconds,
         "wall_seconds": result.wall_seconds,

@@ -52,6 +52,15 @@ def print_summary(summary: dict) -> None:
     if phases:
         order = ("travel", "excavate", "swing_to_truck", "to_unload", "unload")
         print("  phase medians: " + ", ".join(f"{name} {phases[name]:.1f} s" for name in order if name in phases))
+    clock = summary.get("clock") or {}
+    if clock:
+        parts = []
+        for name in ("travel", "excavate", "swing_to_truck", "to_unload", "unload"):
+            a = clock.get(name)
+            if a and a["s"] > 0:
+                cause = next(iter(a["slowed_by_s"]), None)
+                parts.append(f"{name} {100 * a['mean_speed']:.0f} %" + (f" (mostly {cause})" if cause else ""))
+        print("  plan clock, mean speed: " + ", ".join(parts))
     stalls = summary.get("stalls")
     if stalls:
         print(f"  stalled passes: {stalls} (the scripted operator eased the depth or ended the pass)")
@@ -235,6 +244,7 @@ def _process_summary(report: dict, script: dict, out: Path, blocked: bool) -> di
         "tracking": job.get("tracking", {}),
         "stalls": job.get("stalls", 0),
         "phase_median_s": job.get("phase_median_s", {}),
+        "clock": job.get("clock", {}),
         "alarms": report.get("alarms", []),
         "latency_ms": report.get("timing", {}).get("latency", {}),
         "valves_blocked_after_stop": blocked,

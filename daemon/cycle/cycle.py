@@ -222,6 +222,10 @@ class WorkCycle:
         self.message = "waiting for the operator: select_pattern, set_truck, start"
         self.clock_speed = 1.0
         self.slowed_s = 0.0  # time the plan's clock ran slower than real time, summed
+        # per moving phase: seconds, the plan's clock's seconds in them, and the seconds each
+        # cause (a joint's error, or the tip's) held the clock below real time
+        self.clock_account: dict[str, dict] = {}
+        self._clock_cause = ""
         self.stopped_s = 0.0  # how long the clock has stood still in this pass
         self.stalled = False  # the pass has stalled (told once per pass)
         self.stalls = 0
@@ -388,6 +392,12 @@ class WorkCycle:
         self.clock_speed = speed
         if speed < 0.999:
             self.slowed_s += dt
+        if self.plan is not None and self.phase in MOVING_PHASES:
+            acct = self.clock_account.setdefault(self.phase.value, {"s": 0.0, "clock_s": 0.0, "slowed_by_s": {}})
+            acct["s"] += dt
+            acct["clock_s"] += dt * speed
+            if speed < 0.999:
+                acct["slowed_by_s"][self._clock_cause] = acct["slowed_by_s"].get(self._clock_cause, 0.0) + dt
         # a clock creeping at a few per cent is as stalled as one standing still
         moving = self.plan is not None and not self.parking and self.phase in MOVING_PHASES
         swing_stuck = self._swing_stuck(state)
@@ -799,16 +809,29 @@ class WorkCycle:
         which weighs the boom's error by the reach)."""
         if not self.refs:
             return 1.0
-        err = 0.0
+        err, self._clock_cause = 0.0, ""
         for name, (angle, _) in self.refs.items():
-            err = max(err, abs(math.remainder(angle - measured[name], 2 * math.pi)))
+            e = abs(math.remainder(angle - measured[name], 2 * math.pi))
+            if e > err:
+                err, self._clock_cause = e, name
         cfg = self.cfg
         speed = (cfg.stop_error_rad - err) / (cfg.stop_error_rad - cfg.slow_error_rad)
         if all(n in self.refs for n in ARM_JOINTS) and state.tip_body is not None:
             want = kin.forward(*(self.refs[n][0] for n in ARM_JOINTS), self.geometry)
             tip_err = math.hypot(state.tip_body.x_m - want.x_m, state.tip_body.z_m - want.z_m)
-            speed = min(speed, (cfg.stop_error_m - tip_err) / (cfg.stop_error_m - cfg.slow_error_m))
+            by_tip = (cfg.stop_error_m - tip_err) / (cfg.stop_error_m - cfg.slow_error_m)
+            if by_tip < speed:
+                speed, self._clock_cause = by_tip, "tip"
         return min(1.0, max(0.0, speed))
+
+    def clock_report(self) -> dict[str, dict]:
+        """Per moving phase: the seconds spent in it, the plan clock's mean speed there (1:
+        real time), and the seconds each cause held the clock below real time (`tip`: the
+        bucket tip off the plan's tip by more than slow_error_m; a joint's name: its angle
+        off its reference by more than slow_error_rad, the larger of the two counting)."""
+        return {phase: {"s": a["s"], "mean_speed": a["clock_s"] / a["s"] if a["s"] > 0 else 1.0,
+                        "slowed_by_s": dict(sorted(a["slowed_by_s"].items(), key=lambda kv: -kv[1]))}
+                for phase, a in self.clock_account.items()}
 
     def current_depth_m(self) -> float | None:
         """The depth the pass under way was planned for (or the job's)."""

@@ -37,6 +37,14 @@ def test_the_demo_job_reports_its_summary(tmp_path, capsys):
     assert all(phases[name] > 0.0 for name in ("travel", "excavate", "swing_to_truck", "unload"))
     assert sum(phases.values()) < 1.2 * max(summary["cycle_times_s"])
     assert "phase medians: travel " in out
+    # and how fast the plan's clock ran there, and what held it back
+    clock = summary["clock"]
+    assert {"travel", "excavate"} <= set(clock)
+    for phase in clock.values():
+        assert phase["s"] > 0.0 and 0.0 <= phase["mean_speed"] <= 1.0
+        assert sum(phase["slowed_by_s"].values()) <= phase["s"] + 1e-9
+        assert set(phase["slowed_by_s"]) <= {"tip", "boom", "arm", "bucket", "swing"}
+    assert "plan clock, mean speed: travel " in out
     assert json.loads((tmp_path / "run" / "summary.json").read_text()) == summary
     store = tmp_path / "run" / "asbuilt.sqlite"
     written = summary["asbuilt"]["passes_written"]
