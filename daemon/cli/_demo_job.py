@@ -58,7 +58,7 @@ def print_summary(summary: dict) -> None:
         for name in ("travel", "excavate", "swing_to_truck", "to_unload", "unload"):
             a = clock.get(name)
             if a and a["s"] > 0:
-                cause = next(iter(a["slowed_by_s"]), None)
+                cause = max(a["slowed_by_s"], key=a["slowed_by_s"].get) if a["slowed_by_s"] else None
                 parts.append(f"{name} {100 * a['mean_speed']:.0f} %" + (f" (mostly {cause})" if cause else ""))
         print("  plan clock, mean speed: " + ", ".join(parts))
     stalls = summary.get("stalls")
