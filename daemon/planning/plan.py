@@ -322,6 +322,11 @@ def check_design(path: Path, design: Polyline | None, geometry, mode: str = "") 
 
 
 def _timed(request, path: Path, area, info, geometry, joints, start_rates=None) -> Plan:
+    if len(path) == 2:
+        # one segment from rest to rest has no sample to speed up to: put one in the middle
+        mid = [0.5 * (a[0] + a[1]) for a in (path.x_m, path.z_m, path.phi_rad)]
+        path = Path(*(np.array([a[0], m, a[1]]) for a, m in zip((path.x_m, path.z_m, path.phi_rad), mid)),
+                    [path.segment[0], path.segment[1], path.segment[1]])
     check_design(path, request.design, geometry, request.mode)
     q = solve_joints(path, geometry, joints, request.mode)
     start_speed = timing.speed_along(q, start_rates, joints) if start_rates is not None else 0.0

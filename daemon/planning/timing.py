@@ -5,18 +5,21 @@ The path is the piecewise-linear joint path through the samples. Its parameter s
 in "seconds at full rate": a segment's length is the time its slowest-to-finish joint needs at
 max_rate_rad_s, so ds/dt <= 1 keeps every joint within its rate limit (exactly, at every
 instant). The acceleration of joint j along the path is q_j' s'' + q_j'' s'^2: speeding up or
-slowing down along the path (s'') and turning where the path bends in joint space (s'^2). At
-each sample both together are kept within ACCEL_SHARE of each joint's max_accel_rad_s2: the
-speed at a sample is at most the fastest at which some s'' keeps every joint within its limit
-there (the maximum-velocity curve), and the profile is the usual forward/backward pass of the
-phase-plane method of time-optimal path parametrisation (accelerate as hard as the joints allow
-at that speed, brake as late as they allow). Where the path bends little, speeding up gets
-nearly the whole limit; at a bend, turning does.
+slowing down along the path (s'') and turning where the path bends in joint space (s'^2). The
+profile is built to keep both together within ACCEL_SHARE of each joint's max_accel_rad_s2 at
+the samples: the speed at a sample is at most the fastest at which some s'' keeps every joint
+within that there (the maximum-velocity curve), and the profile is the usual forward/backward
+pass of the phase-plane method of time-optimal path parametrisation (accelerate as hard as the
+joints allow at the speed reached, brake as late as they allow). Where the path bends little,
+speeding up gets nearly the whole limit; at a bend, turning does.
 
-The limits are then checked as a tick-based loop sees them: on the segments' mean rates and
-their finite differences. Where the sampled motion still asks a joint for more than its limit,
-the speed there is lowered and the passes run again (REPAIR_ROUNDS); should that not do, the
-whole profile is scaled down, which scales every acceleration by the same factor. Inside a
+That model is not exact on the sampled path (its bends sit at the samples, its reversals most
+of all), so the limits are then checked as a tick-based loop sees them, against the whole
+limits: on the segments' mean rates and their finite differences. Where the sampled motion
+still asks a joint for more than its limit, the speed there and at its neighbours is lowered
+and the passes run again (REPAIR_ROUNDS; most plans need one); should that not do, the whole
+profile is scaled down, which scales every acceleration by the same factor (and a start speed
+with it). The check is what guarantees the limits. Inside a
 segment s'' is constant, so s(t) is quadratic and joint targets and rates can be read at any
 time.
 """
@@ -29,7 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 
 # Share of each joint's acceleration limit the profile is built to; the rest is a margin for
-# the sampling (the check on the samples' finite differences then rarely has to repair).
+# the sampling. The model (bounds at the samples, the step taken at the speed it reaches) is
+# not exact on the samples' finite differences, at reversals least of all: the check against
+# the whole limits, with its repair, is what guarantees them (most plans need one round).
 ACCEL_SHARE = 0.9
 # Rounds of lowering the speed where the sampled accelerations exceed a limit.
 REPAIR_ROUNDS = 12
@@ -92,7 +97,8 @@ def parametrise(q: np.ndarray, joints, start_speed: float = 0.0, end_speed: floa
     dt = 2.0 * ds / np.maximum(mean, _EPS)
     t = np.concatenate([[0.0], np.cumsum(dt)])
     # Feedforward rates: each segment's mean rate at its middle, joined linearly, from the
-    # start rate to rest at the end; their slopes are the accelerations the limits bound.
+    # start rate to the end rate (rest, unless an end speed is asked for); their slopes are
+    # the accelerations the limits bound.
     mean_rate = dq / dt[:, None]
     knots_t = np.concatenate([[0.0], 0.5 * (t[1:] + t[:-1]), [t[-1]]])
     knots_r = np.vstack([g[0] * v[0], mean_rate, g[-1] * v[-1]])
@@ -152,10 +158,7 @@ def _profile(ds, ceiling, alpha, beta, start, end):
         best = math.inf
         for a, b in row:
             b = sign * b
-            if a - b * u0 < 0.0:  # over the limit already: hold the speed, no faster
-                if u0 < best:
-                    best = u0
-                continue
+            # (over the limit at u0, a - b u0 < 0, this gives the slowing down it needs)
             k = 1.0 + hi * b
             if k > 0.0:
                 v = (u0 + hi * a) / k

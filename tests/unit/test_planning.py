@@ -777,6 +777,17 @@ def test_a_reversal_is_timed_within_the_limits():
     assert tm.speed.max() > 0.5
 
 
+def test_the_last_bit_of_a_plan_resumed_at_rest_takes_a_moment_not_ages():
+    # 50 ms before the end of a pass, from rest: one segment to go. Timed as it stood (no sample
+    # between two at rest to speed up to), it took 5e9 s.
+    from daemon.planning.plan import remainder
+
+    p = plan_pass("upward", 7.0, 0.4, None, None, None, MACHINE)
+    rest = remainder(p, p.duration_s - 0.05, rates=np.zeros(3))
+    assert 0.0 < rest.duration_s < 0.5
+    assert tuple(rest.joints_at(rest.duration_s)) == pytest.approx(tuple(p.joints_at(p.duration_s)), abs=1e-9)
+
+
 def test_start_speed_is_kept_when_the_limits_allow():
     q = np.zeros((501, 3))
     q[:, 0] = np.linspace(0.0, 0.5, 501)
