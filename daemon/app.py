@@ -21,6 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from daemon.cycle.phases import MOVING_PHASES
 from daemon.cycle.site import depth_below
 from daemon.loop import CommandSource, Controller, TimingStats
 from daemon.safety.lifecycle import Lifecycle
@@ -701,8 +702,7 @@ def phase_medians(events: list[dict]) -> dict[str, float]:
     spans: dict[str, list[float]] = {}
     for a, b in zip(phases, phases[1:]):
         spans.setdefault(a["phase"], []).append(b["t_s"] - a["t_s"])
-    moving = ("travel", "excavate", "swing_to_truck", "to_unload", "unload")
-    return {name: float(np.median(spans[name])) for name in moving if name in spans}
+    return {p.value: float(np.median(spans[p.value])) for p in MOVING_PHASES if p.value in spans}
 
 
 def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth) -> dict:

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from daemon.cli._common import load_settings
+from daemon.cycle.phases import MOVING_PHASES
 
 # The summary's keys (docs/work-cycle.md): what `--report` writes at least.
 SUMMARY_KEYS = ("cycles", "mean_cycle_s", "best_cycle_s", "volume_m3", "m3_per_h", "grade_rms_m", "grade_max_m",
@@ -48,14 +49,14 @@ def print_summary(summary: dict) -> None:
           f"remaining above the design {_fmt(summary.get('remaining_m3'), '.2f', ' m3')}")
     print(f"  grade error against the design ({summary.get('grade_source', '')}): RMS {_fmt(summary['grade_rms_m'], '.3f', ' m')}, "
           f"max {_fmt(summary['grade_max_m'], '.3f', ' m')}; over-dig max {_fmt(summary['overdig_max_m'], '.3f', ' m')}")
+    order = [p.value for p in MOVING_PHASES]
     phases = summary.get("phase_median_s") or {}
     if phases:
-        order = ("travel", "excavate", "swing_to_truck", "to_unload", "unload")
         print("  phase medians: " + ", ".join(f"{name} {phases[name]:.1f} s" for name in order if name in phases))
     clock = summary.get("clock") or {}
     if clock:
         parts = []
-        for name in ("travel", "excavate", "swing_to_truck", "to_unload", "unload"):
+        for name in order:
             a = clock.get(name)
             if a and a["s"] > 0:
                 cause = max(a["slowed_by_s"], key=a["slowed_by_s"].get) if a["slowed_by_s"] else None

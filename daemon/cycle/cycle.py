@@ -43,7 +43,7 @@ import numpy as np
 
 from daemon.control.reference import RampReference
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
-from daemon.cycle.phases import Phase
+from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.site import REACH_M, SiteModel
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
@@ -59,7 +59,6 @@ SHAPING_NEAR_DESIGN_M = 0.03  # a planned tip this close above the design is sha
 # the slow and the stop error: the plan's clock slows with it, and never stops for it).
 SWING_LEAD_SHARE = 0.6
 # Phases whose plan moves the bucket (a stall is looked for in them).
-MOVING_PHASES = (Phase.TRAVEL, Phase.EXCAVATE, Phase.SWING_TO_TRUCK, Phase.TO_UNLOAD, Phase.UNLOAD)
 # The contour error looks for the nearest point of the planned path this many samples either
 # side of the plan's present one (samples are about 1-3 cm apart).
 PATH_WINDOW_SAMPLES = 100
@@ -225,7 +224,6 @@ class WorkCycle:
         # per moving phase: seconds, the plan's clock's seconds in them, and the seconds each
         # cause (a joint's error, or the tip's) held the clock below real time
         self.clock_account: dict[str, dict] = {}
-        self._clock_cause = ""
         self.stopped_s = 0.0  # how long the clock has stood still in this pass
         self.stalled = False  # the pass has stalled (told once per pass)
         self.stalls = 0
@@ -388,7 +386,7 @@ class WorkCycle:
         if not self.hold:
             self._hold_at(measured)
 
-        speed = self._clock_speed(measured, state)
+        speed, cause = self._clock_speed(measured, state)
         self.clock_speed = speed
         if speed < 0.999:
             self.slowed_s += dt
@@ -397,7 +395,7 @@ class WorkCycle:
             acct["s"] += dt
             acct["clock_s"] += dt * speed
             if speed < 0.999:
-                acct["slowed_by_s"][self._clock_cause] = acct["slowed_by_s"].get(self._clock_cause, 0.0) + dt
+                acct["slowed_by_s"][cause] = acct["slowed_by_s"].get(cause, 0.0) + dt
         # a clock creeping at a few per cent is as stalled as one standing still
         moving = self.plan is not None and not self.parking and self.phase in MOVING_PHASES
         swing_stuck = self._swing_stuck(state)
@@ -803,17 +801,18 @@ class WorkCycle:
         return ends[-1] if ends else 0.0
 
     # -- references ------------------------------------------------------------------------
-    def _clock_speed(self, measured: dict[str, float], state) -> float:
+    def _clock_speed(self, measured: dict[str, float], state) -> tuple[float, str]:
         """1 while every joint and the tip follow the references; down to 0 as the worst of
         them falls behind (joint angle errors, and the tip's distance from the plan's tip,
-        which weighs the boom's error by the reach)."""
+        which weighs the boom's error by the reach), and what set it: the joint with the largest
+        error, or "tip"."""
         if not self.refs:
-            return 1.0
-        err, self._clock_cause = 0.0, ""
+            return 1.0, ""
+        err, cause = 0.0, ""
         for name, (angle, _) in self.refs.items():
             e = abs(math.remainder(angle - measured[name], 2 * math.pi))
             if e > err:
-                err, self._clock_cause = e, name
+                err, cause = e, name
         cfg = self.cfg
         speed = (cfg.stop_error_rad - err) / (cfg.stop_error_rad - cfg.slow_error_rad)
         if all(n in self.refs for n in ARM_JOINTS) and state.tip_body is not None:
@@ -821,8 +820,8 @@ class WorkCycle:
             tip_err = math.hypot(state.tip_body.x_m - want.x_m, state.tip_body.z_m - want.z_m)
             by_tip = (cfg.stop_error_m - tip_err) / (cfg.stop_error_m - cfg.slow_error_m)
             if by_tip < speed:
-                speed, self._clock_cause = by_tip, "tip"
-        return min(1.0, max(0.0, speed))
+                speed, cause = by_tip, "tip"
+        return min(1.0, max(0.0, speed)), cause
 
     def clock_report(self) -> dict[str, dict]:
         """Per moving phase: the seconds spent in it, the plan clock's mean speed there (1:

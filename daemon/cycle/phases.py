@@ -27,6 +27,9 @@ class Phase(str, Enum):
         return PHASE_NUMBERS.get(self)
 
 
+# The phases in which the machine moves under a plan, in the cycle's order.
+MOVING_PHASES = (Phase.TRAVEL, Phase.EXCAVATE, Phase.SWING_TO_TRUCK, Phase.TO_UNLOAD, Phase.UNLOAD)
+
 PHASE_NUMBERS = {
     Phase.SELECT: 1,
     Phase.TRAVEL: 2,

@@ -324,8 +324,7 @@ def check_design(path: Path, design: Polyline | None, geometry, mode: str = "") 
 def _timed(request, path: Path, area, info, geometry, joints, start_rates=None) -> Plan:
     if len(path) == 2:
         # one segment from rest to rest has no sample to speed up to: put one in the middle
-        mid = [0.5 * (a[0] + a[1]) for a in (path.x_m, path.z_m, path.phi_rad)]
-        path = Path(*(np.array([a[0], m, a[1]]) for a, m in zip((path.x_m, path.z_m, path.phi_rad), mid)),
+        path = Path(*(np.array([a[0], 0.5 * (a[0] + a[1]), a[1]]) for a in (path.x_m, path.z_m, path.phi_rad)),
                     [path.segment[0], path.segment[1], path.segment[1]])
     check_design(path, request.design, geometry, request.mode)
     q = solve_joints(path, geometry, joints, request.mode)

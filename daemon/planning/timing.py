@@ -72,11 +72,11 @@ def parametrise(q: np.ndarray, joints, start_speed: float = 0.0, end_speed: floa
     bend = np.zeros_like(tangent)
     if n > 2:
         bend[1:-1] = (g[1:] - g[:-1]) / (0.5 * (ds[1:] + ds[:-1]))[:, None]
-    lo, hi = _accel_bounds(tangent, bend, ACCEL_SHARE * amax)
-    ceiling = np.minimum(1.0, _max_speed_sq(tangent, bend, ACCEL_SHARE * amax))
+    alpha, beta = _accel_bounds(tangent, bend, ACCEL_SHARE * amax)
+    ceiling = np.minimum(1.0, _max_speed_sq(alpha, beta, bend, ACCEL_SHARE * amax))
     start = min(1.0, max(0.0, start_speed) ** 2)
     end = min(1.0, max(0.0, end_speed) ** 2)
-    u = _profile(ds, ceiling, lo, hi, start, end)
+    u = _profile(ds, ceiling, alpha, beta, start, end)
     for repair in range(REPAIR_ROUNDS + 1):
         over = _excess(g, ds, u, amax)
         worst = float(over.max())
@@ -91,7 +91,7 @@ def parametrise(q: np.ndarray, joints, start_speed: float = 0.0, end_speed: floa
         ratio = np.maximum(over, 1.0)
         ratio = np.maximum(ratio, np.maximum(np.concatenate([[1.0], ratio[:-1]]), np.concatenate([ratio[1:], [1.0]])))
         ceiling = np.where(ratio > 1.0 + 1e-9, np.minimum(ceiling, 0.98 * u / ratio), ceiling)
-        u = _profile(ds, ceiling, lo, hi, min(start, ceiling[0]), end)
+        u = _profile(ds, ceiling, alpha, beta, min(start, ceiling[0]), end)
     v = np.sqrt(u)
     mean = v[1:] + v[:-1]
     dt = 2.0 * ds / np.maximum(mean, _EPS)
@@ -116,9 +116,9 @@ def _accel_bounds(tangent, bend, limit):
     return alpha, beta
 
 
-def _max_speed_sq(tangent, bend, limit):
-    """Largest s'^2 per sample at which some s'' keeps every joint within its limit."""
-    alpha, beta = _accel_bounds(tangent, bend, limit)
+def _max_speed_sq(alpha, beta, bend, limit):
+    """Largest s'^2 per sample at which some s'' keeps every joint within its limit, from
+    the bounds of `_accel_bounds` and the path's bend."""
     moving = np.isfinite(alpha)
     # a joint the path does not move must still turn within its limit: |q''| u <= limit
     still = np.where(~moving & (np.abs(bend) > _EPS), limit / np.maximum(np.abs(bend), _EPS), np.inf).min(axis=1)
@@ -141,16 +141,11 @@ def _profile(ds, ceiling, alpha, beta, start, end):
     with beta negated."""
     n = len(ceiling)
     cap = ceiling.tolist()
-    h = 2.0 * ds
+    hs = (2.0 * ds).tolist()
     # per segment, the (alpha, beta) of every moving joint at both its samples
     a2 = np.concatenate([alpha[:-1], alpha[1:]], axis=1)  # (n - 1, 6)
     b2 = np.concatenate([beta[:-1], beta[1:]], axis=1)
-    finite = np.isfinite(a2)
-    a2 = np.where(finite, a2, 0.0)
-    b2 = np.where(finite, b2, 0.0)
-    hs = h.tolist()
-    rows_f = [list(zip(a, b)) for a, b, f in zip(a2.tolist(), b2.tolist(), finite.tolist())]
-    rows_f = [[ab for ab, ok in zip(row, f) if ok] for row, f in zip(rows_f, finite.tolist())]
+    rows = [[(a, b) for a, b in zip(ar, br) if math.isfinite(a)] for ar, br in zip(a2.tolist(), b2.tolist())]
     u = [0.0] * n
     u[0] = min(cap[0], start)
 
@@ -167,12 +162,12 @@ def _profile(ds, ceiling, alpha, beta, start, end):
         return best
 
     for i in range(n - 1):
-        nxt = reach(u[i], hs[i], rows_f[i], 1.0)
+        nxt = reach(u[i], hs[i], rows[i], 1.0)
         u[i + 1] = nxt if nxt < cap[i + 1] else cap[i + 1]
     if u[-1] > end:
         u[-1] = end
     for i in range(n - 2, -1, -1):
-        back = reach(u[i + 1], hs[i], rows_f[i], -1.0)
+        back = reach(u[i + 1], hs[i], rows[i], -1.0)
         if back < u[i]:
             u[i] = back
     return np.array(u)

@@ -116,10 +116,10 @@ def test_plan_clock_slows_with_the_tracking_error_and_stops():
     cfg = settings.cycle
     cycle.refs = {"swing": (0.0, 0.0)}
     state = SimpleNamespace(tip_body=None)
-    assert cycle._clock_speed({"swing": 0.0}, state) == 1.0
+    assert cycle._clock_speed({"swing": 0.0}, state)[0] == 1.0
     half = 0.5 * (cfg.slow_error_rad + cfg.stop_error_rad)
-    assert cycle._clock_speed({"swing": half}, state) == pytest.approx(0.5)
-    assert cycle._clock_speed({"swing": cfg.stop_error_rad + 0.01}, state) == 0.0
+    assert cycle._clock_speed({"swing": half}, state) == (pytest.approx(0.5), "swing")
+    assert cycle._clock_speed({"swing": cfg.stop_error_rad + 0.01}, state)[0] == 0.0
 
 
 def test_operator_commands_wait_for_a_machine_state():
