@@ -68,6 +68,17 @@ PLAN_RANGE_MARGIN_RAD = 0.01
 STALL_SPEED = 0.05
 # ... and so does a swing slower than this that should be turning (rad/s).
 SWING_STILL_RAD_S = 0.02
+# The plan's clock in free air with an empty bucket (the segments below) waits for a joint
+# behind its reference, not for one ahead of it in the way the reference is going. In the pass
+# every error counts, and on the way to the truck too: a loaded bucket whose joints are off in
+# opposite senses tilts and spills (tried: 0.4 m3 more spilled on the way over a job).
+FREE_AIR_SEGMENTS = ("approach", "dumping", "to_standby")
+# A reference slower than this is going nowhere: its whole error counts (rad/s) ...
+MOVING_RATE_RAD_S = 1e-3
+# ... and so does the tip's, where the plan's tip moves slower than this (m/s); its direction
+# of travel is found over this step of the plan's joint rates.
+MOVING_TIP_M_S = 1e-3
+DIRECTION_STEP_S = 0.01
 # A planned pass is kept for the 3D view with at most about this many points.
 PLANNED_POINTS = 200
 
@@ -205,6 +216,10 @@ class WorkCycle:
         self._above_truck: tuple[Plan, np.ndarray] | None = None  # a plan and its bucket's lowest point per sample
         self.hold: dict[str, float] = {}
         self.refs: dict[str, tuple[float, float]] = {}
+        # the way each reference is going (rad/s): the plan's own rate, not slowed by the
+        # clock, so that a clock that stopped still knows which side of a joint is behind
+        self.ref_ways: dict[str, float] = {}
+        self._held_plan: Plan | None = None  # the plan whose clock stands at a limit this tick
         self.last_state = None
         self.t_last_s: float | None = None
         self.cycle_start_s: float | None = None
@@ -531,6 +546,8 @@ class WorkCycle:
         rate = self.unload_speed if phase is Phase.UNLOAD else 1.0
         self.plan_t = min(max(self.plan_t, min(self.plan_t + dt * speed * rate, limit)), plan.duration_s)
         at_end = self.plan_t >= limit - 1e-9
+        # held at a limit (waiting for the swing): the reference stands there, its rate is 0
+        self._held_plan = plan if at_end else None
         if phase is Phase.EXCAVATE:
             self._record_edge(state)
             self._track(state)
@@ -805,19 +822,42 @@ class WorkCycle:
         """1 while every joint and the tip follow the references; down to 0 as the worst of
         them falls behind (joint angle errors, and the tip's distance from the plan's tip,
         which weighs the boom's error by the reach), and what set it: the joint with the largest
-        error, or "tip"."""
+        error, or "tip".
+
+        In free air with an empty bucket (`FREE_AIR_SEGMENTS`) only falling behind counts, not
+        running ahead: a joint past its reference in the way the reference is going (it
+        overshot a reference the clock had slowed) is met by the reference if the clock goes
+        on; waiting for it held the front still, the PID pulling back against the reference's
+        rate, and the clock ran stop-and-go. There the tip's error is its lag along the plan's
+        direction of travel and its distance across it. Elsewhere every error counts,
+        whichever its sign."""
         if not self.refs:
             return 1.0, ""
+        free = self.plan is not None and self.plan.segment_at(self.plan_t) in FREE_AIR_SEGMENTS
+        ways = self.ref_ways if free else {}
         err, cause = 0.0, ""
         for name, (angle, _) in self.refs.items():
-            e = abs(math.remainder(angle - measured[name], 2 * math.pi))
+            e = math.remainder(angle - measured[name], 2 * math.pi)
+            way = ways.get(name, 0.0)
+            e = abs(e) if abs(way) < MOVING_RATE_RAD_S else max(0.0, math.copysign(e, way))
             if e > err:
                 err, cause = e, name
         cfg = self.cfg
         speed = (cfg.stop_error_rad - err) / (cfg.stop_error_rad - cfg.slow_error_rad)
         if all(n in self.refs for n in ARM_JOINTS) and state.tip_body is not None:
-            want = kin.forward(*(self.refs[n][0] for n in ARM_JOINTS), self.geometry)
-            tip_err = math.hypot(state.tip_body.x_m - want.x_m, state.tip_body.z_m - want.z_m)
+            q = [self.refs[n][0] for n in ARM_JOINTS]
+            want = kin.forward(*q, self.geometry)
+            ex, ez = state.tip_body.x_m - want.x_m, state.tip_body.z_m - want.z_m
+            tip_err = math.hypot(ex, ez)
+            if free:
+                h = DIRECTION_STEP_S
+                ahead = kin.forward(*(a + h * ways.get(n, 0.0) for a, n in zip(q, ARM_JOINTS)), self.geometry)
+                dx, dz = ahead.x_m - want.x_m, ahead.z_m - want.z_m
+                norm = math.hypot(dx, dz)
+                if norm > MOVING_TIP_M_S * h:
+                    along = (ex * dx + ez * dz) / norm  # > 0: ahead of the plan's tip
+                    across = (ex * dz - ez * dx) / norm
+                    tip_err = math.hypot(max(0.0, -along), across)
             by_tip = (cfg.stop_error_m - tip_err) / (cfg.stop_error_m - cfg.slow_error_m)
             if by_tip < speed:
                 speed, cause = by_tip, "tip"
@@ -840,23 +880,29 @@ class WorkCycle:
 
     def _output(self, state, measured, speed: float) -> CycleOutput:
         refs: dict[str, tuple[float, float]] = {}
+        ways: dict[str, float] = {}
         plan = self.plan
         if plan is not None:
             q = plan.joints_at(self.plan_t)
             r = plan.rates_at(self.plan_t)
             moving = speed * (self.unload_speed if self.phase is Phase.UNLOAD else 1.0)
-            at_rest = self.plan_t >= plan.duration_s - 1e-9
+            # at the plan's end, or held where the plan may not go on yet (the approach before
+            # the swing has arrived, the bucket over the truck): the reference is not moving,
+            # and a rate fed forward there would drive the joints past it
+            at_rest = self.plan_t >= plan.duration_s - 1e-9 or plan is self._held_plan
             for i, name in enumerate(ARM_JOINTS):
                 refs[name] = (float(q[i]), 0.0 if at_rest else float(r[i]) * moving)
+                ways[name] = 0.0 if at_rest else float(r[i])
                 self.hold[name] = float(q[i])
         else:
             for name in ARM_JOINTS:
                 refs[name] = (self.hold[name], 0.0)
         if self.swing_ref.angle_rad is not None and (self.swing_target is not None or "swing" in self.refs):
             refs["swing"] = (self.swing_ref.angle_rad, self.swing_ref.rate_rad_s)
+            ways["swing"] = self.swing_ref.rate_rad_s
         else:
             refs["swing"] = (self.hold["swing"], 0.0)
-        self.refs = refs
+        self.refs, self.ref_ways = refs, ways
         return CycleOutput(refs, self._motion(), self.phase)
 
     def _motion(self) -> str:
@@ -872,7 +918,7 @@ class WorkCycle:
     def _hold_at(self, measured: dict[str, float]) -> None:
         """Nothing planned moves: the references wait where the joints are."""
         self.hold = dict(measured)
-        self.refs = {}
+        self.refs, self.ref_ways = {}, {}
         if "swing" in measured:  # nothing heard yet (a deadline tick before the first frames): nothing to hold
             self.swing_ref.reset(measured["swing"])
 

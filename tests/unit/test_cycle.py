@@ -122,6 +122,89 @@ def test_plan_clock_slows_with_the_tracking_error_and_stops():
     assert cycle._clock_speed({"swing": cfg.stop_error_rad + 0.01}, state)[0] == 0.0
 
 
+def _tip_state(cycle, angles):
+    from daemon.geometry import kinematics as kin
+
+    return SimpleNamespace(tip_body=kin.forward(angles["boom"], angles["arm"], angles["bucket"], cycle.geometry))
+
+
+def test_in_free_air_the_plan_clock_waits_for_a_joint_behind_not_for_one_ahead():
+    """A joint that overshot a reference the clock slowed is met by the reference when the
+    clock goes on; waiting for it held the front still (the PID pulling back against the
+    reference's rate) and the clock ran stop-and-go. In the pass a joint ahead still counts."""
+    settings = load_file()
+    cycle = WorkCycle(settings, _flat_site())
+    cfg = settings.cycle
+    refs = {"boom": -0.2, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
+    cycle.refs = {n: (a, 0.0) for n, a in refs.items()}
+    cycle.ref_ways = {"boom": 0.0, "arm": -0.4, "bucket": 0.0, "swing": 0.0}  # the arm reference is going down
+    half = 0.5 * (cfg.slow_error_rad + cfg.stop_error_rad)
+    cycle.plan = SimpleNamespace(segment_at=lambda t: "approach")
+    ahead = dict(refs, arm=refs["arm"] - half)  # further down than its reference
+    behind = dict(refs, arm=refs["arm"] + half)
+    assert cycle._clock_speed(ahead, _tip_state(cycle, ahead))[0] == 1.0
+    speed, cause = cycle._clock_speed(behind, _tip_state(cycle, behind))
+    assert speed < 0.5 and cause in ("arm", "tip")  # the tip lags by the arm's error times its reach
+    cycle.plan = None  # no plan (a joint move, a swing): the whole error counts
+    assert cycle._clock_speed(ahead, _tip_state(cycle, ahead))[0] < 0.5
+    for segment in ("cutting", "to_loading"):  # in the pass, and with the load on the way to the truck
+        cycle.plan = SimpleNamespace(segment_at=lambda t: segment)
+        assert cycle._clock_speed(ahead, _tip_state(cycle, ahead))[0] < 0.5
+
+
+def test_in_free_air_the_tip_off_the_plan_s_path_slows_the_clock_whichever_way_it_is_ahead():
+    from daemon.geometry import kinematics as kin
+
+    settings = load_file()
+    cycle = WorkCycle(settings, _flat_site())
+    cfg = settings.cycle
+    refs = {"boom": -0.2, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
+    cycle.refs = {n: (a, 0.0) for n, a in refs.items()}
+    cycle.ref_ways = {"boom": 0.3, "arm": 0.0, "bucket": 0.0, "swing": 0.0}  # the boom rising: the tip goes up and round
+    cycle.plan = SimpleNamespace(segment_at=lambda t: "to_standby")
+    want = kin.forward(refs["boom"], refs["arm"], refs["bucket"], cycle.geometry)
+    step = kin.forward(refs["boom"] + 1e-4, refs["arm"], refs["bucket"], cycle.geometry)
+    tx, tz = step.x_m - want.x_m, step.z_m - want.z_m
+    norm = math.hypot(tx, tz)
+    tx, tz = tx / norm, tz / norm
+    off = 0.5 * (cfg.slow_error_m + cfg.stop_error_m)
+    joints_ok = dict(refs)  # the joints' own errors are not what is judged here
+
+    def at(dx, dz):
+        return SimpleNamespace(tip_body=SimpleNamespace(x_m=want.x_m + dx, z_m=want.z_m + dz))
+
+    assert cycle._clock_speed(joints_ok, at(off * tx, off * tz))[0] == 1.0  # ahead along the path
+    assert cycle._clock_speed(joints_ok, at(-off * tx, -off * tz)) == (pytest.approx(0.5, abs=1e-4), "tip")  # behind
+    assert cycle._clock_speed(joints_ok, at(-off * tz, off * tx)) == (pytest.approx(0.5, abs=1e-4), "tip")  # beside the path
+
+
+def test_a_plan_held_at_a_limit_gives_references_that_stand_still():
+    """The approach may not go past its end before the swing has arrived: its clock stands
+    there, and so must the references' rates (a rate fed forward at a reference that does not
+    move drove the joints past it, and the error held the clock)."""
+    cycle = WorkCycle(load_file(), _flat_site())
+    segments = [("approach", 0.0, 1.0), ("cutting", 1.0, 3.0)]
+    q, r = np.array([-0.2, -1.5, -1.0]), np.array([-0.1, -0.3, 0.2])
+    plan = SimpleNamespace(duration_s=3.0, segments=lambda: segments, segment_at=lambda t: "approach" if t <= 1.0 else "cutting",
+                           joints_at=lambda t: q, rates_at=lambda t: r, mode="trench", request=None)
+    cycle.plan, cycle.phase = plan, Phase.TRAVEL
+    cycle.swing_target, cycle.swing_gate_z, cycle.truck_sector = 0.5, None, None  # still swinging back
+    cycle.swing_ref.reset(0.0)
+    state = SimpleNamespace(tip_body=None, joints={"swing": SimpleNamespace(rate_rad_s=0.0, angle_rad=0.0)})
+    measured = {"boom": -0.2, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
+    cycle.plan_t = 0.5
+    cycle._advance(state, measured, 0.01, 1.0, 0.0)
+    moving = cycle._output(state, measured, 1.0).references
+    assert cycle.plan_t == pytest.approx(0.51)
+    assert [moving[n][1] for n in ("boom", "arm", "bucket")] == pytest.approx(list(r))
+    cycle.plan_t = 0.995
+    cycle._advance(state, measured, 0.01, 1.0, 0.0)
+    held = cycle._output(state, measured, 1.0).references
+    assert cycle.plan_t == pytest.approx(1.0) and cycle.phase is Phase.TRAVEL  # at the approach's end, waiting
+    assert [held[n][1] for n in ("boom", "arm", "bucket")] == [0.0, 0.0, 0.0]
+    assert cycle.ref_ways["arm"] == 0.0  # and it is not going anywhere: its whole error counts
+
+
 def test_operator_commands_wait_for_a_machine_state():
     cycle = WorkCycle(load_file(), _flat_site())
     with pytest.raises(JobError) as err:
