@@ -164,6 +164,17 @@ class TickResult:
 # The tick
 
 
+def reference_accel(rate_rad_s: float, previous_rad_s: float, dt_s: float, period_s: float, limit_rad_s2: float) -> float:
+    """A planned reference's acceleration for the feedforward's lead, from its rates at two
+    ticks: over at least a period, and within what the joint can do. Ticks come irregularly
+    (frames late by a few milliseconds, a deadline tick), and the plan's clock steps the rate
+    when it slows or speeds up; the plain difference over dt asked +-100 % of a valve from
+    one tick to the next (lockstep with the frames 0-4 ms late: the travel phase 8.9 s, the
+    front shaking to a stop; 3.7 s with this)."""
+    accel = (rate_rad_s - previous_rad_s) / max(dt_s, period_s)
+    return max(-limit_rad_s2, min(limit_rad_s2, accel))
+
+
 class ControlTick:
     """Lifecycle, the safety supervisor and the four joint loops."""
 
@@ -176,6 +187,7 @@ class ControlTick:
         self.pids = {name: JointPid(getattr(settings.control.pid, name), joint, settings.valves) for name, joint in settings.joints.items()}
         share = settings.control.reference_rate_share
         self.refs = {name: RampReference(share * j.max_rate_rad_s, j.max_accel_rad_s2, j.continuous) for name, j in settings.joints.items()}
+        self._max_accel = {name: j.max_accel_rad_s2 for name, j in settings.joints.items()}
         self.targets: dict[str, float] = {}
         self.lead_s = settings.control.feedforward_lead_s
         # the joint-move ramps run at most this far ahead of their joints (half the tracking
@@ -249,7 +261,8 @@ class ControlTick:
                 if planned is not None:
                     # the work cycle's trajectory: followed as it stands; the ramp waits there
                     ref_rad, ref_rate = planned
-                    accel = (ref_rate - self._ref_rate.get(name, ref_rate)) / dt_s if dt_s > 0.0 else 0.0
+                    accel = reference_accel(ref_rate, self._ref_rate.get(name, ref_rate), dt_s, self.period_s,
+                                            self._max_accel[name])
                     ref.reset(ref_rad)
                     self.targets[name] = ref_rad
                 else:

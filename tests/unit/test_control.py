@@ -128,3 +128,17 @@ def test_a_ramp_braking_softer_than_it_accelerates_starts_braking_early_enough_f
     assert overshoot_rated > 0.05  # braking at the rated 0.8, the joint runs on past the target
     assert overshoot < 0.005
     assert RampReference(1.0, 0.8, brake_rad_s2=2.0).brake == 0.8  # never harder than the acceleration
+
+
+def test_the_lead_s_reference_acceleration_is_over_a_period_at_least_and_within_the_joint_s_limit(settings):
+    """The plan's clock stepping the reference rate, at two ticks 1 ms apart (a deadline tick
+    and the late frames' tick), asked 0.3 / 0.001 = 300 rad/s2 of the lead: +-100 % of a valve."""
+    from daemon.loop import reference_accel
+
+    limit = settings.joints.boom.max_accel_rad_s2
+    assert reference_accel(0.31, 0.30, 0.010, 0.010, limit) == pytest.approx(1.0)  # a smooth plan: as it is
+    assert reference_accel(0.301, 0.300, 0.001, 0.010, limit) == pytest.approx(0.1)  # over the period, not 1 ms
+    assert reference_accel(0.0, 0.3, 0.001, 0.010, limit) == -limit  # a clock that stopped: the joint's own limit
+    assert reference_accel(0.3, 0.0, 0.0, 0.010, limit) == limit
+    lead = settings.control.feedforward_lead_s
+    assert lead * limit / settings.joints.boom.max_rate_rad_s < 0.2  # the lead's kick: under a fifth of the valve
