@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import asyncio
+import collections
 import gc
 import json
 import logging
@@ -421,12 +422,16 @@ def run_lockstep(
     until: Callable[[Controller], bool] | None = None,
     on_step: Callable[[float, Controller, Any], None] | None = None,
     cycle: Any = None,
+    frame_delay_s: tuple[float, float] = (0.0, 0.0),
 ) -> LockstepResult:
     """Controller and plant on one simulated clock, stepped at the physics step.
 
     `transport` "direct" hands frames from one to the other; "virtual" sends them over a
     python-can virtual bus (plant on one end, controller on the other). The controller ticks
     when its sensor set completes, or at its deadline, exactly as the service does.
+    `frame_delay_s` (to the controller, to the machine) holds the frames back that long, in
+    whole physics steps, as a slower bus, a gateway or a busy host would; the controller
+    stamps them when they reach it (its clock, not the sample's), as the service does.
     """
     from sim.machine import SimMachine
 
@@ -441,6 +446,10 @@ def run_lockstep(
     angles: dict[str, list[float]] = {n: [] for n in JOINT_NAMES}
     flows: dict[str, list[float]] = {n: [] for n in JOINT_NAMES}
     states: list[str] = []
+
+    to_controller_late: collections.deque = collections.deque()  # (due, frames)
+    to_sim_late: collections.deque = collections.deque()
+    delay_up, delay_down = (max(0.0, d) for d in frame_delay_s)
 
     def to_sim(frames: list[Frame], t_s: float) -> None:
         if link is None:
@@ -467,9 +476,21 @@ def run_lockstep(
         for k in range(1, n_steps + 1):
             t = k * step_s
             sim.advance_to(t)
-            trigger = to_controller(sim.take_frames(), t)
+            while to_sim_late and to_sim_late[0][0] <= t + 1e-9:
+                to_sim(to_sim_late.popleft()[1], t)
+            frames = sim.take_frames()
+            if delay_up > 0.0:
+                if frames:
+                    to_controller_late.append((t + delay_up, frames))
+                frames = []
+                while to_controller_late and to_controller_late[0][0] <= t + 1e-9:
+                    frames.extend(to_controller_late.popleft()[1])
+            trigger = to_controller(frames, t)
             if trigger or t - t_last_tick >= 1.5 * period - 1e-9:
-                to_sim(controller.tick(t), t)
+                if delay_down > 0.0:
+                    to_sim_late.append((t + delay_down, controller.tick(t)))
+                else:
+                    to_sim(controller.tick(t), t)
                 t_last_tick = t
                 trace_t.append(t)
                 truth = sim.body_angles()
@@ -535,7 +556,8 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
                      duration_s: float = 900.0, progress: Callable[[float, Any], None] | None = None,
                      transport: str = "direct", protect: bool = True, depth_changes: list[tuple[int, float]] | None = None,
                      wrap_operator: Callable[[Any], CommandSource] | None = None,
-                     view_dir: Path | str | None = None, asbuilt: Path | str | None = None) -> JobRun:
+                     view_dir: Path | str | None = None, asbuilt: Path | str | None = None,
+                     frame_delay_s: tuple[float, float] = (0.0, 0.0)) -> JobRun:
     """The job of a job file, dug in lockstep against the simulator: the work cycle with the
     scripted job operator (`daemon.cycle.operator.JobScript`), design protection on (unless
     `protect` is false), until the job is done or fails or `duration_s` of simulated time.
@@ -547,7 +569,8 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     passes are recorded in, at once in the tick (`AsBuiltWriter`, threaded=False; times in
     simulated seconds); a store with earlier work gives the cycle its latest terrain to start
     from (the simulated ground starts as it always does). Its report is the summary's
-    `asbuilt`."""
+    `asbuilt`. `frame_delay_s`: as `run_lockstep`'s (the frames to the controller and to the
+    machine held back that long)."""
     from daemon.cycle.job import load_job_file
 
     site = site or load_site_file()
@@ -579,7 +602,7 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
 
     try:
         result = run_lockstep(settings, sim_settings, operator, duration_s, site, transport, protection,
-                              until=lambda _: script.finished, on_step=on_step, cycle=cycle)
+                              until=lambda _: script.finished, on_step=on_step, cycle=cycle, frame_delay_s=frame_delay_s)
     finally:
         cycle.flush_pass(cycle.t_last_s or 0.0)  # a pass under way when the run ends: as far as it went
         asbuilt_report = writer.close() if writer is not None else None

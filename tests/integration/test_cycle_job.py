@@ -254,3 +254,21 @@ def test_the_truck_cab_on_the_swing_path_stops_the_swing_and_the_cycle_says_why(
     assert seen["faults"] == 0, seen  # stopped, not faulted
     aborted = [e for e in run.cycle.events if e["event"] == "cycle_aborted"]
     assert aborted and "exclusion zone" in aborted[0]["reason"], run.cycle.events[-3:]
+
+
+def test_the_work_cycle_keeps_its_pace_with_the_frames_3_ms_late_each_way():
+    """About what the real-time demo's CAN hub adds. The plan's clock ran stop-and-go there (a
+    joint that overshot a slowed reference held it, a plan waiting for the swing fed its rate
+    forward): travel took 3.2-4.5 s a cycle with its clock at 58 % of real time, and the
+    real-time demo's cycles were 3-4 s longer than lockstep's."""
+    import numpy as np
+
+    run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=62.0, frame_delay_s=(0.003, 0.003))
+    latency = np.asarray(run.lockstep.sim.latency.samples_s)
+    assert np.median(latency) >= 0.006  # the machine saw its commands 6 ms or more after the sensors' burst
+    assert run.summary["alarms"] == []
+    phases = [e for e in run.cycle.events if e["event"] == "phase"]
+    travel = [b["t_s"] - a["t_s"] for a, b in zip(phases, phases[1:]) if a["phase"] == "travel"]
+    assert len(travel) >= 4 and len(run.cycle.cycles) >= 4
+    assert np.median(travel) <= 3.2, travel
+    assert run.cycle.clock_report()["travel"]["mean_speed"] >= 0.75
