@@ -481,6 +481,20 @@ def reach_envelope(geometry, joints, samples: int = 90, step_m: float = 0.05) ->
     )
 
 
+def arm_joint_array(x_m, z_m, phi_rad, geometry) -> np.ndarray:
+    """theta2 (<= 0, the excavator's branch) that the tip poses need, without limit checks;
+    poses out of reach get the value of the nearest reachable wrist distance (0 fully
+    stretched, -pi folded). For keeping planned attitudes inside the arm's range."""
+    x = np.asarray(x_m, dtype=float)
+    z = np.asarray(z_m, dtype=float)
+    phi = np.asarray(phi_rad, dtype=float)
+    l1, l2, l3 = geometry.boom_length_m, geometry.arm_length_m, geometry.bucket_length_m
+    wx = x - l3 * np.cos(phi)
+    wz = z - l3 * np.sin(phi)
+    c2 = np.clip((wx * wx + wz * wz - l1 * l1 - l2 * l2) / (2.0 * l1 * l2), -1.0, 1.0)
+    return -np.arccos(c2)
+
+
 def bucket_joint_array(x_m, z_m, phi_rad, geometry) -> np.ndarray:
     """theta3 (in (-pi, pi]) that the tip poses need on the excavator's branch, without limit
     checks; poses out of reach get the value of the nearest reachable wrist distance. For

@@ -496,12 +496,16 @@ class _Context:
         # turns the arm and so the bucket joint.
         surface, design = self.surface, self.design
         phi = shape.clip_attitude(x, z, phi, g, self.joints)
+        # at the edge of the reach the curl goes as far as the arm's range lets it (a scoop
+        # curled further than that was refused, and the last sliver there left undug)
+        phi[-k:] = shape.curl_within_reach(x[-k:], z[-k:], phi[-k:], phi[-k - 1], g, self.joints)
         for _ in range(2):
             before = z[-k:].copy()
             z[-k:] = shape.lift_above(x[-k:], z[-k:], phi[-k:], self.floor, g)
             if np.array_equal(z[-k:], before):
                 break
             phi[-k:] = shape.clip_attitude(x[-k:], z[-k:], phi[-k:], g, self.joints)
+            phi[-k:] = shape.curl_within_reach(x[-k:], z[-k:], phi[-k:], phi[-k - 1], g, self.joints)
         if design is not None:
             z = shape.lift_above(x, z, phi, design.z_at, g, points=shape.BOTTOM_PLATE)
             phi = shape.clip_attitude(x, z, phi, g, self.joints)

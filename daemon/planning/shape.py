@@ -1,5 +1,6 @@
 """Constraints shared by the trajectory rules: the bucket kept above a line, its attitude kept
-inside the bucket joint's range, and the area a tip path sweeps under a surface."""
+inside the bucket joint's range (and, curling at the edge of the reach, the arm's), and the area
+a tip path sweeps under a surface."""
 
 from __future__ import annotations
 
@@ -48,6 +49,35 @@ def clip_attitude(x, z, phi, geometry, joints, margin_rad: float = BUCKET_STOP_M
             break
         phi = phi - below - above
     return phi
+
+
+def curl_within_reach(x, z, phi, phi_from, geometry, joints, rounds: int = 30) -> np.ndarray:
+    """phi moved back toward `phi_from` (per sample), where needed, as far as it takes to
+    keep the arm joint inside its range: the wrist (the tip less the bucket's length along
+    phi) sets the arm's angle, and at the edge of the reach a bucket curled further than the
+    arm allows is curled less (it curls as far as the reach lets it). Samples that need no
+    change keep their attitude; a sample out of reach even at `phi_from` gets `phi_from`
+    (the plan's joint solve then says why it is out of reach)."""
+    x = np.asarray(x, dtype=float)
+    z = np.asarray(z, dtype=float)
+    phi = np.array(phi, dtype=float)
+    phi_from = np.broadcast_to(np.asarray(phi_from, dtype=float), phi.shape)
+
+    def arm_ok(p):
+        t2 = kin.arm_joint_array(x, z, p, geometry)
+        return (t2 >= joints.arm.min_rad) & (t2 <= joints.arm.max_rad)
+
+    bad = ~arm_ok(phi)
+    if not bad.any():
+        return phi
+    lo = np.zeros(phi.shape)  # fraction of the way back to phi_from known bad (0: phi)
+    hi = np.ones(phi.shape)  # ... and the fraction taken (1: phi_from)
+    for _ in range(rounds):
+        mid = 0.5 * (lo + hi)
+        ok = arm_ok(phi + mid * (phi_from - phi))
+        hi = np.where(bad & ok, mid, hi)
+        lo = np.where(bad & ~ok, mid, lo)
+    return np.where(bad, phi + hi * (phi_from - phi), phi)
 
 
 def plate_angles_over(x, z, line, geometry) -> np.ndarray:

@@ -928,3 +928,24 @@ def test_a_pass_can_be_ended_anywhere_in_its_pull(case_id, fraction):
     if plan.request.design is not None:
         p = done.path
         assert lowest_clearance(p.x_m, p.z_m, p.phi_rad, plan.request.design.z_at, G).min() >= -0.005
+
+
+def test_a_scoop_at_the_edge_of_the_reach_curls_as_far_as_the_arm_lets_it():
+    """The demo's short job left its last sliver undug: a scooping pose needed the arm 0.006 rad
+    beyond its range at the carrying attitude, and the pass was refused."""
+    g, joints = MACHINE.geometry, MACHINE.joints
+    arm_max = joints.arm.max_rad
+    z, curled, open_ = -1.77, -2.765, -2.0
+    x = 6.0  # out along the floor until the curled bucket's wrist is past the arm's reach
+    while float(kin.arm_joint_array(x, z, curled, g)) <= arm_max + 0.005:
+        x += 0.01
+    assert float(kin.arm_joint_array(x, z, open_, g)) < arm_max  # less curled, it is within reach
+    with pytest.raises(kin.KinematicsError):
+        kin.inverse(x, z, curled, g, joints)
+    xs, zs = np.array([x, 5.0]), np.array([z, -1.0])
+    out = shape.curl_within_reach(xs, zs, np.array([curled, curled]), open_, g, joints)
+    t2 = kin.arm_joint_array(xs, zs, out, g)
+    assert t2[0] <= arm_max and t2[0] == pytest.approx(arm_max, abs=1e-4)  # as curled as the arm allows
+    assert curled < out[0] < open_
+    assert out[1] == curled  # a pose well within reach keeps its attitude
+    kin.inverse(float(xs[0]), float(zs[0]), float(out[0]), g, joints)  # and the joint solve takes it
