@@ -481,10 +481,9 @@ def reach_envelope(geometry, joints, samples: int = 90, step_m: float = 0.05) ->
     )
 
 
-def arm_joint_array(x_m, z_m, phi_rad, geometry) -> np.ndarray:
-    """theta2 (<= 0, the excavator's branch) that the tip poses need, without limit checks;
-    poses out of reach get the value of the nearest reachable wrist distance (0 fully
-    stretched, -pi folded). For keeping planned attitudes inside the arm's range."""
+def _wrist_cos_arm_array(x_m, z_m, phi_rad, geometry):
+    """(wrist x, wrist z, cos theta2) of tip poses, the cosine clipped to [-1, 1] (a pose out of
+    reach gets the nearest reachable wrist distance)."""
     x = np.asarray(x_m, dtype=float)
     z = np.asarray(z_m, dtype=float)
     phi = np.asarray(phi_rad, dtype=float)
@@ -492,20 +491,22 @@ def arm_joint_array(x_m, z_m, phi_rad, geometry) -> np.ndarray:
     wx = x - l3 * np.cos(phi)
     wz = z - l3 * np.sin(phi)
     c2 = np.clip((wx * wx + wz * wz - l1 * l1 - l2 * l2) / (2.0 * l1 * l2), -1.0, 1.0)
-    return -np.arccos(c2)
+    return wx, wz, c2
+
+
+def arm_joint_array(x_m, z_m, phi_rad, geometry) -> np.ndarray:
+    """theta2 (<= 0, the excavator's branch) that the tip poses need, without limit checks;
+    poses out of reach get the value of the nearest reachable wrist distance (0 fully
+    stretched, -pi folded). For keeping planned attitudes inside the arm's range."""
+    return -np.arccos(_wrist_cos_arm_array(x_m, z_m, phi_rad, geometry)[2])
 
 
 def bucket_joint_array(x_m, z_m, phi_rad, geometry) -> np.ndarray:
     """theta3 (in (-pi, pi]) that the tip poses need on the excavator's branch, without limit
     checks; poses out of reach get the value of the nearest reachable wrist distance. For
     keeping planned attitudes inside the bucket joint's range."""
-    x = np.asarray(x_m, dtype=float)
-    z = np.asarray(z_m, dtype=float)
-    phi = np.asarray(phi_rad, dtype=float)
-    l1, l2, l3 = geometry.boom_length_m, geometry.arm_length_m, geometry.bucket_length_m
-    wx = x - l3 * np.cos(phi)
-    wz = z - l3 * np.sin(phi)
-    c2 = np.clip((wx * wx + wz * wz - l1 * l1 - l2 * l2) / (2.0 * l1 * l2), -1.0, 1.0)
+    wx, wz, c2 = _wrist_cos_arm_array(x_m, z_m, phi_rad, geometry)
+    l1, l2 = geometry.boom_length_m, geometry.arm_length_m
     t2 = -np.arccos(c2)
     t1 = np.arctan2(wz, wx) - np.arctan2(l2 * np.sin(t2), l1 + l2 * c2)
-    return np.remainder(phi - t1 - t2 + math.pi, TWO_PI) - math.pi
+    return np.remainder(np.asarray(phi_rad, dtype=float) - t1 - t2 + math.pi, TWO_PI) - math.pi
