@@ -169,8 +169,8 @@ def reference_accel(rate_rad_s: float, previous_rad_s: float, dt_s: float, perio
     ticks: over at least a period, and within what the joint can do. Ticks come irregularly
     (frames late by a few milliseconds, a deadline tick), and the plan's clock steps the rate
     when it slows or speeds up; the plain difference over dt asked +-100 % of a valve from
-    one tick to the next (lockstep with the frames 0-4 ms late: the travel phase 8.9 s, the
-    front shaking to a stop; 3.7 s with this)."""
+    one tick to the next (lockstep with the sensor frames 2-6 ms late and the valve frames 3 ms
+    late: the travel phase 8.9 s, the front shaking to a stop; 3.7 s with this)."""
     accel = (rate_rad_s - previous_rad_s) / max(dt_s, period_s)
     return max(-limit_rad_s2, min(limit_rad_s2, accel))
 

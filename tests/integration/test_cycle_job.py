@@ -267,8 +267,6 @@ def test_the_work_cycle_keeps_its_pace_with_the_frames_3_ms_late_each_way():
     latency = np.asarray(run.lockstep.sim.latency.samples_s)
     assert np.median(latency) >= 0.006  # the machine saw its commands 6 ms or more after the sensors' burst
     assert run.summary["alarms"] == []
-    phases = [e for e in run.cycle.events if e["event"] == "phase"]
-    travel = [b["t_s"] - a["t_s"] for a, b in zip(phases, phases[1:]) if a["phase"] == "travel"]
-    assert len(travel) >= 4 and len(run.cycle.cycles) >= 4
-    assert np.median(travel) <= 3.2, travel
+    assert len(run.cycle.cycles) >= 4  # each began with a travel
+    assert run.summary["phase_median_s"]["travel"] <= 3.2, run.summary["phase_median_s"]
     assert run.cycle.clock_report()["travel"]["mean_speed"] >= 0.75
