@@ -186,6 +186,7 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
         script.start()
         finished = procs.wait(run, line, args.timeout, "job", print_every_s=10.0, poll_s=0.25, done=lambda: script.finished)
         script.close()  # no further command; its token (the deadman) stays until the daemon has stopped
+        records = _records_seen(client) if run.proc.poll() is None else None
         if run.proc.poll() is not None and not script.finished:
             raise BackhoeError(f"the daemon exited during the job (status {run.proc.returncode}): {run.tail()}")
         run_rc = procs.stop(run, sim)
@@ -200,7 +201,8 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
         if (out / "replay.html").exists():
             summary["replay"] = {"html": str(out / "replay.html"), "png": str(out / "snapshot.png"), "trace": str(out / "trace.json")}
         summary["operator"] = {"endpoint": endpoint, "operator_id": DEMO_OPERATOR, "depth_eased": script.depth_eased,
-                               "passes_ended": script.passes_ended}
+                               "passes_ended": script.passes_ended, "design_confirmed": script.design_confirmed,
+                               "terrain_confirmed": script.terrain_confirmed, "records_seen": records}
         print(f"  controller exited with status {run_rc}")
         print_summary(summary)
         print(f"  valves after the controller stopped: {'all Blocked' if blocked else outputs}")
@@ -216,6 +218,19 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
         op_log.propagate = True
         op_handler.close()
     return rc
+
+
+def _records_seen(client) -> dict:
+    """What the operator reads of the as-built record at the end of the work (query/records):
+    the passes the store holds then (the writer may still have the last one in hand)."""
+    from daemon.operator.schema import CommandError
+    from daemon.operator.zenoh_iface import OperatorLinkError
+
+    try:
+        data = client.query("records", since_pass_id=2**31 - 1)["data"]
+    except (CommandError, OperatorLinkError) as exc:
+        return {"error": str(exc)}
+    return {"passes_total": data["passes_total"], "cut_m3_total": data["cut_m3_total"], "store": data["store"]}
 
 
 def _process_summary(report: dict, script: dict, out: Path, blocked: bool) -> dict:

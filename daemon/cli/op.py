@@ -85,6 +85,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_query, name="status")
     p = verbs.add_parser("query", parents=[conn], help="one query: config, design, terrain, records, status")
     p.add_argument("name")
+    p.add_argument("--args", metavar="JSON", default=None,
+                   help="the query's parameters as a JSON object (docs/operator-api.md \"Queries\"), e.g. "
+                        "'{\"step\": 4, \"relative\": true}' for terrain, '{\"tin\": false}' for design, "
+                        "'{\"since_pass_id\": 12}' for records")
     p.set_defaults(func=_query)
     p = verbs.add_parser("watch", parents=[conn], help="live view: lifecycle, phase, joints, tip, alarms")
     p.add_argument("--count", type=int, default=0, help="stop after N refreshes (default: until Ctrl-C)")
@@ -175,12 +179,21 @@ def _run(args) -> int:
 
 
 def _query(args) -> int:
+    from daemon.errors import UsageError
     from daemon.operator.schema import CommandError
     from daemon.operator.zenoh_iface import OperatorLinkError
 
+    params = {}
+    if getattr(args, "args", None):
+        try:
+            params = json.loads(args.args)
+        except ValueError as exc:
+            raise UsageError(f"--args: not JSON ({exc})") from exc
+        if not isinstance(params, dict):
+            raise UsageError("--args must be a JSON object, e.g. '{\"step\": 4}'")
     try:
         with _client(args, operator=False) as client:
-            reply = client.query(args.name)
+            reply = client.query(args.name, **params)
     except (CommandError, OperatorLinkError) as exc:
         return _fail(exc)
     print(json.dumps(reply if args.json else reply["data"], indent=2))

@@ -146,7 +146,9 @@ def _run(args: argparse.Namespace) -> int:
             job_design = load_design(site, design)
             cycle = build_work_cycle(settings, site, job_design, args.terrain)
             log.info("work cycle on design %s and terrain %s", design, args.terrain)
-        protection = load_protection(settings, site, job_design if job_design is not None else design)
+        if job_design is None:
+            job_design = load_design(site, design)  # read once: protection and query/design
+        protection = load_protection(settings, site, job_design)
         log.info("design protection on: %s", design)
     elif args.terrain:
         raise UsageError("--terrain needs a design (--design FILE, or one recovered from the state directory)")
@@ -169,7 +171,11 @@ def _run(args: argparse.Namespace) -> int:
 
             motion = operator if not isinstance(operator, HoldStill) else None
             conf = session_config(mode=None, config_file=args.zenoh, listen=args.zenoh_listen or ())
-            zenoh_operator = ZenohOperator(settings, conf, motion=motion, cycle=cycle)
+            from daemon.operator.queries import product_model_queries
+
+            provided = product_model_queries(design=job_design, design_source=str(Path(design).resolve()) if design else None,
+                                             zone=site.site.zone, asbuilt=asbuilt)
+            zenoh_operator = ZenohOperator(settings, conf, motion=motion, cycle=cycle, queries=provided)
             operator = zenoh_operator
             zenoh_operator.start()
             log.info("operator interface on Zenoh (%s), key space backhoe/%s/", args.zenoh, settings.machine.id)

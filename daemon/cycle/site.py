@@ -64,6 +64,13 @@ class SiteModel:
         self.region: Region | None = None
         self._design_h = volumes.design_heights(terrain, design)
         self.cut_m3 = 0.0  # removed by the passes so far (the machine's measure)
+        # counts the changes of the terrain's heights (each pass's cut, a store's recovered
+        # terrain): a reader on another thread copies the heights when it has moved
+        self.revision = 0
+
+    def terrain_changed(self) -> None:
+        """The terrain's heights were changed in place (by a cut, or set from a store)."""
+        self.revision += 1
 
     # -- the region ------------------------------------------------------------------------
     def set_region(self, x0_m: float, y0_m: float, azimuth_rad: float) -> Region:
@@ -170,6 +177,7 @@ class SiteModel:
             return None
         cut = sweep.cut()
         self.cut_m3 += cut.volume_m3
+        self.terrain_changed()
         return cut
 
     def record_pass(self, left_xyh: np.ndarray, right_xyh: np.ndarray):
@@ -178,6 +186,7 @@ class SiteModel:
             return None
         cut = self.terrain.cut_swept_edge(np.asarray(left_xyh), np.asarray(right_xyh))
         self.cut_m3 += cut.volume_m3
+        self.terrain_changed()
         return cut
 
 

@@ -7,8 +7,10 @@ through an `OperatorClient`, whose liveliness token is the deadman for as long a
 
 1. ``enable``; wait until the machine is READY and knows its position and the bucket tip
    (`WAIT_FOR_POSE_S` from the first telemetry);
-2. ``set_unload_speed``, ``set_truck``, ``select_pattern`` (the job file's pattern and start
-   point, with ``advance`` so that the system goes on along the design), ``start``;
+2. the design and the present terrain confirmed (seed 2.3 (1)): ``query/design`` and
+   ``query/terrain``'s summaries, logged and kept in `design_confirmed` and `terrain_confirmed`; then ``set_unload_speed``, ``set_truck``, ``select_pattern`` (the
+   job file's pattern and start point, with ``advance`` so that the system goes on along the
+   design), ``start``;
 3. on a ``stalled`` event while the pass still stands in ``excavate``: ``set_depth`` 30 %
    shallower (`eased_depth`), or ``end_pass`` when none is left to try or it is refused;
 4. done on ``job_done``; failed on ``cycle_aborted``, the work ending otherwise, a latched
@@ -51,6 +53,8 @@ class JobClient:
         self.progress = JobProgress()
         self.depth_eased = 0  # times it eased the depth of a stalled pass
         self.passes_ended = 0  # stalled passes it ended where they stood
+        self.terrain_confirmed: dict[str, Any] | None = None  # query/terrain's summary before the pattern
+        self.design_confirmed: dict[str, Any] | None = None  # query/design's
         self._stalls_handled = 0  # the cycle's stall count it has acted on
         self.latest: dict[str, Any] | None = None  # the last telemetry sample
         self.alarm = ""  # the last alarm event's text (why the machine stopped)
@@ -135,7 +139,8 @@ class JobClient:
         # 1. control; the tick goes READY once every sensor is fresh
         self._command("enable", lease_ms=OPERATOR_LEASE_MS)
         self._wait_state(_knows_where_it_is, WAIT_FOR_POSE_S, f"no machine position (GNSS) within {WAIT_FOR_POSE_S:g} s")
-        # 2. the job
+        # 2. the job, on the terrain the machine knows (the operator's confirmation, Table 1)
+        self._confirm_terrain()
         self._command("set_unload_speed", speed_pct=100.0 * self.unload_speed)
         self._command("set_truck", **set_truck_args(self.truck))
         self._command("select_pattern", **select_pattern_args(self.job))
@@ -165,6 +170,21 @@ class JobClient:
                 view = sample.get("cycle") or {}
                 if view.get("stalled") and view.get("phase") == "excavate" and view.get("stalls", 0) > self._stalls_handled:
                     self._stalled({"t_s": view.get("t_s") or 0.0})
+
+    def _confirm_terrain(self) -> None:
+        """The terrain the pattern will be planned on, as the machine knows it: the survey
+        it was given, or the as-built terrain of earlier work (revision > 0 before any pass
+        of this run)."""
+        d = self.client.query("design", tin=False)["data"]
+        self.design_confirmed = {k: d[k] for k in ("name", "source", "points", "triangles")}
+        log.info("design: %s (%s), %d points, %d triangles, H %.2f..%.2f m", d["name"], d["source"], d["points"],
+                 d["triangles"], d["h_min_m"], d["h_max_m"])
+        t = self.client.query("terrain", heights=False)["data"]
+        self.terrain_confirmed = {k: t[k] for k in ("name", "revision", "passes", "known_cells", "h_min_m", "h_max_m")}
+        grid = t["grid"]
+        log.info("terrain confirmed: %s, %d x %d cells of %g m (%d with a height), H %.2f..%.2f m, revision %d%s",
+                 t["name"], grid["ni"], grid["nj"], grid["cell_m"], t["known_cells"], t["h_min_m"], t["h_max_m"],
+                 t["revision"], " (earlier work recovered from the as-built store)" if t["revision"] > t["passes"] else "")
 
     def _on_event(self, event: dict[str, Any]) -> None:
         p, kind = self.progress, event.get("kind")

@@ -22,8 +22,9 @@ VERSION = 1
 # Backward-compatible additions within "v": 1 (docs/operator-api.md "Revisions"): a client
 # reads it from query/config (`api.revision`). 2: the job verbs act on the work cycle;
 # select_pattern takes `advance` and a start without `h_m`; set_truck's bed takes
-# `side_height_m`; the verb `end_pass`; the error code E_NO_TICK.
-REVISION = 2
+# `side_height_m`; the verb `end_pass`; the error code E_NO_TICK. 3: query/design, terrain
+# and records answer from the product model (with their parameters, QUERY_KEYS).
+REVISION = 3
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
 MODES = ("upward", "downward", "trench", "cut-slope", "embankment-slope", "floor", "loading")
@@ -45,6 +46,15 @@ VERBS = (
     "reset",
 )
 QUERIES = ("config", "design", "terrain", "records", "status")
+# A query's parameters besides the envelope (docs/operator-api.md "Queries"); "operator" may be
+# sent and is not needed: anyone who may read the key space may ask.
+QUERY_KEYS: dict[str, tuple[str, ...]] = {
+    "config": (),
+    "status": (),
+    "design": ("tin",),
+    "terrain": ("step", "relative", "heights"),
+    "records": ("since_pass_id",),
+}
 
 # Stable error codes: a client may branch on them; the message is for people.
 E_INVALID = "E_INVALID"  # malformed JSON, wrong type, out of range, unknown key or mode
@@ -347,4 +357,22 @@ def parse_query(name: str, payload: bytes | str | None) -> dict[str, Any]:
         raise CommandError(E_UNKNOWN_QUERY, f"query/{name}: unknown query (known: {', '.join(QUERIES)})")
     if payload is None or payload in (b"", ""):
         return {}
-    return parse_json(payload, f"query/{name}")
+    obj = parse_json(payload, f"query/{name}")
+    _no_unknown(obj, ENVELOPE_KEYS + QUERY_KEYS[name], f"query/{name}")
+    return {k: v for k, v in obj.items() if k not in ENVELOPE_KEYS}
+
+
+def query_flag(params: dict[str, Any], key: str, default: bool, where: str) -> bool:
+    """A query's boolean parameter (absent: `default`)."""
+    value = params.get(key, default)
+    if not isinstance(value, bool):
+        raise CommandError(E_INVALID, f'{where}: "{key}" must be true or false, got {value!r}')
+    return value
+
+
+def query_int(params: dict[str, Any], key: str, default: int, low: int, high: int, where: str) -> int:
+    """A query's integer parameter in [low, high] (absent: `default`)."""
+    value = params.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise CommandError(E_INVALID, f'{where}: "{key}" must be an integer from {low} to {high}, got {value!r}')
+    return value

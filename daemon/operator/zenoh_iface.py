@@ -6,7 +6,8 @@ Owns the key space under ``backhoe/<machine_id>/`` (docs/operator-api.md is the 
 - ``events``: lifecycle changes, alarms, operator and control events, completed cycles;
 - ``cmd/<verb>``: one queryable; every command gets one reply, ok (``reply``) with the
   resulting intent, or a coded error (``reply_err``), and an invalid one changes nothing;
-- ``query/<name>``: config and status now; design, terrain, records when providers exist;
+- ``query/<name>``: config and status; design, terrain and records from the product model
+  (`daemon.operator.queries`) when the daemon has them;
 - liveliness ``operator/<operator_id>``: the deadman. One operator holds control; when its
   token goes (process killed, link cut, process frozen past its 300 ms lease) the next
   `commands()` asks for HOLD.
@@ -38,6 +39,7 @@ from daemon.errors import BackhoeError
 
 from daemon.loop import Commands, CommandSource, TickResult
 from daemon.operator import schema, work
+from daemon.operator.queries import NOT_AVAILABLE, TerrainSnapshot, terrain_answer
 from daemon.operator.schema import CommandError, Limits, MachinePosition
 
 log = logging.getLogger("backhoe.operator")
@@ -238,6 +240,7 @@ class OperatorInbox:
         self._plan_seen: Any = None
         self._trajectory: dict[str, Any] | None = None
         self._last_cycle: dict[str, Any] | None = None
+        self._terrain: TerrainSnapshot | None = None  # replaced whole by the tick thread
         if cycle is not None:
             self._publish_cycle(None, force=True)
         self._snap = self._build_snapshot()
@@ -381,6 +384,12 @@ class OperatorInbox:
             self._plan_seen = cycle.plan
             self._trajectory = work.trajectory_view(cycle.plan)
         self._cycle_view = work.cycle_view(cycle, t_s)
+        snap = self._terrain
+        if (snap is None or snap.revision != cycle.site.revision or snap.passes != cycle.passes
+                or snap.remaining_m3 != cycle.remaining_m3 or (snap.region is None) != (cycle.site.region is None)):
+            # a copy of the heights (a pass's cut at most once): query/terrain reads it on a
+            # Zenoh thread while the passes lower the grid
+            self._terrain = TerrainSnapshot.of(cycle, t_s)
 
     # -- the liveliness side -------------------------------------------------------------
 
@@ -700,6 +709,10 @@ class OperatorInbox:
         with self._lock:
             return self._status_locked()
 
+    def terrain_snapshot(self) -> TerrainSnapshot | None:
+        """The work cycle's terrain as the tick last copied it (None without a work cycle)."""
+        return self._terrain
+
     def trajectory(self) -> dict[str, Any] | None:
         """The work cycle's plan under way (telemetry's `trajectory`), or None."""
         return self._trajectory
@@ -800,18 +813,22 @@ class ZenohOperator(OperatorInbox):
     opens the session and declares everything, `close()` undeclares and closes (also as a
     context manager). `conf` is a `zenoh.Config` (see `session_config`); the demo default is
     router mode listening on tcp/127.0.0.1:7447 (config/zenoh-router.json5). `queries` maps
-    extra query names (design, terrain, records) to functions returning a JSON-able dict.
+    the product model's query names (design, records: `queries.product_model_queries`) to
+    functions of the query's parameters returning a JSON-able dict; they run on a Zenoh
+    thread. With a work cycle, `terrain` answers from the tick's snapshot of its terrain.
     """
 
     def __init__(self, settings, conf: zenoh.Config, machine_id: str | None = None,
                  motion: CommandSource | None = None,
-                 queries: dict[str, Callable[[], dict[str, Any]]] | None = None,
+                 queries: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] | None = None,
                  rate_hz: float = TELEMETRY_RATE_HZ, cycle: Any = None):
         super().__init__(machine_id or settings.machine.id, Limits.from_settings(settings), motion, cycle=cycle)
         self.settings = settings
         self.conf = conf
         self.keys = keys(self.machine_id)
         self.providers = dict(queries or {})
+        if cycle is not None and "terrain" not in self.providers:
+            self.providers["terrain"] = self._terrain_answer
         self.rate_hz = rate_hz
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
@@ -883,8 +900,8 @@ class ZenohOperator(OperatorInbox):
             try:
                 if "*" in key or "$" in key:
                     raise CommandError(schema.E_UNKNOWN_QUERY, f"{key}: ask for one concrete query")
-                schema.parse_query(name, query.payload.to_bytes() if query.payload is not None else None)
-                reply = schema.ok_reply({"query": name, "data": self._answer(name)})
+                params = schema.parse_query(name, query.payload.to_bytes() if query.payload is not None else None)
+                reply = schema.ok_reply({"query": name, "data": self._answer(name, params)})
             except CommandError as exc:
                 reply = exc.reply()
             except Exception as exc:
@@ -894,7 +911,9 @@ class ZenohOperator(OperatorInbox):
         finally:
             query.drop()
 
-    def _answer(self, name: str) -> dict[str, Any]:
+    def _answer(self, name: str, params: dict[str, Any]) -> dict[str, Any]:
+        if name in ("status", "config") and params:
+            raise CommandError(schema.E_INVALID, f"query/{name} takes no parameters, got {', '.join(sorted(params))}")
         if name == "status":
             return {**self.status(), "recent_events": self.recent_events()[-20:]}
         if name == "config":
@@ -917,8 +936,15 @@ class ZenohOperator(OperatorInbox):
             }
         provider = self.providers.get(name)
         if provider is None:
-            raise CommandError(schema.E_NOT_AVAILABLE, f"query/{name}: not available yet (no {name} loaded in this daemon)")
-        return provider()
+            raise CommandError(schema.E_NOT_AVAILABLE, f"query/{name}: not available in this daemon: "
+                               f"{NOT_AVAILABLE.get(name, 'no provider')}")
+        return provider(params)
+
+    def _terrain_answer(self, params: dict[str, Any]) -> dict[str, Any]:
+        snap = self.terrain_snapshot()
+        if snap is None:
+            raise CommandError(schema.E_NOT_AVAILABLE, "query/terrain: the work cycle's terrain is not read yet")
+        return terrain_answer(snap, params)
 
     def _reply(self, query: zenoh.Query, key: str, reply: dict[str, Any]) -> None:
         text = json.dumps(_finite(reply), separators=(",", ":"))
@@ -1045,8 +1071,10 @@ class OperatorClient:
         reply = self._get(f"{self.keys['base']}/cmd/{verb}", json.dumps(body), timeout_s)
         return _checked(reply)
 
-    def query(self, name: str, timeout_s: float | None = None) -> dict[str, Any]:
-        reply = self._get(f"{self.keys['base']}/query/{name}", None, timeout_s)
+    def query(self, name: str, timeout_s: float | None = None, **params: Any) -> dict[str, Any]:
+        """One query's reply; `params` are its parameters (docs/operator-api.md "Queries")."""
+        payload = json.dumps({"v": schema.VERSION, **params}) if params else None
+        reply = self._get(f"{self.keys['base']}/query/{name}", payload, timeout_s)
         return _checked(reply)
 
     def subscribe(self, what: str, callback: Callable[[dict[str, Any]], None]) -> None:

@@ -110,6 +110,7 @@ class AsBuiltWriter:
         recovered = writer.start(terrain, created_s)
         if recovered is not None:
             terrain.h_m[...] = recovered.h_m
+            cycle.site.terrain_changed()
             log.info("as-built store %s: %d passes recorded before; the work cycle goes on from the as-built "
                      "terrain, not from the survey it started on (%s)", writer.path, writer.passes_before, terrain.name)
         else:

@@ -33,6 +33,12 @@ def test_the_processes_demo_is_driven_by_a_zenoh_operator(tmp_path, capsys):
     for verb in ("enable", "set_truck", "select_pattern", "start"):
         assert f"INFO {verb}: " in log, log
     assert "pattern selected: trench" in log and "running: the work cycle starts" in log
+    # the operator saw the present terrain before choosing the pattern (query/terrain)
+    terrain = summary["operator"]["terrain_confirmed"]
+    assert terrain["revision"] == 0 and terrain["passes"] == 0 and terrain["known_cells"] > 10_000, terrain
+    assert log.index("INFO terrain confirmed: ") < log.index("INFO select_pattern: ")
+    design = summary["operator"]["design_confirmed"]
+    assert design["source"].endswith("example-design.xml") and design["triangles"] > 0, design
     daemon_report = json.loads((run_dir / "run-report.json").read_text())
     assert daemon_report["job"]["cycles"], "the daemon's work cycle completed a cycle"
     store = run_dir / "asbuilt.sqlite"  # the daemon's thread wrote every pass it finished
@@ -40,4 +46,6 @@ def test_the_processes_demo_is_driven_by_a_zenoh_operator(tmp_path, capsys):
     assert asbuilt["path"] == str(store) and asbuilt["errors"] == 0 and asbuilt["pending"] == 0
     assert asbuilt["passes_written"] >= 1 and summary["asbuilt"] == asbuilt
     assert f"as-built record: {store}, {asbuilt['passes_written']} passes" in out
+    seen = summary["operator"]["records_seen"]  # query/records before the daemon stopped
+    assert seen["store"] == str(store) and 0 <= seen["passes_total"] <= asbuilt["passes_written"], seen
     assert json.loads((run_dir / "summary.json").read_text()) == summary

@@ -11,6 +11,7 @@ off, every session closed by its fixture."""
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -24,9 +25,12 @@ from daemon.cycle.job import load_job_file
 from daemon.cycle.site import SiteModel
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
+from daemon.operator.queries import product_model_queries
 from daemon.operator.work import select_pattern_args, set_truck_args
 from daemon.operator.zenoh_iface import APPLY_TIMEOUT_S, OperatorClient, ZenohOperator, session_config
+from daemon.product_model.asbuilt import AsBuiltStore
 from daemon.safety.lifecycle import Lifecycle
+from daemon.service.asbuilt_writer import AsBuiltWriter
 from daemon.settings import CONFIG_DIR, load_site_file
 from drivers.codec import ValveState
 from sim import settings as sim_config
@@ -67,11 +71,16 @@ class Machine:
     """The controller with a work cycle and the plant in lockstep on a thread, serving the
     operator interface from an embedded router on a free loopback port."""
 
-    def __init__(self, settings, ground, sim_overrides: tuple[str, ...] = ()):
+    def __init__(self, settings, ground, sim_overrides: tuple[str, ...] = (), asbuilt=None):
         site, self.job_file, design, terrain = ground
         self.cycle = WorkCycle(settings, SiteModel(design, terrain.copy(), settings.cycle.region_half_width_m))
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.op = ZenohOperator(settings, session_config("router", listen=[self.endpoint]), cycle=self.cycle)
+        # as `backhoe run` does: the passes to an as-built store (its writer's own thread)
+        self.asbuilt = (AsBuiltWriter.for_cycle(self.cycle, asbuilt, settings.machine.id, site.site.zone, created_s=0.0)
+                        if asbuilt is not None else None)
+        provided = product_model_queries(design=design, design_source=str(self.job_file.design_path), zone=site.site.zone,
+                                         asbuilt=self.asbuilt)
+        self.op = ZenohOperator(settings, session_config("router", listen=[self.endpoint]), cycle=self.cycle, queries=provided)
         self.settings, self.site = settings, site
         self.protection = load_protection(settings, site, design)
         self.sim_settings = sim_config.load_file(None, list(sim_config.EXAMPLE_SITE_OVERRIDES) + list(sim_overrides))
@@ -109,6 +118,8 @@ class Machine:
             self._halt.set()
             self.thread.join(30.0)
         self.op.close()
+        if self.asbuilt is not None:
+            self.asbuilt.close()
 
 
 @pytest.fixture
@@ -235,6 +246,62 @@ def test_a_completed_cycle_is_an_event_and_telemetry_counts_the_loads(machine, a
     assert all(c.state is ValveState.BLOCK for c in machine.controller.last.valve_commands)
 
 
+def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_records(settings, ground, tmp_path):
+    """Seed 2.3 (1): the operator confirms the present terrain. query/terrain answers the
+    machine's own terrain (its work cycle's), query/records the as-built store; after a cycle
+    the two agree cell by cell, and the terrain is lower where the passes dug."""
+    import numpy as np
+
+    machine = Machine(settings, ground, asbuilt=tmp_path / "asbuilt.sqlite")
+    machine.start()
+    alice = Operator(machine.endpoint, "alice")
+    try:
+        alice.connect()
+        survey = ground[3]
+        before = alice.client.query("terrain", step=2)["data"]
+        assert (before["revision"], before["passes"], before["region"], before["remaining_m3"]) == (0, 0, None, None)
+        ni, nj = survey.shape
+        assert before["grid"] == {"x0_m": survey.x0_m, "y0_m": survey.y0_m, "cell_m": survey.cell_m, "ni": ni, "nj": nj}
+        h0 = np.array(before["sample"]["h_m"], dtype=float)
+        assert h0.shape == ((ni + 1) // 2, (nj + 1) // 2)
+        assert np.allclose(h0, survey.h_m[::2, ::2], atol=5e-4, equal_nan=True), "the survey it was given, to the mm"
+        design = alice.client.query("design", tin=False)["data"]
+        assert design["triangles"] == len(ground[2].triangles) and "tin" not in design
+        records = alice.client.query("records")["data"]
+        assert records["passes_total"] == 0 and records["passes"] == []
+
+        alice.enabled_and_placed()
+        alice.command("set_truck", **set_truck_args(machine.job_file.truck))
+        alice.command("select_pattern", **select_pattern_args(replace(machine.job_file.job, advance=False)))
+        chosen = alice.client.query("terrain", heights=False)["data"]
+        assert len(chosen["region"]) == 4 and chosen["remaining_m3"] > 0.5, "the region to dig, once a pattern is chosen"
+        alice.command("start")
+        wait_for(lambda: next((e for e in list(alice.events) if e["kind"] == "work_ended"), None), 90.0, "work_ended")
+        after = wait_for(lambda: (a := alice.client.query("terrain")["data"])["passes"] >= 1 and a, 10.0,
+                         "a terrain with the pass in it")
+        assert after["revision"] >= 1 and after["cut_m3"] > 0.05
+        assert after["remaining_m3"] < chosen["remaining_m3"] - 0.05
+        h1 = np.array(after["sample"]["h_m"], dtype=float)
+        lowered = h1 < survey.h_m - 0.02
+        assert lowered.sum() > 20, "the pass lowered the terrain"
+        assert not (h1 > survey.h_m + 5e-4).any(), "no pass raises the terrain"
+        records = wait_for(lambda: (r := alice.client.query("records")["data"])["passes_total"] >= after["passes"] and r,
+                           10.0, "the passes in the as-built store")
+        assert records["passes_total"] == after["passes"] and records["writer"]["errors"] == 0
+        assert records["cut_m3_total"] == pytest.approx(after["cut_m3"], rel=1e-9)
+        with AsBuiltStore.open(machine.asbuilt.path) as store:
+            latest = store.terrain().h_m
+        assert np.allclose(h1, latest, atol=5e-4, equal_nan=True), "the machine's terrain is the store's, cell by cell"
+        newer = alice.client.query("records", since_pass_id=records["passes"][-1]["pass_id"])["data"]
+        assert newer["passes"] == []
+        with pytest.raises(CommandError) as exc:
+            alice.client.query("terrain", stride=2)
+        assert exc.value.code == schema.E_INVALID
+    finally:
+        alice.close()
+        machine.close()
+
+
 # ----------------------------------------------------------------------------------------
 # Refusals: coded, and nothing changes
 
@@ -338,6 +405,16 @@ def test_backhoe_op_commands_act_on_the_work_cycle(machine, alice, capsys):
     assert machine.cycle.job == job
     assert main(["op", "end_pass", *conn]) == 3  # nothing under way: refused
     assert "E_STATE" in capsys.readouterr().err
+    # the queries with their parameters
+    assert main(["op", "query", "terrain", "--args", '{"step": 8, "relative": true}', *conn]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["sample"]["step"] == 8 and data["sample"]["relative"] is True and len(data["region"]) == 4
+    assert main(["op", "query", "terrain", "--args", '{"step": 0}', *conn]) == 3
+    assert "E_INVALID" in capsys.readouterr().err
+    assert main(["op", "query", "terrain", "--args", "[8]", *conn]) == 2  # a usage error: not even sent
+    assert "--args must be a JSON object" in capsys.readouterr().err
+    assert main(["op", "query", "records", *conn]) == 3, "this machine keeps no as-built store"
+    assert "E_NOT_AVAILABLE" in capsys.readouterr().err
 
 
 def test_pause_holds_the_plan_and_stop_from_hold_comes_back_ready(machine, alice):

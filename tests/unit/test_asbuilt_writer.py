@@ -136,9 +136,11 @@ def test_a_store_with_earlier_work_gives_the_cycle_its_terrain_and_takes_its_pas
         store.record_pass(done(0).cut, 0.0, 1.0, "trench", "ex01", meta={"cycle": 1})
     terrain = grid()
     sweep_terrain = terrain  # what the cycle's EdgeSweep and design heights refer to
-    cycle = SimpleNamespace(site=SimpleNamespace(terrain=terrain), on_pass=None)
+    changes = []
+    cycle = SimpleNamespace(site=SimpleNamespace(terrain=terrain, terrain_changed=lambda: changes.append(1)), on_pass=None)
     writer = AsBuiltWriter.for_cycle(cycle, path, "ex01", 9, created_s=0.0)
     assert cycle.site.terrain is sweep_terrain  # replaced in place, not rebound
+    assert changes == [1], "the cycle is told its terrain changed (query/terrain copies it again)"
     np.testing.assert_allclose(terrain.h_m.reshape(-1)[:4], 9.9)
     np.testing.assert_allclose(terrain.h_m.reshape(-1)[4:], 10.0)
     assert cycle.on_pass == writer.submit
