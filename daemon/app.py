@@ -557,7 +557,8 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
                      transport: str = "direct", protect: bool = True, depth_changes: list[tuple[int, float]] | None = None,
                      wrap_operator: Callable[[Any], CommandSource] | None = None,
                      view_dir: Path | str | None = None, asbuilt: Path | str | None = None,
-                     frame_delay_s: tuple[float, float] = (0.0, 0.0)) -> JobRun:
+                     frame_delay_s: tuple[float, float] = (0.0, 0.0),
+                     on_step: Callable[[float, Any, Any], None] | None = None) -> JobRun:
     """The job of a job file, dug in lockstep against the simulator: the work cycle with the
     scripted job operator (`daemon.cycle.operator.JobScript`), design protection on (unless
     `protect` is false), until the job is done or fails or `duration_s` of simulated time.
@@ -570,7 +571,8 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     simulated seconds); a store with earlier work gives the cycle its latest terrain to start
     from (the simulated ground starts as it always does). Its report is the summary's
     `asbuilt`. `frame_delay_s`: as `run_lockstep`'s (the frames to the controller and to the
-    machine held back that long)."""
+    machine held back that long). `on_step(t_s, controller, sim)`: called every physics step
+    after the job's own bookkeeping (tests read the simulator's truth with it)."""
     from daemon.cycle.job import load_job_file
 
     site = site or load_site_file()
@@ -587,9 +589,12 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     next_report = [1.0]
 
     recorder: list[Any] = []
+    extra = on_step
 
     def on_step(t_s: float, controller: Controller, sim: Any) -> None:
         truth.sample(t_s, controller, sim)
+        if extra is not None:
+            extra(t_s, controller, sim)
         if view_dir is not None:
             if not recorder:
                 from sim.trace import TraceRecorder

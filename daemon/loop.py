@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Callable, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -232,7 +232,7 @@ class ControlTick:
     def step(self, sensors: SensorCache, state: MachineState, commands: Commands, t_s: float,
              bus: BusHealth | None = None, filter_resets: dict[str, int] | None = None,
              predict_clearance: Callable[[dict[str, float]], float | None] | None = None,
-             predict_tip: Callable[[dict[str, float]], tuple[float, float, float] | None] | None = None) -> TickResult:
+             predict_front: Callable[[dict[str, float] | None], Any] | None = None) -> TickResult:
         """One tick: `sensors` says what was heard when (staleness), `state` is the filtered
         estimate at `t_s` (body-frame joint angles). The supervisor's findings are applied
         before any valve command is encoded."""
@@ -289,7 +289,7 @@ class ControlTick:
         if "boom" in in_joint_frame:
             in_joint_frame["boom"] -= boom_plane_pitch_rad(state.pitch_rad, state.roll_rad)
         late = self.supervisor.after_control(measured, in_joint_frame, references, flows, sensors, lifecycle.may_move, t_s, state,
-                                             predict_clearance, predict_tip)
+                                             predict_clearance, predict_front)
         for alarm in late:
             if alarm.reaction is Reaction.INHIBIT:
                 for name in ([alarm.joint] if alarm.joint is not None else JOINT_NAMES):
@@ -408,7 +408,7 @@ class Controller:
                 out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)
                 commands = replace(commands, references=out.references, motion=out.motion)
                 self.tick_fn.supervisor.work_zones = self.cycle.exclusion_zones
-            result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.tip_after)
+            result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.front_after)
             frames = [self.codec.encode_valve_command(cmd) for cmd in result.valve_commands]
         except Exception as exc:  # noqa: BLE001 - any failure must end in Block
             self.tick_fn.lifecycle = Lifecycle.FAULT

@@ -20,6 +20,11 @@ class RampReference:
         self.max_accel = max_accel_rad_s2
         self.brake = max_accel_rad_s2 if brake_rad_s2 is None else min(brake_rad_s2, max_accel_rad_s2)
         self.continuous = continuous
+        # The time the joint goes on at its rate before it brakes (s): a stop judged with a
+        # delay, as the supervisor judges the exclusion zones (its lookahead and the valve's
+        # response), is planned with it, so that the ramp never runs where that judgement
+        # says the joint could not stop short of the setpoint. 0: the plain trapezoid.
+        self.latency_s = 0.0
         self.angle_rad: float | None = None
         self.rate_rad_s = 0.0
         self.accel_rad_s2 = 0.0  # of the last step, for a lead term in the feedforward
@@ -57,10 +62,12 @@ class RampReference:
         distance = setpoint_rad - self.angle_rad
         if self.continuous:
             distance = math.remainder(distance, 2.0 * math.pi)
-        # Fastest rate from which the joint can still stop at the setpoint, decelerating by
-        # brake * dt_s per tick (the discrete form of sqrt(2 a d), which would overshoot).
-        a_dt = self.brake * dt_s
-        stoppable = a_dt * (math.sqrt(0.25 + 2.0 * abs(distance) / (a_dt * dt_s)) - 0.5) if a_dt > 0.0 else 0.0
+        # Fastest rate v from which the joint can still stop at the setpoint, decelerating by
+        # brake * dt_s per tick after latency_s at v: v (latency + dt/2) + v^2 / 2a = d (with
+        # no latency the discrete form of sqrt(2 a d), which would overshoot).
+        a = self.brake
+        c = self.latency_s + 0.5 * dt_s
+        stoppable = a * (math.sqrt(c * c + 2.0 * abs(distance) / a) - c) if a > 0.0 and dt_s > 0.0 else 0.0
         wanted = math.copysign(min(self.max_rate, stoppable), distance)
         step = self.max_accel * dt_s
         rate = self.rate_rad_s + max(-step, min(step, wanted - self.rate_rad_s))

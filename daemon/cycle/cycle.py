@@ -73,6 +73,14 @@ SWING_STILL_RAD_S = 0.02
 # every error counts, and on the way to the truck too: a loaded bucket whose joints are off in
 # opposite senses tilts and spills (tried: 0.4 m3 more spilled on the way over a job).
 FREE_AIR_SEGMENTS = ("approach", "dumping", "to_standby")
+# The unloading point keeps the bucket this much farther from an exclusion zone than the
+# supervisor's margin (m), moved along the bed by the bucket's depth in the zone and
+# ZONE_STEP_M more at a time, at most ZONE_TRIES plans, within UNLOAD_SPAN of the bed's
+# length either side of its centre.
+ZONE_CLEARANCE_M = 0.15
+ZONE_STEP_M = 0.1
+ZONE_TRIES = 4
+UNLOAD_SPAN = 0.35
 # A reference slower than this is going nowhere: its whole error counts (rad/s) ...
 MOVING_RATE_RAD_S = 1e-3
 # ... and so does the tip's, where the plan's tip moves slower than this (m/s); its direction
@@ -194,6 +202,9 @@ class WorkCycle:
         swing = settings.joints.swing
         self.swing_joint = swing
         self.swing_ref = RampReference(self.cfg.swing_rate_share * swing.max_rate_rad_s, swing.max_accel_rad_s2, continuous=True)
+        # how long the supervisor's stopping judgement lets a joint run on before it brakes
+        # (MachineEstimator._ahead: the lookahead at the commanded rate, the valve's response)
+        self.zone_latency_s = settings.safety.design_lookahead_s + settings.control.feedforward_lead_s
         self.phase = Phase.SELECT
         self.job: JobRequest | None = None
         self.truck: TruckSpec | None = None
@@ -484,10 +495,15 @@ class WorkCycle:
         self._set_phase(Phase.TRAVEL, t_s)
 
     def _aim_swing(self, target: float | None, loaded: bool = False) -> None:
-        """The swing's next target; a loaded swing brakes less hard (`loaded_brake_share`)."""
+        """The swing's next target; a loaded swing brakes less hard (`loaded_brake_share`)
+        and, toward a truck with an exclusion zone (its cab), starts braking as early as the
+        supervisor's judgement of the zones asks for (`RampReference.latency_s`: its lookahead
+        and the valve's response): else the supervisor sees the swing unable to stop short of
+        the dump azimuth, into the cab beyond it, and stops it in mid-swing."""
         self.swing_target = target
         rated = self.swing_joint.max_accel_rad_s2
         self.swing_ref.brake = self.cfg.loaded_brake_share * rated if loaded else rated
+        self.swing_ref.latency_s = self.zone_latency_s if loaded and self.exclusion_zones else 0.0
 
     def _advance(self, state, measured, dt: float, speed: float, t_s: float) -> None:
         swing_now = measured["swing"]
@@ -610,22 +626,30 @@ class WorkCycle:
     def _begin_loading(self, state, measured, t_s: float) -> None:
         truck = self.truck
         assert truck is not None
-        pose = state.pose
-        point = truck.unloading_point(self.loads, self.cfg.unload_positions)
-        azimuth = math.atan2(point[1] - pose.y_m, point[0] - pose.x_m) % (2 * math.pi)
-        swing = self._swing_for(azimuth, measured["swing"])
-        frame = self._frame(state, swing)
-        top = frame.to_body(frames.SitePoint(point[0], point[1], truck.top_h_m))
-        ground = frame.to_body(frames.SitePoint(point[0], point[1], truck.ground_h_m))
-        terrain, _ = self.site.section(frame)
-        model = Truck(top.x_m, ground.z_m, body_depth_m=truck.side_height_m, bed_height_m=truck.floor_height_m,
-                      width_m=min(truck.width_m, truck.length_m))
-        try:
-            plan = plan_pass("loading", (top.x_m, ground.z_m), truck.side_height_m, terrain=terrain, machine=self.load_planner,
-                             from_pose=state.tip_body, truck=model, clearance_m=self.cfg.clearance_m)
-        except (PlanningError, kin.KinematicsError) as exc:
-            self._abort(t_s, f"no way to the truck: {exc}")
+        u0, _ = truck.to_bed(*truck.unloading_point(self.loads, self.cfg.unload_positions))
+        u, zone = u0, ""
+        for _ in range(ZONE_TRIES):
+            try:
+                plan, swing, frame, top = self._loading_plan(state, measured, truck.to_site(u, 0.0))
+            except (PlanningError, kin.KinematicsError) as exc:
+                self._abort(t_s, f"no way to the truck: {exc}")
+                return
+            found = self._zone_shift(plan, frame, top, u)
+            if found is None:
+                break
+            shift, zone = found
+            moved = u + shift
+            if abs(moved) > UNLOAD_SPAN * truck.length_m + 1e-9:
+                self._abort(t_s, f"no unloading point over the bed keeps the bucket out of the exclusion zone "
+                                 f"{zone!r}: move the truck")
+                return
+            u = moved
+        else:
+            self._abort(t_s, f"no unloading point over the bed keeps the bucket out of the exclusion zones "
+                             f"within {ZONE_TRIES} tries: move the truck")
             return
+        if u != u0:
+            self._event("unloading_moved", load=self.loads, u_m=u, moved_m=u - u0, zone=zone)
         self.plan, self.plan_t = plan, 0.0
         self.truck_swing = swing
         self.truck_sector = self._sector(state, swing)
@@ -634,6 +658,59 @@ class WorkCycle:
         self.truck_top_z = self.swing_gate_z
         self.backing_off = False
         self._set_phase(Phase.SWING_TO_TRUCK, t_s)
+
+    def _loading_plan(self, state, measured, point: tuple[float, float]):
+        """The way to the truck and the dump at site (X, Y) `point` over the bed: the plan,
+        the swing it is dumped at, the body frame there and the bed's top in it."""
+        truck = self.truck
+        pose = state.pose
+        azimuth = math.atan2(point[1] - pose.y_m, point[0] - pose.x_m) % (2 * math.pi)
+        swing = self._swing_for(azimuth, measured["swing"])
+        frame = self._frame(state, swing)
+        top = frame.to_body(frames.SitePoint(point[0], point[1], truck.top_h_m))
+        ground = frame.to_body(frames.SitePoint(point[0], point[1], truck.ground_h_m))
+        terrain, _ = self.site.section(frame)
+        model = Truck(top.x_m, ground.z_m, body_depth_m=truck.side_height_m, bed_height_m=truck.floor_height_m,
+                      width_m=min(truck.width_m, truck.length_m))
+        plan = plan_pass("loading", (top.x_m, ground.z_m), truck.side_height_m, terrain=terrain, machine=self.load_planner,
+                         from_pose=state.tip_body, truck=model, clearance_m=self.cfg.clearance_m)
+        return plan, swing, frame, top
+
+    def _zone_shift(self, plan, frame, top, u_m: float) -> tuple[float, str] | None:
+        """How far along the bed (m, + toward the cab) the unloading point must move for the
+        bucket to stay out of the exclusion zones over the truck, and the zone's name; None
+        when it is clear. The zones are the supervisor's, grown by its margin and
+        `ZONE_CLEARANCE_M` more; the bucket is the plan's, at both side plates, where its tip
+        is over the bed above the sides (`top`: the bed's top in the plan's frame) and in the
+        dump. The supervisor stops a bucket that would enter a zone, so a dump planned into
+        one would stall over the truck."""
+        zones = self.exclusion_zones
+        if not zones:
+            return None
+        path = plan.path
+        seg = np.array(path.segment)
+        truck = self.truck
+        over_bed = (path.z_m >= top.z_m) & (np.abs(path.x_m - top.x_m) <= 0.5 * min(truck.width_m, truck.length_m))
+        keep = (seg == "dumping") | ((seg == "to_loading") & over_bed)
+        if not keep.any():
+            return None
+        ox, oz = kin.bucket_outline_array(path.x_m[keep], path.z_m[keep], path.phi_rad[keep], self.geometry)
+        half = 0.5 * self.geometry.bucket_width_m
+        n = ox.size
+        body = np.empty((2 * n, 3))
+        body[:n, 0], body[:n, 1], body[:n, 2] = ox.ravel(), half, oz.ravel()
+        body[n:, 0], body[n:, 1], body[n:, 2] = ox.ravel(), -half, oz.ravel()
+        site = frame.to_site_array(body)
+        margin = self.settings.safety.exclusion_margin_m + ZONE_CLEARANCE_M
+        worst, way, name = 0.0, 0.0, ""
+        for zone in zones:
+            depth = float(zone.intrusion_array(site, margin).max())
+            if depth > worst:
+                zone_u, _ = truck.to_bed(zone.x_m, zone.y_m)
+                worst, way, name = depth, (-1.0 if zone_u > u_m else 1.0), zone.name
+        if worst <= 0.0:
+            return None
+        return way * (worst + ZONE_STEP_M), name
 
     def _finish_cycle(self, state, t_s: float) -> None:
         self.loads += 1

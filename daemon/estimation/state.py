@@ -13,11 +13,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.geometry import frames
 from daemon.geometry.frames import boom_plane_pitch_rad
-from daemon.geometry.kinematics import Pose, forward
+from daemon.geometry.kinematics import Pose, forward, front_points_body
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.codec import (
     EncoderReading,
@@ -53,7 +55,7 @@ class Estimator:
         self.brake_rad_s2 = {name: joint.max_accel_rad_s2 for name, joint in settings.joints.items()}
         self.valve_response_s = settings.control.feedforward_lead_s
         self._frame = None  # the body frame and joints of the last estimate, for clearance_after
-        self._machine = None  # the machine pose of the last estimate, for tip_after
+        self._machine = None  # the machine pose of the last estimate, for front_after
         self._joints: dict[str, JointEstimate] = {}
         est = settings.estimation
         self.joint_of_node = {j.encoder_node: n for n, j in settings.joints.items()}
@@ -143,10 +145,12 @@ class Estimator:
         stop = rate * self.valve_response_s + rate * abs(rate) / (2.0 * self.brake_rad_s2[name])
         return joint.angle_rad + rates_rad_s.get(name, 0.0) * self.lookahead_s + stop
 
-    def tip_after(self, rates_rad_s: dict[str, float] | None) -> tuple[float, float, float] | None:
-        """Site X/Y/H of the bucket tip where the joint rates (swing included) take it in the
-        lookahead time and the stopping distance, from the last estimate; with None, where it
-        is now (None without a pose)."""
+    def front_after(self, rates_rad_s: dict[str, float] | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """Site X/Y/H of the front's points (`kinematics.front_points_body`: the boom, the arm,
+        the bucket's outline at both side plates) and their parts, where the joint rates
+        (swing included) take them in the lookahead time and the stopping distance, from the
+        last estimate; with None, where they are now (None without a pose). The points are the
+        same ones, in the same order, in both."""
         if self._machine is None:
             return None
         if rates_rad_s is None:
@@ -155,8 +159,8 @@ class Estimator:
             angles = {n: self._ahead(n, rates_rad_s) for n in ("boom", "arm", "bucket", "swing")}
         m = self._machine
         machine = frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, angles["swing"], m.pitch_rad, m.roll_rad)
-        tip = frames.BodyFrame(machine, self.geometry).tip_pose(*forward(angles["boom"], angles["arm"], angles["bucket"], self.geometry))
-        return tip.x_m, tip.y_m, tip.h_m
+        body, parts = front_points_body(angles["boom"], angles["arm"], angles["bucket"], self.geometry)
+        return frames.BodyFrame(machine, self.geometry).to_site_array(body), parts
 
     def clearance_after(self, rates_rad_s: dict[str, float]) -> float | None:
         """Clearance above the design where the given joint rates (the swing's included) take

@@ -11,6 +11,7 @@ Owns, in the body frame (origin at the boom foot pin, x forward along the boom p
   scaling);
 - vectorised `forward_array` / `inverse_array` for whole paths (numpy);
 - `reach_envelope`: the tip's working range for the joint limits;
+- `front_points_body`: the boom, the arm and the bucket as points, for the exclusion zones;
 - the bucket model (`bucket_outline`, `tip_angle_rad`, `phi_for_tip_angle`, `mouth_angle_rad`):
   the seed's "angle of the bucket tip" (3.3(1)) is the angle between the bucket bottom plane
   and the x axis; the chain only knows phi, the direction of the bucket pin -> tip line. The
@@ -395,6 +396,46 @@ def bucket_outline_array(x_m, z_m, phi_rad, geometry) -> tuple[np.ndarray, np.nd
     a = np.array([p[0] for p in BUCKET_PROFILE])[None, :] - 1.0
     c = np.array([p[1] for p in BUCKET_PROFILE])[None, :]
     return x + l3 * (a * ux - c * uz), z + l3 * (a * uz + c * ux)
+
+
+# The front's parts, by the index `front_points_body` gives each point.
+FRONT_PARTS = ("boom", "arm", "bucket")
+FRONT_STEP_M = 0.5  # the boom's and the arm's points are at most this far apart
+
+
+def front_points_body(theta1: float, theta2: float, theta3: float, geometry,
+                      step_m: float = FRONT_STEP_M) -> tuple[np.ndarray, np.ndarray]:
+    """The front as points in the body frame, for what must stay out of a zone: (N, 3) rows
+    (x, y, z) and the part of each (an index into FRONT_PARTS). The boom from its foot pin to
+    the arm pin and the arm on to the bucket pin, on the boom plane (y = 0), at most `step_m`
+    apart; the bucket's outline (`BUCKET_PROFILE`: tip, heel, back, pin, rim) at both side
+    plates (y = +-bucket_width_m / 2). The boom's and the arm's own width is left to the
+    margin the caller grows the zone by."""
+    a12 = theta1 + theta2
+    phi = a12 + theta3
+    l1, l2 = geometry.boom_length_m, geometry.arm_length_m
+    arm_pin_x, arm_pin_z = l1 * math.cos(theta1), l1 * math.sin(theta1)
+    pin_x, pin_z = arm_pin_x + l2 * math.cos(a12), arm_pin_z + l2 * math.sin(a12)
+    n_boom = max(2, math.ceil(l1 / step_m) + 1)
+    n_arm = max(2, math.ceil(l2 / step_m) + 1)
+    f_boom = np.linspace(0.0, 1.0, n_boom)
+    f_arm = np.linspace(0.0, 1.0, n_arm)[1:]  # the arm pin is the boom's last point
+    tip = forward(theta1, theta2, theta3, geometry)
+    outline = np.array(bucket_outline(tip.x_m, tip.z_m, phi, geometry))
+    half = 0.5 * geometry.bucket_width_m
+    k = len(outline)
+    n = n_boom + len(f_arm) + 2 * k
+    pts = np.zeros((n, 3))
+    pts[:n_boom, 0], pts[:n_boom, 2] = f_boom * arm_pin_x, f_boom * arm_pin_z
+    a = n_boom + len(f_arm)
+    pts[n_boom:a, 0] = arm_pin_x + f_arm * (pin_x - arm_pin_x)
+    pts[n_boom:a, 2] = arm_pin_z + f_arm * (pin_z - arm_pin_z)
+    for side, y in enumerate((half, -half)):
+        rows = slice(a + side * k, a + (side + 1) * k)
+        pts[rows, 0], pts[rows, 1], pts[rows, 2] = outline[:, 0], y, outline[:, 1]
+    parts = np.concatenate([np.zeros(n_boom, dtype=np.int8), np.ones(len(f_arm), dtype=np.int8),
+                            np.full(2 * k, 2, dtype=np.int8)])
+    return pts, parts
 
 
 def bucket_offsets(phi_rad: float, geometry) -> list[tuple[float, float]]:

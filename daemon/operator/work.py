@@ -183,7 +183,7 @@ def cycle_event(event: dict[str, Any], passes: int) -> tuple[str, dict[str, Any]
     """One `WorkCycle.events` entry as (kind, data) for `backhoe/<m>/events`: `phase`
     (phase, previous, cycle, passes), `cycle_completed` (duration_s, volume_m3 and the
     cycle's record), the others under their own names (stalled, pattern_selected,
-    truck_set, depth_set, pass_done, pass_ended, cycle_aborted, job_done)."""
+    truck_set, depth_set, pass_done, pass_ended, unloading_moved, cycle_aborted, job_done)."""
     data = {k: v for k, v in event.items() if k != "event"}
     kind = event["event"]
     if kind == "cycle_done":

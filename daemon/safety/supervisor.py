@@ -23,6 +23,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from daemon.geometry.kinematics import FRONT_PARTS
 from daemon.settings import JOINT_NAMES, Settings
 from drivers.codec import EstopState, LimitStatus, NmtState, RadioLink, ValveState
 
@@ -61,10 +64,16 @@ class ExclusionZone:
     top_h_m: float
 
     def intrusion_m(self, x_m: float, y_m: float, h_m: float, margin_m: float) -> float:
-        """How deep a point (grown by `margin_m`) is inside the zone; <= 0 outside."""
+        """How deep a point is inside the zone grown by `margin_m`; <= 0 outside."""
         horizontal = self.radius_m + margin_m - math.hypot(x_m - self.x_m, y_m - self.y_m)
         vertical = self.top_h_m + margin_m - h_m
         return min(horizontal, vertical)
+
+    def intrusion_array(self, points_xyh: np.ndarray, margin_m: float) -> np.ndarray:
+        """`intrusion_m` of each site point of an (N, 3) array."""
+        p = np.asarray(points_xyh, dtype=float).reshape(-1, 3)
+        horizontal = self.radius_m + margin_m - np.hypot(p[:, 0] - self.x_m, p[:, 1] - self.y_m)
+        return np.minimum(horizontal, self.top_h_m + margin_m - p[:, 2])
 
 
 @dataclass
@@ -262,9 +271,11 @@ class Supervisor:
 
     def after_control(self, measured: dict[str, float], joint_angles: dict[str, float], references: dict[str, float], flows: dict[str, float],
                       sensors: Any, moving: bool, t_s: float, state: Any = None,
-                      predict_clearance: Any = None, predict_tip: Any = None) -> list[Alarm]:
+                      predict_clearance: Any = None, predict_front: Any = None) -> list[Alarm]:
         """`measured` and `references` in the body frame (tracking); `joint_angles` in each
-        joint's own frame (its range in the machine file)."""
+        joint's own frame (its range in the machine file). `predict_front(rates)`: the
+        front's site points and their parts where the rates take them (None: now), as
+        `MachineEstimator.front_after`."""
         alarms: list[Alarm] = []
         s = self.safety
         for name, joint in self.settings.joints.items():
@@ -323,14 +334,29 @@ class Supervisor:
             # that lifts it out is.
             alarms.extend(self._design_alarms(now, commanded, predict_clearance, t_s))
         zones = self.zones
-        if zones and predict_tip is not None:
-            tip_now, tip_ahead = predict_tip(None), predict_tip(commanded)
-            if tip_now is not None and tip_ahead is not None:
-                for zone in zones:
-                    deeper = zone.intrusion_m(*tip_ahead, s.exclusion_margin_m)
-                    if deeper > 0.0 and deeper > zone.intrusion_m(*tip_now, s.exclusion_margin_m):
-                        alarms.append(Alarm("EXCLUSION_ZONE", Reaction.INHIBIT,
-                                            f"bucket would enter exclusion zone {zone.name!r} (by {deeper:.2f} m): stopped", t_s,
-                                            {"tip_xyh": tip_now, "zone": zone.name}, joint=None))
-                        break
+        if zones and predict_front is not None:
+            alarm = self._zone_alarm(zones, predict_front(None), predict_front(commanded), t_s)
+            if alarm is not None:
+                alarms.append(alarm)
         return alarms
+
+    def _zone_alarm(self, zones: list[ExclusionZone], now: Any, ahead: Any, t_s: float) -> Alarm | None:
+        """Exclusion zones, judged on the whole front (boom, arm, both sides of the bucket),
+        not the tip alone: a motion that takes any of its points into a zone (grown by the
+        margin), or deeper into it than that point is now, is not made; one that takes
+        every point out, or no deeper, is."""
+        if now is None or ahead is None:
+            return None
+        (pts_now, parts), (pts_ahead, _) = now, ahead
+        margin = self.safety.exclusion_margin_m
+        for zone in zones:
+            before, after = zone.intrusion_array(pts_now, margin), zone.intrusion_array(pts_ahead, margin)
+            deeper = (after > 0.0) & (after > before + DEEPER_M)
+            if deeper.any():
+                k = int(np.argmax(np.where(deeper, after, -np.inf)))
+                part = FRONT_PARTS[int(parts[k])]
+                return Alarm("EXCLUSION_ZONE", Reaction.INHIBIT,
+                             f"the {part} would enter exclusion zone {zone.name!r} (by {after[k]:.2f} m with the "
+                             f"{margin:g} m margin): stopped", t_s,
+                             {"part": part, "point_xyh": [float(v) for v in pts_now[k]], "zone": zone.name}, joint=None)
+        return None

@@ -256,6 +256,52 @@ def test_the_truck_cab_on_the_swing_path_stops_the_swing_and_the_cycle_says_why(
     assert aborted and "exclusion zone" in aborted[0]["reason"], run.cycle.events[-3:]
 
 
+def test_the_bucket_dumps_clear_of_the_truck_cab_at_the_bed_s_front_end():
+    """The third load goes to the front of the bed, beside the cab: the unloading point moves
+    back along the bed until the whole bucket (both side plates) keeps the supervisor's margin
+    from the cab's zone, so the supervisor never has to stop the swing there, and no point of
+    the front (boom, arm, bucket, from the simulator's joints) is ever inside the cab's zone."""
+    import numpy as np
+
+    from daemon.geometry import frames as fr
+    from daemon.geometry.kinematics import front_points_body
+
+    settings = load_file()
+    g = settings.geometry
+    seen = {"deepest_m": -np.inf, "zone": None, "inhibits": 0}
+
+    class Watch:
+        def __init__(self, script):
+            self.script = script
+
+        @property
+        def finished(self):
+            return self.script.finished
+
+        def commands(self, result, t_s):
+            if result is not None:
+                seen["inhibits"] += sum(a.code == "EXCLUSION_ZONE" for a in result.alarms)
+            return self.script.commands(result, t_s)
+
+    def on_step(t_s, controller, sim):
+        zones = controller.cycle.exclusion_zones if controller.cycle is not None else []
+        if not zones or int(round(t_s / sim.step_s)) % 5:
+            return
+        seen["zone"] = zones[0]
+        a = sim.body_angles()
+        pts, _ = front_points_body(a["boom"], a["arm"], a["bucket"], g)
+        site = fr.BodyFrame(sim.machine_pose(), g).to_site_array(pts)
+        seen["deepest_m"] = max(seen["deepest_m"], float(zones[0].intrusion_array(site, 0.0).max()))
+
+    run = run_job_lockstep(settings, _sim(), JOB, duration_s=62.0, wrap_operator=Watch, on_step=on_step)
+    assert run.cycle.loads >= 3, "a load at the front of the bed"
+    moved = [e for e in run.cycle.events if e["event"] == "unloading_moved"]
+    assert moved and moved[0]["load"] == 2 and moved[0]["zone"] == "truck cab", moved
+    assert moved[0]["moved_m"] < -0.2, "back along the bed, away from the cab"
+    assert seen["inhibits"] == 0, seen
+    assert seen["zone"] is not None and seen["deepest_m"] < -settings.safety.exclusion_margin_m + 0.05, seen
+
+
 def test_the_work_cycle_keeps_its_pace_with_the_frames_3_ms_late_each_way():
     """About what the real-time demo's CAN hub adds. The plan's clock ran stop-and-go there (a
     joint that overshot a slowed reference held it, a plan waiting for the swing fed its rate

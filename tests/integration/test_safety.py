@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import pytest
 
@@ -385,6 +386,64 @@ def test_exclusion_zone_is_not_entered(settings, sim_settings):
     assert "EXCLUSION_ZONE" in codes
     assert abs(result.sim.joints["swing"].angle_rad - 1.0) > 0.1  # stopped short of the cab, not at the 1.5 rad target
     assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE
+
+
+def test_exclusion_zone_is_judged_on_the_whole_front_not_the_tip_alone(settings, sim_settings):
+    """A post in the way of the arm's top as the machine swings, which the bucket (curled
+    under the arm) passes well clear of: the swing is stopped before any point of the front
+    (boom, arm, bucket) is inside it, the alarm names the boom or the arm, and every valve is
+    Blocked within one control period of it. A check of the tip alone never stops this
+    swing."""
+    import numpy as np
+
+    from daemon.geometry import frames as fr
+    from daemon.geometry.kinematics import FRONT_PARTS, front_points_body
+    from daemon.safety.supervisor import ExclusionZone
+    from daemon.settings import load_site_file
+    from drivers.machine import codec_for
+    from sim.machine import SimMachine
+
+    g = settings.geometry
+    probe = SimMachine(settings, sim_settings, codec_for(settings), load_site_file())
+    pose = probe.machine_pose()
+    ang = probe.body_angles()
+    swung = fr.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, 1.0, pose.pitch_rad, pose.roll_rad)
+    margin = settings.safety.exclusion_margin_m
+    body, parts = front_points_body(ang["boom"], ang["arm"], ang["bucket"], g)
+    outer = int(np.argmax(np.where(parts < FRONT_PARTS.index("bucket"), body[:, 0], -np.inf)))  # the arm's top
+    radius = 0.3
+    # the post just beyond the arm's top on the boom plane at swing 1.0 rad, 0.25 m inside the margin
+    centre = np.array([[body[outer, 0] + radius + margin - 0.25, 0.0, body[outer, 2]]])
+    post = fr.BodyFrame(swung, g).to_site_array(centre)[0]
+    zone = ExclusionZone("post", float(post[0]), float(post[1]), radius, float(post[2]) + 3.0)
+    bucket = fr.BodyFrame(swung, g).to_site_array(body[parts == FRONT_PARTS.index("bucket")])
+    assert zone.intrusion_array(bucket, margin).max() < -0.05, "the premise: the bucket passes clear"
+    seen = {"deepest_m": -math.inf, "alarm_t": None, "blocked_t": None, "message": ""}
+
+    def on_step(t, ctl, sim):
+        if not ctl.tick_fn.supervisor.exclusion_zones:
+            ctl.tick_fn.supervisor.exclusion_zones.append(zone)
+        a = sim.body_angles()
+        here = sim.machine_pose()
+        pts, _ = front_points_body(a["boom"], a["arm"], a["bucket"], g)
+        seen["deepest_m"] = max(seen["deepest_m"], float(zone.intrusion_array(fr.BodyFrame(here, g).to_site_array(pts), 0.0).max()))
+        if seen["alarm_t"] is None and ctl.last is not None:
+            hit = [al for al in ctl.last.alarms if al.code == "EXCLUSION_ZONE"]
+            if hit:
+                seen["alarm_t"], seen["message"] = t, hit[0].message
+        if seen["alarm_t"] is not None and seen["blocked_t"] is None and all(v == 0.0 for v in sim.valve_outputs().values()):
+            seen["blocked_t"] = t
+
+    op = ScriptedOperator([Move(swing_rad=1.5, hold_s=3.0, timeout_s=8.0)])
+    result = run_lockstep(settings, sim_settings, op, 6.0, on_step=on_step)
+    assert seen["alarm_t"] is not None, f"the swing was never stopped: {seen}"
+    assert re.search(r"the (boom|arm) would enter exclusion zone 'post'", seen["message"]), seen["message"]
+    assert seen["deepest_m"] < 0.0, f"a point of the front went {seen['deepest_m']:.3f} m into the post"
+    reaction = seen["blocked_t"] - seen["alarm_t"]
+    REACTION_TIMES["exclusion zone (the arm)"] = reaction
+    assert reaction <= settings.control.period_s + 1e-9, seen
+    assert result.sim.joints["swing"].angle_rad < 1.0 - 0.05, "stopped short of the post, not at the 1.5 rad target"
+    assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE, "an inhibit, not a fault: it may swing back"
 
 
 def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_back(settings, sim_settings):

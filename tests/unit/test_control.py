@@ -130,6 +130,31 @@ def test_a_ramp_braking_softer_than_it_accelerates_starts_braking_early_enough_f
     assert RampReference(1.0, 0.8, brake_rad_s2=2.0).brake == 0.8  # never harder than the acceleration
 
 
+def test_a_ramp_with_a_latency_never_runs_where_a_stop_that_late_would_pass_its_setpoint():
+    """The supervisor judges a zone where the joint would stop if it ran on `latency` at its
+    rate and then braked: a ramp planned with that latency never runs where that stop passes
+    the setpoint; the plain one does, by its rate times the latency, as it starts braking."""
+    def worst_overshoot(latency, brake=None):
+        ref = RampReference(max_rate_rad_s=1.1, max_accel_rad_s2=0.8, brake_rad_s2=brake, continuous=True)
+        ref.latency_s = latency
+        ref.reset(0.0)
+        worst, t = -math.inf, 0.0
+        while t < 10.0:
+            angle, rate = ref.step(1.7, 0.01)
+            judged = angle + rate * 0.2 + rate * abs(rate) / (2.0 * 0.8)  # MachineEstimator._ahead's stop
+            worst = max(worst, judged - 1.7)
+            t += 0.01
+        return worst, ref
+
+    plain, _ = worst_overshoot(0.0)
+    late, ref = worst_overshoot(0.2)
+    tick = 0.5 * 1.1 * 0.01  # half a tick's travel at the top rate: the ramp plans a tick at a time
+    assert plain > 0.15, plain  # braking at the rated figure, a stop judged 0.2 s late passes the setpoint
+    assert late <= tick, late
+    assert ref.angle_rad == pytest.approx(1.7) and ref.rate_rad_s == 0.0  # it still lands on it
+    assert worst_overshoot(0.2, brake=0.48)[0] <= tick  # a loaded swing's softer braking too
+
+
 def test_the_lead_s_reference_acceleration_is_over_a_period_at_least_and_within_the_joint_s_limit(settings):
     """The plan's clock stepping the reference rate, at two ticks 1 ms apart (a deadline tick
     and the late frames' tick), asked 0.3 / 0.001 = 300 rad/s2 of the lead: +-100 % of a valve."""

@@ -312,3 +312,27 @@ def test_carry_attitude_has_the_top_face_level_and_the_bucket_below(g):
     assert rim[0] > 0  # the rim on the dig side, the tip toward the machine
     assert all(z <= 1e-9 for _, z in outline)  # the shell hangs below the top face
     assert kin.mouth_angle_rad(kin.CARRY_PHI_RAD) == pytest.approx(0.0)
+
+
+def test_the_front_points_run_from_the_boom_foot_over_the_arm_to_both_sides_of_the_bucket(settings):
+    import numpy as np
+
+    from daemon.geometry.kinematics import FRONT_PARTS, FRONT_STEP_M, bucket_outline, bucket_pin, forward, front_points_body
+
+    g = settings.geometry
+    t1, t2, t3 = 0.4, -1.6, -1.2
+    pts, parts = front_points_body(t1, t2, t3, g)
+    boom, arm, bucket = (pts[parts == FRONT_PARTS.index(n)] for n in ("boom", "arm", "bucket"))
+    assert np.allclose(boom[0], 0.0), "the boom foot pin is the body frame's origin"
+    assert np.allclose(boom[-1], [g.boom_length_m * np.cos(t1), 0.0, g.boom_length_m * np.sin(t1)]), "to the arm pin"
+    assert np.allclose(arm[-1, [0, 2]], bucket_pin(t1, t2, g)) and np.allclose(arm[:, 1], 0.0)
+    line = np.vstack([boom, arm])
+    assert np.linalg.norm(np.diff(line, axis=0), axis=1).max() <= FRONT_STEP_M + 1e-9
+    tip = forward(t1, t2, t3, g)
+    outline = np.array(bucket_outline(tip.x_m, tip.z_m, tip.phi_rad, g))
+    half = 0.5 * g.bucket_width_m
+    assert len(bucket) == 2 * len(outline)
+    for side in (half, -half):
+        plate = bucket[np.isclose(bucket[:, 1], side)]
+        assert np.allclose(plate[:, [0, 2]], outline), "the bucket's outline at each side plate"
+    assert np.allclose(bucket[0], [tip.x_m, half, tip.z_m]), "the outline starts at the tip"

@@ -62,3 +62,57 @@ def test_a_bucket_carried_deeper_by_its_own_momentum_stops_every_joint(settings)
 def test_below_the_tolerance_motions_that_each_lift_out_are_left_alone(settings, flows):
     tol = settings.safety.design_tolerance_m
     assert judge(settings, -tol - 0.01, flows) == []
+
+
+# ----------------------------------------------------------------------------------------
+# Exclusion zones, judged on the front's points (`predict_front`)
+
+
+def zone_alarms(settings, now_pts, ahead_pts, parts):
+    from daemon.safety.supervisor import ExclusionZone
+
+    sup = Supervisor(settings)
+    sup.exclusion_zones.append(ExclusionZone("cab", 0.0, 0.0, 1.0, 3.0))
+
+    def predict(rates):
+        return (now_pts, parts) if rates is None else (ahead_pts, parts)
+
+    measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
+    alarms = sup.after_control(measured, measured, {}, {"swing": 50.0, "boom": 0.0, "arm": 0.0, "bucket": 0.0},
+                               SimpleNamespace(valve_flows={}), True, 1.0, SimpleNamespace(clearance_m=None), None, predict)
+    return [a for a in alarms if a.code == "EXCLUSION_ZONE"]
+
+
+def test_a_zone_is_judged_on_every_point_of_the_front_not_its_tip(settings):
+    import numpy as np
+
+    margin = settings.safety.exclusion_margin_m
+    parts = np.array([0, 1, 2])  # boom, arm, bucket (its tip last here)
+    far = 1.0 + margin + 2.0
+    now = np.array([[far, 0.0, 1.0], [far + 1.0, 0.0, 1.0], [far + 2.0, 0.0, 0.0]])
+    ahead = now.copy()
+    ahead[1, 0] = 1.0 + margin - 0.2  # the arm's point 0.2 m into the grown zone; the tip stays far
+    alarms = zone_alarms(settings, now, ahead, parts)
+    assert [(a.reaction, a.joint, a.readings["part"]) for a in alarms] == [(Reaction.INHIBIT, None, "arm")]
+    assert "the arm would enter exclusion zone 'cab' (by 0.20 m" in alarms[0].message
+    # above the zone's top (grown by the margin) the same point is clear
+    ahead[1, 2] = 3.0 + margin + 0.01
+    assert zone_alarms(settings, now, ahead, parts) == []
+
+
+def test_a_front_already_in_a_zone_may_move_out_and_not_deeper(settings):
+    import numpy as np
+
+    margin = settings.safety.exclusion_margin_m
+    parts = np.array([1, 2])
+    now = np.array([[1.0 + margin - 0.3, 0.0, 1.0], [8.0, 0.0, 1.0]])  # the arm 0.3 m in (a zone set around it)
+    out = now.copy()
+    out[0, 0] += 0.1
+    assert zone_alarms(settings, now, out, parts) == [], "moving out is allowed"
+    deeper = now.copy()
+    deeper[0, 0] -= 0.1
+    assert [a.readings["part"] for a in zone_alarms(settings, now, deeper, parts)] == ["arm"]
+    # another point going in while the arm stays where it is: stopped too
+    other = now.copy()
+    other[1, 0] = 1.0 + margin - 0.05
+    assert [a.readings["part"] for a in zone_alarms(settings, now, other, parts)] == ["bucket"]
