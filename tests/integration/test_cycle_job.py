@@ -21,6 +21,23 @@ def _sim():
     return sim_config.load_file(None, sim_config.EXAMPLE_SITE_OVERRIDES)
 
 
+class Watched:
+    """Around the job script: `look(script, result)` on every tick's result, then the script's
+    commands, unchanged."""
+
+    def __init__(self, script, look):
+        self.script, self.look = script, look
+
+    @property
+    def finished(self):
+        return self.script.finished
+
+    def commands(self, result, t_s):
+        if result is not None:
+            self.look(self.script, result)
+        return self.script.commands(result, t_s)
+
+
 class Recorder:
     """Around the job script: what each tick did (lifecycle, largest valve flow, plan clock),
     and an operator action at a time: ("hold", t0, t1) or ("estop", t0)."""
@@ -226,28 +243,19 @@ def test_the_truck_cab_on_the_swing_path_stops_the_swing_and_the_cycle_says_why(
     sim = sim_config.load_file(None, list(sim_config.EXAMPLE_SITE_OVERRIDES) + ["truck.heading_offset_rad=0.0"])
     seen = {"inside": 0, "closest": math.inf, "zone": None, "faults": 0, "inhibited": 0}
 
-    class Watch:
-        def __init__(self, script):
-            self.script = script
+    def look(script, result):
+        zones = script.cycle.exclusion_zones
+        if zones and result.state is not None and result.state.tip_site is not None:
+            zone, tip = zones[0], result.state.tip_site
+            seen["zone"] = zone
+            d = math.hypot(tip.x_m - zone.x_m, tip.y_m - zone.y_m)
+            if tip.h_m < zone.top_h_m:
+                seen["closest"] = min(seen["closest"], d)
+                seen["inside"] += d < zone.radius_m
+            seen["inhibited"] += any(a.code == "EXCLUSION_ZONE" for a in result.alarms)
+            seen["faults"] += result.lifecycle.latched
 
-        @property
-        def finished(self):
-            return self.script.finished
-
-        def commands(self, result, t_s):
-            zones = self.script.cycle.exclusion_zones
-            if result is not None and zones and result.state is not None and result.state.tip_site is not None:
-                zone, tip = zones[0], result.state.tip_site
-                seen["zone"] = zone
-                d = math.hypot(tip.x_m - zone.x_m, tip.y_m - zone.y_m)
-                if tip.h_m < zone.top_h_m:
-                    seen["closest"] = min(seen["closest"], d)
-                    seen["inside"] += d < zone.radius_m
-                seen["inhibited"] += any(a.code == "EXCLUSION_ZONE" for a in result.alarms)
-                seen["faults"] += result.lifecycle.latched
-            return self.script.commands(result, t_s)
-
-    run = run_job_lockstep(load_file(), sim, path, duration_s=40.0, wrap_operator=Watch)
+    run = run_job_lockstep(load_file(), sim, path, duration_s=40.0, wrap_operator=lambda script: Watched(script, look))
     assert seen["zone"] is not None and seen["zone"].name == "truck cab"
     assert seen["inhibited"] > 0, seen  # the supervisor stopped the swing at the cab's zone
     assert seen["inside"] == 0, seen  # the bucket never in the cab's cylinder below its roof
@@ -270,18 +278,8 @@ def test_the_bucket_dumps_clear_of_the_truck_cab_at_the_bed_s_front_end():
     g = settings.geometry
     seen = {"deepest_m": -np.inf, "zone": None, "inhibits": 0}
 
-    class Watch:
-        def __init__(self, script):
-            self.script = script
-
-        @property
-        def finished(self):
-            return self.script.finished
-
-        def commands(self, result, t_s):
-            if result is not None:
-                seen["inhibits"] += sum(a.code == "EXCLUSION_ZONE" for a in result.alarms)
-            return self.script.commands(result, t_s)
+    def look(script, result):
+        seen["inhibits"] += sum(a.code == "EXCLUSION_ZONE" for a in result.alarms)
 
     def on_step(t_s, controller, sim):
         zones = controller.cycle.exclusion_zones if controller.cycle is not None else []
@@ -293,7 +291,8 @@ def test_the_bucket_dumps_clear_of_the_truck_cab_at_the_bed_s_front_end():
         site = fr.BodyFrame(sim.machine_pose(), g).to_site_array(pts)
         seen["deepest_m"] = max(seen["deepest_m"], float(zones[0].intrusion_array(site, 0.0).max()))
 
-    run = run_job_lockstep(settings, _sim(), JOB, duration_s=62.0, wrap_operator=Watch, on_step=on_step)
+    run = run_job_lockstep(settings, _sim(), JOB, duration_s=62.0, wrap_operator=lambda script: Watched(script, look),
+                           on_step=on_step)
     assert run.cycle.loads >= 3, "a load at the front of the bed"
     moved = [e for e in run.cycle.events if e["event"] == "unloading_moved"]
     assert moved and moved[0]["load"] == 2 and moved[0]["zone"] == "truck cab", moved
