@@ -110,7 +110,13 @@ def test_silent_machine_blocks_the_controllers_valve_commands(transport, setting
     bound = (HUB_STALE_S if transport.interface == "remote" else 3 * settings.control.period_s) + 0.06
     assert reaction <= bound, reaction
     assert report["lifecycle"] == "FAULT"
-    assert any("SENSOR_SILENT" in a for a in report["alarms"])
+    # The machine's silence is seen by whichever of its sources' windows runs out first: over
+    # the hub the sensors' (20 periods of 10 ms) and the valves' estimated flow (0.2 s) are the
+    # same length, and the last valve frame (every 20 ms) can be up to a period older than the
+    # last sensor frame; a loaded host once had VALVE_SILENT first. Either is this fault, and
+    # nothing else is.
+    causes = {text.split(": ")[0].split()[-1] for line in report["alarms"] for text in line.split("; ")}
+    assert causes and causes <= {"SENSOR_SILENT", "VALVE_SILENT"}, report["alarms"]
 
 
 def test_valve_node_blocks_when_the_controller_is_killed(transport, settings, tmp_path):
