@@ -227,7 +227,7 @@ def _records_seen(client) -> dict:
     from daemon.operator.zenoh_iface import OperatorLinkError
 
     try:
-        data = client.query("records", since_pass_id=2**31 - 1)["data"]
+        data = client.query("records", params={"since_pass_id": 2**31 - 1})["data"]
     except (CommandError, OperatorLinkError) as exc:
         return {"error": str(exc)}
     return {"passes_total": data["passes_total"], "cut_m3_total": data["cut_m3_total"], "store": data["store"]}

@@ -193,7 +193,7 @@ def _query(args) -> int:
             raise UsageError("--args must be a JSON object, e.g. '{\"step\": 4}'")
     try:
         with _client(args, operator=False) as client:
-            reply = client.query(args.name, **params)
+            reply = client.query(args.name, params=params)
     except (CommandError, OperatorLinkError) as exc:
         return _fail(exc)
     print(json.dumps(reply if args.json else reply["data"], indent=2))

@@ -84,6 +84,9 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError("--zenoh-listen needs --zenoh CONFIG")
     if args.terrain and args.job:
         raise UsageError("--terrain is for --design without a job: a --job file names its own terrain")
+    if args.design and args.job:
+        raise UsageError("--design with --job: the job file names its design (the work cycle plans on it, design "
+                         "protection and query/design answer it); give one of them")
     if args.terrain and not args.zenoh:
         raise UsageError("--terrain is for the operator's work cycle: it needs --zenoh CONFIG")
     if args.asbuilt and not (args.job or args.terrain):
@@ -108,9 +111,8 @@ def _run(args: argparse.Namespace) -> int:
 
         job_file = load_job_file(args.job)
         cycle, operator = job_cycle(settings, site, job_file)
-        if not args.design:
-            args.design = str(job_file.design_path)
-            job_design = cycle.site.design
+        args.design = str(job_file.design_path)  # the job's design (--design with --job is refused above)
+        job_design = cycle.site.design
         if args.zenoh:
             operator = HoldStill()  # the operator over Zenoh decides, not the job's script
             log.info("job %s: the design and terrain for the operator's work cycle (its scripted operator is not used)",

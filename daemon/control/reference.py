@@ -23,8 +23,11 @@ class RampReference:
         # The time the joint goes on at its rate before it brakes (s): a stop judged with a
         # delay, as the supervisor judges the exclusion zones (its lookahead and the valve's
         # response), is planned with it, so that the ramp never runs where that judgement
-        # says the joint could not stop short of the setpoint. 0: the plain trapezoid.
+        # says the joint could not stop within `latency_slack_rad` past the setpoint. 0: the
+        # plain trapezoid. The slack lets the last stretch land as the plain trapezoid does
+        # (with none, the rate near the setpoint would be distance / latency: a crawl).
         self.latency_s = 0.0
+        self.latency_slack_rad = 0.0
         self.angle_rad: float | None = None
         self.rate_rad_s = 0.0
         self.accel_rad_s2 = 0.0  # of the last step, for a lead term in the feedforward
@@ -62,12 +65,12 @@ class RampReference:
         distance = setpoint_rad - self.angle_rad
         if self.continuous:
             distance = math.remainder(distance, 2.0 * math.pi)
-        # Fastest rate v from which the joint can still stop at the setpoint, decelerating by
-        # brake * dt_s per tick after latency_s at v: v (latency + dt/2) + v^2 / 2a = d (with
-        # no latency the discrete form of sqrt(2 a d), which would overshoot).
-        a = self.brake
-        c = self.latency_s + 0.5 * dt_s
-        stoppable = a * (math.sqrt(c * c + 2.0 * abs(distance) / a) - c) if a > 0.0 and dt_s > 0.0 else 0.0
+        # Fastest rate from which the joint can still stop at the setpoint, decelerating by
+        # brake * dt_s per tick (the discrete form of sqrt(2 a d), which would overshoot), and
+        # with a latency also stop within the slack past it after running on that long.
+        stoppable = _stoppable(self.brake, 0.5 * dt_s, abs(distance))
+        if self.latency_s > 0.0:
+            stoppable = min(stoppable, _stoppable(self.brake, self.latency_s + 0.5 * dt_s, abs(distance) + self.latency_slack_rad))
         wanted = math.copysign(min(self.max_rate, stoppable), distance)
         step = self.max_accel * dt_s
         rate = self.rate_rad_s + max(-step, min(step, wanted - self.rate_rad_s))
@@ -83,3 +86,9 @@ class RampReference:
             self.angle_rad = math.remainder(self.angle_rad, 2.0 * math.pi)
         self.accel_rad_s2 = (self.rate_rad_s - previous_rate) / dt_s if dt_s > 0.0 else 0.0
         return self.angle_rad, rate
+
+
+def _stoppable(a: float, c: float, d: float) -> float:
+    """The rate v with v c + v^2 / 2a = d: the fastest from which a joint braking at `a`
+    after `c` seconds at v stops within `d`."""
+    return a * (math.sqrt(c * c + 2.0 * d / a) - c) if a > 0.0 and c > 0.0 else 0.0

@@ -205,6 +205,11 @@ class WorkCycle:
         # how long the supervisor's stopping judgement lets a joint run on before it brakes
         # (MachineEstimator._ahead: the lookahead at the commanded rate, the valve's response)
         self.zone_latency_s = settings.safety.design_lookahead_s + settings.control.feedforward_lead_s
+        # how far past the dump azimuth that judgement may see the swing stop (rad): half the
+        # clearance the dump keeps beyond the supervisor's margin, at the bucket's radius
+        self._zone_slack_rad = 0.0
+        self._unload_u: dict[int, float] = {}
+        self._unload_zone: dict[int, str] = {}
         self.phase = Phase.SELECT
         self.job: JobRequest | None = None
         self.truck: TruckSpec | None = None
@@ -299,6 +304,7 @@ class WorkCycle:
             raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre: too close to dump into")
         self.truck = truck
         self.exclusion_zones = [truck.cab_zone()]
+        self._unload_u, self._unload_zone = {}, {}  # the dumps found clear of the zones, by position
         self._event("truck_set", x_m=truck.x_m, y_m=truck.y_m, heading_rad=truck.heading_rad)
         return {"distance_m": d}
 
@@ -503,7 +509,9 @@ class WorkCycle:
         self.swing_target = target
         rated = self.swing_joint.max_accel_rad_s2
         self.swing_ref.brake = self.cfg.loaded_brake_share * rated if loaded else rated
-        self.swing_ref.latency_s = self.zone_latency_s if loaded and self.exclusion_zones else 0.0
+        zoned = loaded and bool(self.exclusion_zones)
+        self.swing_ref.latency_s = self.zone_latency_s if zoned else 0.0
+        self.swing_ref.latency_slack_rad = self._zone_slack_rad if zoned else 0.0
 
     def _advance(self, state, measured, dt: float, speed: float, t_s: float) -> None:
         swing_now = measured["swing"]
@@ -627,7 +635,10 @@ class WorkCycle:
         truck = self.truck
         assert truck is not None
         u0, _ = truck.to_bed(*truck.unloading_point(self.loads, self.cfg.unload_positions))
-        u, zone = u0, ""
+        position = self.loads % max(1, self.cfg.unload_positions)
+        # where this position's dump was found clear before (the truck has not moved): each
+        # try is a plan of a few milliseconds inside the tick
+        u, zone = self._unload_u.get(position, u0), ""
         for _ in range(ZONE_TRIES):
             try:
                 plan, swing, frame, top = self._loading_plan(state, measured, truck.to_site(u, 0.0))
@@ -649,7 +660,13 @@ class WorkCycle:
                              f"within {ZONE_TRIES} tries: move the truck")
             return
         if u != u0:
-            self._event("unloading_moved", load=self.loads, u_m=u, moved_m=u - u0, zone=zone)
+            self._unload_u[position] = u
+            self._event("unloading_moved", load=self.loads, u_m=u, moved_m=u - u0, zone=zone or self._unload_zone.get(position, ""))
+            if zone:
+                self._unload_zone[position] = zone
+        point = truck.to_site(u, 0.0)
+        reach = math.hypot(point[0] - state.pose.x_m, point[1] - state.pose.y_m) + self.geometry.bucket_length_m
+        self._zone_slack_rad = 0.5 * ZONE_CLEARANCE_M / max(reach, 1.0)
         self.plan, self.plan_t = plan, 0.0
         self.truck_swing = swing
         self.truck_sector = self._sector(state, swing)

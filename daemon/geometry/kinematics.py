@@ -408,9 +408,12 @@ def front_points_body(theta1: float, theta2: float, theta3: float, geometry,
     """The front as points in the body frame, for what must stay out of a zone: (N, 3) rows
     (x, y, z) and the part of each (an index into FRONT_PARTS). The boom from its foot pin to
     the arm pin and the arm on to the bucket pin, on the boom plane (y = 0), at most `step_m`
-    apart; the bucket's outline (`BUCKET_PROFILE`: tip, heel, back, pin, rim) at both side
-    plates (y = +-bucket_width_m / 2). The boom's and the arm's own width is left to the
-    margin the caller grows the zone by."""
+    apart; the bucket's outline (`BUCKET_PROFILE`: tip, heel, back, pin, rim, then the middle
+    of each edge) at both side plates (y = +-bucket_width_m / 2). A model, not the machine's
+    shape: the boom is the straight line between its pins (a real boom's bend stands above
+    it), the arm's rear end beyond the arm pin, the cylinders and the bucket linkage are left
+    out, and so is the boom's and the arm's own width; the margin the caller grows the zone by
+    has to cover them."""
     a12 = theta1 + theta2
     phi = a12 + theta3
     l1, l2 = geometry.boom_length_m, geometry.arm_length_m
@@ -421,7 +424,9 @@ def front_points_body(theta1: float, theta2: float, theta3: float, geometry,
     f_boom = np.linspace(0.0, 1.0, n_boom)
     f_arm = np.linspace(0.0, 1.0, n_arm)[1:]  # the arm pin is the boom's last point
     tip = forward(theta1, theta2, theta3, geometry)
-    outline = np.array(bucket_outline(tip.x_m, tip.z_m, phi, geometry))
+    corners = np.array(bucket_outline(tip.x_m, tip.z_m, phi, geometry))
+    # the outline's corners, then the middle of each edge (rim -> tip is 0.85 L3 long)
+    outline = np.vstack([corners, 0.5 * (corners + np.roll(corners, -1, axis=0))])
     half = 0.5 * geometry.bucket_width_m
     k = len(outline)
     n = n_boom + len(f_arm) + 2 * k

@@ -175,15 +175,22 @@ class JobClient:
         """The terrain the pattern will be planned on, as the machine knows it: the survey
         it was given, or the as-built terrain of earlier work (revision > 0 before any pass
         of this run)."""
-        d = self.client.query("design", tin=False)["data"]
+        try:
+            d = self.client.query("design", params={"tin": False})["data"]
+            t = self.client.query("terrain", params={"heights": False})["data"]
+        except CommandError as exc:
+            if exc.code != schema.E_NOT_AVAILABLE:
+                raise
+            # a daemon of API revision 2, or one without a work cycle: nothing to look at
+            log.warning("terrain not confirmed: %s", exc.message)
+            return
         self.design_confirmed = {k: d[k] for k in ("name", "source", "points", "triangles")}
-        log.info("design: %s (%s), %d points, %d triangles, H %.2f..%.2f m", d["name"], d["source"], d["points"],
-                 d["triangles"], d["h_min_m"], d["h_max_m"])
-        t = self.client.query("terrain", heights=False)["data"]
+        log.info("design: %s (%s), %d points, %d triangles, H %s..%s m", d["name"], d["source"], d["points"],
+                 d["triangles"], _m(d["h_min_m"]), _m(d["h_max_m"]))
         self.terrain_confirmed = {k: t[k] for k in ("name", "revision", "passes", "known_cells", "h_min_m", "h_max_m")}
         grid = t["grid"]
-        log.info("terrain confirmed: %s, %d x %d cells of %g m (%d with a height), H %.2f..%.2f m, revision %d%s",
-                 t["name"], grid["ni"], grid["nj"], grid["cell_m"], t["known_cells"], t["h_min_m"], t["h_max_m"],
+        log.info("terrain confirmed: %s, %d x %d cells of %g m (%d with a height), H %s..%s m, revision %d%s",
+                 t["name"], grid["ni"], grid["nj"], grid["cell_m"], t["known_cells"], _m(t["h_min_m"]), _m(t["h_max_m"]),
                  t["revision"], " (earlier work recovered from the as-built store)" if t["revision"] > t["passes"] else "")
 
     def _on_event(self, event: dict[str, Any]) -> None:
@@ -228,6 +235,10 @@ class JobClient:
             self.passes_ended += 1
         except CommandError as exc:
             self._fail(f"stalled pass: {exc.code}: {exc.message}")
+
+
+def _m(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
 
 
 def _latched(sample: dict[str, Any], alarm: str) -> str:

@@ -23,6 +23,7 @@ Pure but for that file: numpy and the product model; no Zenoh, no clock, no thre
 
 from __future__ import annotations
 
+import base64
 import math
 import sqlite3
 from dataclasses import dataclass
@@ -34,13 +35,25 @@ import numpy as np
 from daemon.operator import schema
 from daemon.operator.schema import CommandError, query_flag, query_int
 
-# Heights in a terrain answer are rounded to the millimetre: far finer than a survey or the
-# machine's own record of its cuts, and a third of the text of full precision.
-HEIGHT_DECIMALS = 3
-# The most cells a terrain answer sends (a grid larger than this needs a `step`): 250 x 250,
-# about 1.7 MB of JSON.
-MAX_CELLS = 62_500
+# Arrays go as base64 of their little-endian bytes (`packed`): a JSON list of 58 000 numbers
+# took the encoder 24 ms with the interpreter lock held, on the Zenoh thread beside the 10 ms
+# control tick (its ticks came up to 28 ms late); the packed heights take about a millisecond.
+# The most cells a terrain answer sends (a grid larger than this needs a `step`): 500 x 500,
+# 1 MB of float32 heights, 1.3 MB of base64.
+MAX_CELLS = 250_000
 STEP_MAX = 100
+
+
+def packed(array: np.ndarray, dtype: str) -> dict[str, Any]:
+    """An array as JSON: {"dtype", "shape", "base64"} (numpy's dtype string, little-endian;
+    C order: the last index varies fastest). NaN stands for a value not known."""
+    a = np.ascontiguousarray(array, dtype=dtype)
+    return {"dtype": dtype, "shape": list(a.shape), "base64": base64.b64encode(a.tobytes()).decode("ascii")}
+
+
+def unpacked(obj: dict[str, Any]) -> np.ndarray:
+    """The array of a `packed` object (what a Python client does with it)."""
+    return np.frombuffer(base64.b64decode(obj["base64"]), dtype=obj["dtype"]).reshape(obj["shape"])
 
 
 def _extent(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
@@ -48,8 +61,8 @@ def _extent(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
 
 
 def design_answer(tin: Any, source: str | None, zone: int, params: dict[str, Any]) -> dict[str, Any]:
-    """`query/design`: the design surface (a `Tin`) with its points and triangles (``"tin":
-    false``: the summary only)."""
+    """`query/design`: the design surface (a `Tin`) with its points and triangles, packed
+    (``"tin": false``: the summary only)."""
     with_tin = query_flag(params, "tin", True, "query/design")
     pts = tin.points_xyh
     out: dict[str, Any] = {
@@ -63,7 +76,7 @@ def design_answer(tin: Any, source: str | None, zone: int, params: dict[str, Any
         "h_max_m": float(pts[:, 2].max()),
     }
     if with_tin:
-        out["tin"] = {"points_xyh": pts.tolist(), "triangles": tin.triangles.tolist()}
+        out["tin"] = {"points_xyh": packed(pts, "<f8"), "triangles": packed(tin.triangles, "<i4")}
     return out
 
 
@@ -130,7 +143,6 @@ def terrain_answer(snap: TerrainSnapshot, params: dict[str, Any]) -> dict[str, A
             need += 1
         raise CommandError(schema.E_INVALID, f"{where}: {si} x {sj} cells at step {step} is more than one answer "
                            f"sends ({MAX_CELLS}); ask with \"step\": {need} or more, or \"heights\": false")
-    rounded = np.round(sample, HEIGHT_DECIMALS)
     out["sample"] = {
         "step": step,
         # cell centres: X of row i is x_first_m + i * spacing_m, Y of column j is y_first_m + j * spacing_m
@@ -140,18 +152,20 @@ def terrain_answer(snap: TerrainSnapshot, params: dict[str, Any]) -> dict[str, A
         "ni": si,
         "nj": sj,
         "relative": relative,
-        "h_m": [[None if not math.isfinite(v) else v for v in row] for row in rounded.tolist()],
+        "h_m": packed(sample, "<f4"),  # (ni, nj); float32 holds 25 m to a few micrometres
     }
     return out
 
 
 def _read_only(path: Path) -> sqlite3.Connection:
-    return sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=2.0)
+    return sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=2.0, isolation_level=None)
 
 
-def records_answer(path: str | Path, params: dict[str, Any], writer_report: dict[str, Any] | None = None) -> dict[str, Any]:
+def records_answer(path: str | Path, params: dict[str, Any], writer_report: Any = None) -> dict[str, Any]:
     """`query/records`: the as-built store's passes (those after ``since_pass_id``, default
-    all), the store's totals and the writer's account of this run (`AsBuiltWriter.report`)."""
+    all) and its totals, read in one transaction (so that they agree while the writer commits
+    the next pass), then the writer's account of this run (`writer_report()`:
+    `AsBuiltWriter.report`)."""
     from daemon.product_model.asbuilt import AsBuiltStore, StoreError
 
     since = query_int(params, "since_pass_id", 0, 0, 2**31 - 1, "query/records")
@@ -164,10 +178,12 @@ def records_answer(path: str | Path, params: dict[str, Any], writer_report: dict
         raise CommandError(schema.E_NOT_AVAILABLE, f"query/records: the as-built store {path} cannot be read: {exc}") from exc
     try:
         try:
+            conn.execute("BEGIN")
             store = AsBuiltStore(path, conn)
             total = conn.execute("SELECT COUNT(*), COALESCE(SUM(cut_m3), 0.0) FROM passes").fetchone()
             rows = conn.execute("SELECT pass_id FROM passes WHERE pass_id > ? ORDER BY pass_id", (since,)).fetchall()
             passes = [store.pass_record(r[0]) for r in rows]
+            conn.execute("COMMIT")
         except (sqlite3.Error, StoreError) as exc:
             raise CommandError(schema.E_NOT_AVAILABLE, f"query/records: the as-built store {path} cannot be read: {exc}") from exc
         grid = store.base_grid
@@ -182,7 +198,7 @@ def records_answer(path: str | Path, params: dict[str, Any], writer_report: dict
             "passes": [{"pass_id": p.pass_id, "t_start_s": p.t_start_s, "t_end_s": p.t_end_s, "mode": p.mode,
                         "machine_id": p.machine_id, "points": p.n_points, "cut_m3": p.cut_m3,
                         "min_clearance_m": p.min_clearance_m, "meta": p.meta} for p in passes],
-            "writer": writer_report,
+            "writer": writer_report() if writer_report is not None else None,
         }
     finally:
         conn.close()
@@ -198,7 +214,7 @@ def product_model_queries(*, design: Any = None, design_source: str | None = Non
     if design is not None:
         out["design"] = lambda params: design_answer(design, design_source, zone, params)
     if asbuilt is not None:
-        out["records"] = lambda params: records_answer(asbuilt.path, params, asbuilt.report())
+        out["records"] = lambda params: records_answer(asbuilt.path, params, asbuilt.report)
     return out
 
 

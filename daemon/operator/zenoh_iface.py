@@ -1071,9 +1071,9 @@ class OperatorClient:
         reply = self._get(f"{self.keys['base']}/cmd/{verb}", json.dumps(body), timeout_s)
         return _checked(reply)
 
-    def query(self, name: str, timeout_s: float | None = None, **params: Any) -> dict[str, Any]:
+    def query(self, name: str, timeout_s: float | None = None, params: dict[str, Any] | None = None) -> dict[str, Any]:
         """One query's reply; `params` are its parameters (docs/operator-api.md "Queries")."""
-        payload = json.dumps({"v": schema.VERSION, **params}) if params else None
+        payload = json.dumps({**(params or {}), "v": schema.VERSION}) if params else None
         reply = self._get(f"{self.keys['base']}/query/{name}", payload, timeout_s)
         return _checked(reply)
 

@@ -332,7 +332,12 @@ class Supervisor:
             # this tick stops at its end stop's margin counted as standing), so a motion that
             # takes the bucket deeper below the design than the tolerance is not made, and one
             # that lifts it out is.
-            alarms.extend(self._design_alarms(now, commanded, predict_clearance, t_s))
+            design = self._design_alarms(now, commanded, predict_clearance, t_s)
+            alarms.extend(design)
+            held = {a.joint for a in design if a.reaction is Reaction.INHIBIT}
+            # the zones are judged on the motion left after design protection's stops: a
+            # joint it stops this tick (None: every joint) counts as standing
+            commanded = {n: (0.0 if None in held or n in held else r) for n, r in commanded.items()}
         zones = self.zones
         if zones and predict_front is not None:
             alarm = self._zone_alarm(zones, predict_front(None), predict_front(commanded), t_s)

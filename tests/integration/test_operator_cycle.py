@@ -25,7 +25,7 @@ from daemon.cycle.job import load_job_file
 from daemon.cycle.site import SiteModel
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
-from daemon.operator.queries import product_model_queries
+from daemon.operator.queries import product_model_queries, unpacked
 from daemon.operator.work import select_pattern_args, set_truck_args
 from daemon.operator.zenoh_iface import APPLY_TIMEOUT_S, OperatorClient, ZenohOperator, session_config
 from daemon.product_model.asbuilt import AsBuiltStore
@@ -258,14 +258,14 @@ def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_rec
     try:
         alice.connect()
         survey = ground[3]
-        before = alice.client.query("terrain", step=2)["data"]
+        before = alice.client.query("terrain", params={"step": 2})["data"]
         assert (before["revision"], before["passes"], before["region"], before["remaining_m3"]) == (0, 0, None, None)
         ni, nj = survey.shape
         assert before["grid"] == {"x0_m": survey.x0_m, "y0_m": survey.y0_m, "cell_m": survey.cell_m, "ni": ni, "nj": nj}
-        h0 = np.array(before["sample"]["h_m"], dtype=float)
+        h0 = unpacked(before["sample"]["h_m"]).astype(float)
         assert h0.shape == ((ni + 1) // 2, (nj + 1) // 2)
-        assert np.allclose(h0, survey.h_m[::2, ::2], atol=5e-4, equal_nan=True), "the survey it was given, to the mm"
-        design = alice.client.query("design", tin=False)["data"]
+        assert np.allclose(h0, survey.h_m[::2, ::2], atol=1e-5, equal_nan=True), "the survey it was given (float32: micrometres)"
+        design = alice.client.query("design", params={"tin": False})["data"]
         assert design["triangles"] == len(ground[2].triangles) and "tin" not in design
         records = alice.client.query("records")["data"]
         assert records["passes_total"] == 0 and records["passes"] == []
@@ -273,7 +273,7 @@ def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_rec
         alice.enabled_and_placed()
         alice.command("set_truck", **set_truck_args(machine.job_file.truck))
         alice.command("select_pattern", **select_pattern_args(replace(machine.job_file.job, advance=False)))
-        chosen = alice.client.query("terrain", heights=False)["data"]
+        chosen = alice.client.query("terrain", params={"heights": False})["data"]
         assert len(chosen["region"]) == 4 and chosen["remaining_m3"] > 0.5, "the region to dig, once a pattern is chosen"
         alice.command("start")
         wait_for(lambda: next((e for e in list(alice.events) if e["kind"] == "work_ended"), None), 90.0, "work_ended")
@@ -281,21 +281,21 @@ def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_rec
                          "a terrain with the pass in it")
         assert after["revision"] >= 1 and after["cut_m3"] > 0.05
         assert after["remaining_m3"] < chosen["remaining_m3"] - 0.05
-        h1 = np.array(after["sample"]["h_m"], dtype=float)
+        h1 = unpacked(after["sample"]["h_m"]).astype(float)
         lowered = h1 < survey.h_m - 0.02
         assert lowered.sum() > 20, "the pass lowered the terrain"
-        assert not (h1 > survey.h_m + 5e-4).any(), "no pass raises the terrain"
+        assert not (h1 > survey.h_m + 1e-5).any(), "no pass raises the terrain"
         records = wait_for(lambda: (r := alice.client.query("records")["data"])["passes_total"] >= after["passes"] and r,
                            10.0, "the passes in the as-built store")
         assert records["passes_total"] == after["passes"] and records["writer"]["errors"] == 0
         assert records["cut_m3_total"] == pytest.approx(after["cut_m3"], rel=1e-9)
         with AsBuiltStore.open(machine.asbuilt.path) as store:
             latest = store.terrain().h_m
-        assert np.allclose(h1, latest, atol=5e-4, equal_nan=True), "the machine's terrain is the store's, cell by cell"
-        newer = alice.client.query("records", since_pass_id=records["passes"][-1]["pass_id"])["data"]
+        assert np.allclose(h1, latest, atol=1e-5, equal_nan=True), "the machine's terrain is the store's, cell by cell"
+        newer = alice.client.query("records", params={"since_pass_id": records["passes"][-1]["pass_id"]})["data"]
         assert newer["passes"] == []
         with pytest.raises(CommandError) as exc:
-            alice.client.query("terrain", stride=2)
+            alice.client.query("terrain", params={"stride": 2})
         assert exc.value.code == schema.E_INVALID
     finally:
         alice.close()

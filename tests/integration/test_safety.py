@@ -389,11 +389,12 @@ def test_exclusion_zone_is_not_entered(settings, sim_settings):
 
 
 def test_exclusion_zone_is_judged_on_the_whole_front_not_the_tip_alone(settings, sim_settings):
-    """A post in the way of the arm's top as the machine swings, which the bucket (curled
-    under the arm) passes well clear of: the swing is stopped before any point of the front
-    (boom, arm, bucket) is inside it, the alarm names the boom or the arm, and every valve is
-    Blocked within one control period of it. A check of the tip alone never stops this
-    swing."""
+    """A post in the way of the arm's top as the machine swings (the free swing would take it
+    0.1 m into the post), which the bucket tip passes well clear of: the swing is stopped
+    before any point of the front (boom, arm, bucket) is inside it, the alarm names the part
+    (the first to reach the grown post: the bucket's leading side plate, or the arm), and every
+    valve is Blocked within one control period of it. A check of the tip alone never stops
+    this swing."""
     import numpy as np
 
     from daemon.geometry import frames as fr
@@ -412,12 +413,14 @@ def test_exclusion_zone_is_judged_on_the_whole_front_not_the_tip_alone(settings,
     body, parts = front_points_body(ang["boom"], ang["arm"], ang["bucket"], g)
     outer = int(np.argmax(np.where(parts < FRONT_PARTS.index("bucket"), body[:, 0], -np.inf)))  # the arm's top
     radius = 0.3
-    # the post just beyond the arm's top on the boom plane at swing 1.0 rad, 0.25 m inside the margin
-    centre = np.array([[body[outer, 0] + radius + margin - 0.25, 0.0, body[outer, 2]]])
+    # the post on the boom plane at swing 1.0 rad, the arm's top 0.1 m inside it
+    centre = np.array([[body[outer, 0] + radius - 0.1, 0.0, body[outer, 2]]])
     post = fr.BodyFrame(swung, g).to_site_array(centre)[0]
     zone = ExclusionZone("post", float(post[0]), float(post[1]), radius, float(post[2]) + 3.0)
-    bucket = fr.BodyFrame(swung, g).to_site_array(body[parts == FRONT_PARTS.index("bucket")])
-    assert zone.intrusion_array(bucket, margin).max() < -0.05, "the premise: the bucket passes clear"
+    front_there = fr.BodyFrame(swung, g).to_site_array(body)
+    assert zone.intrusion_array(front_there, 0.0).max() == pytest.approx(0.1), "the premise: the free swing enters the post"
+    tip = front_there[np.flatnonzero(parts == FRONT_PARTS.index("bucket"))[0]]  # the outline starts at the tip
+    assert zone.intrusion_m(*tip, margin) < -0.5, "the premise: the tip passes well clear of the grown zone"
     seen = {"deepest_m": -math.inf, "alarm_t": None, "blocked_t": None, "message": ""}
 
     def on_step(t, ctl, sim):
@@ -437,10 +440,10 @@ def test_exclusion_zone_is_judged_on_the_whole_front_not_the_tip_alone(settings,
     op = ScriptedOperator([Move(swing_rad=1.5, hold_s=3.0, timeout_s=8.0)])
     result = run_lockstep(settings, sim_settings, op, 6.0, on_step=on_step)
     assert seen["alarm_t"] is not None, f"the swing was never stopped: {seen}"
-    assert re.search(r"the (boom|arm) would enter exclusion zone 'post'", seen["message"]), seen["message"]
+    assert re.search(r"the (boom|arm|bucket) would enter exclusion zone 'post'", seen["message"]), seen["message"]
     assert seen["deepest_m"] < 0.0, f"a point of the front went {seen['deepest_m']:.3f} m into the post"
     reaction = seen["blocked_t"] - seen["alarm_t"]
-    REACTION_TIMES["exclusion zone (the arm)"] = reaction
+    REACTION_TIMES["exclusion zone (the arm's top)"] = reaction
     assert reaction <= settings.control.period_s + 1e-9, seen
     assert result.sim.joints["swing"].angle_rad < 1.0 - 0.05, "stopped short of the post, not at the 1.5 rad target"
     assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE, "an inhibit, not a fault: it may swing back"

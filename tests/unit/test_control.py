@@ -134,25 +134,34 @@ def test_a_ramp_with_a_latency_never_runs_where_a_stop_that_late_would_pass_its_
     """The supervisor judges a zone where the joint would stop if it ran on `latency` at its
     rate and then braked: a ramp planned with that latency never runs where that stop passes
     the setpoint; the plain one does, by its rate times the latency, as it starts braking."""
+    slack = 0.012
+
     def worst_overshoot(latency, brake=None):
         ref = RampReference(max_rate_rad_s=1.1, max_accel_rad_s2=0.8, brake_rad_s2=brake, continuous=True)
-        ref.latency_s = latency
+        ref.latency_s, ref.latency_slack_rad = latency, slack
         ref.reset(0.0)
-        worst, t = -math.inf, 0.0
+        worst, t, landed = -math.inf, 0.0, None
         while t < 10.0:
             angle, rate = ref.step(1.7, 0.01)
             judged = angle + rate * 0.2 + rate * abs(rate) / (2.0 * 0.8)  # MachineEstimator._ahead's stop
             worst = max(worst, judged - 1.7)
             t += 0.01
-        return worst, ref
+            if landed is None and ref.angle_rad == pytest.approx(1.7, abs=1e-12) and ref.rate_rad_s == 0.0:
+                landed = t
+        return worst, landed
 
-    plain, _ = worst_overshoot(0.0)
-    late, ref = worst_overshoot(0.2)
     tick = 0.5 * 1.1 * 0.01  # half a tick's travel at the top rate: the ramp plans a tick at a time
+    plain, t_plain = worst_overshoot(0.0)
+    late, t_late = worst_overshoot(0.2)
     assert plain > 0.15, plain  # braking at the rated figure, a stop judged 0.2 s late passes the setpoint
-    assert late <= tick, late
-    assert ref.angle_rad == pytest.approx(1.7) and ref.rate_rad_s == 0.0  # it still lands on it
-    assert worst_overshoot(0.2, brake=0.48)[0] <= tick  # a loaded swing's softer braking too
+    assert late <= slack + tick, late
+    # it lands as the plain one does, 0.3-0.4 s later (measured 2.92 -> 3.31 s), not crawling in
+    # on distance / latency: without the slack it took 5.19 s
+    assert t_late is not None and t_late - t_plain <= 0.45, (t_plain, t_late)
+    soft, t_soft = worst_overshoot(0.2, brake=0.48)  # a loaded swing's softer braking
+    assert soft <= slack + tick and t_soft - worst_overshoot(0.0, brake=0.48)[1] <= 0.45
+    slack = 0.0
+    assert worst_overshoot(0.2)[1] - t_plain > 1.5  # the crawl the slack is for
 
 
 def test_the_lead_s_reference_acceleration_is_over_a_period_at_least_and_within_the_joint_s_limit(settings):

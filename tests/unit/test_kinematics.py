@@ -329,10 +329,13 @@ def test_the_front_points_run_from_the_boom_foot_over_the_arm_to_both_sides_of_t
     line = np.vstack([boom, arm])
     assert np.linalg.norm(np.diff(line, axis=0), axis=1).max() <= FRONT_STEP_M + 1e-9
     tip = forward(t1, t2, t3, g)
-    outline = np.array(bucket_outline(tip.x_m, tip.z_m, tip.phi_rad, g))
+    corners = np.array(bucket_outline(tip.x_m, tip.z_m, tip.phi_rad, g))
+    outline = np.vstack([corners, 0.5 * (corners + np.roll(corners, -1, axis=0))])  # and each edge's middle
     half = 0.5 * g.bucket_width_m
     assert len(bucket) == 2 * len(outline)
     for side in (half, -half):
         plate = bucket[np.isclose(bucket[:, 1], side)]
         assert np.allclose(plate[:, [0, 2]], outline), "the bucket's outline at each side plate"
+    # the rim -> tip edge (the longest) has its middle in
+    assert np.allclose(bucket[2 * len(corners) - 1, [0, 2]], 0.5 * (corners[-1] + corners[0]))
     assert np.allclose(bucket[0], [tip.x_m, half, tip.z_m]), "the outline starts at the tip"

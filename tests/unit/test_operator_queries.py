@@ -46,12 +46,14 @@ def test_the_terrain_answer_is_a_copy_taken_when_asked_not_the_grid_the_passes_l
     assert a["known_cells"] == 199 and a["h_min_m"] == 10.0
     s = a["sample"]
     assert (s["x_first_m"], s["y_first_m"], s["spacing_m"], s["ni"], s["nj"]) == (1.25, 2.25, 0.5, 20, 10)
-    assert s["h_m"][0][0] == 10.0, "the snapshot kept the heights it was taken with"
-    assert s["h_m"][3][4] is None, "an unknown height is null, not a number"
+    h = queries.unpacked(s["h_m"])
+    assert s["h_m"]["dtype"] == "<f4" and h.shape == (20, 10)
+    assert h[0, 0] == 10.0, "the snapshot kept the heights it was taken with"
+    assert np.isnan(h[3, 4]) and np.isfinite(np.delete(h.ravel(), 3 * 10 + 4)).all(), "an unknown height is NaN"
     with pytest.raises(ValueError):
         snap.h_m[1, 1] = 0.0  # nobody writes into a snapshot
     later = queries.terrain_answer(queries.TerrainSnapshot.of(cycle_of(site, passes=1), 4.0), {})
-    assert later["revision"] == 1 and later["sample"]["h_m"][0][0] == 8.0 and later["h_min_m"] == 8.0
+    assert later["revision"] == 1 and queries.unpacked(later["sample"]["h_m"])[0, 0] == 8.0 and later["h_min_m"] == 8.0
     json.dumps(later, allow_nan=False)  # valid JSON as it stands
 
 
@@ -61,19 +63,20 @@ def test_the_terrain_answer_samples_every_step_th_cell_and_gives_the_height_abov
     a = queries.terrain_answer(queries.TerrainSnapshot.of(cycle_of(site), None), {"step": 2, "relative": True})
     s = a["sample"]
     assert (s["ni"], s["nj"], s["spacing_m"], s["relative"]) == (10, 5, 1.0, True)
-    assert s["h_m"][2][1] == 0.25, "row 2, column 1 at step 2 is cell (4, 2): 0.25 m above the design"
-    assert s["h_m"][0][0] == 1.0
+    h = queries.unpacked(s["h_m"])
+    assert h[2, 1] == 0.25, "row 2, column 1 at step 2 is cell (4, 2): 0.25 m above the design"
+    assert h[0, 0] == 1.0
     summary = queries.terrain_answer(queries.TerrainSnapshot.of(cycle_of(site), None), {"heights": False})
     assert "sample" not in summary and summary["known_cells"] == 199
 
 
 def test_a_terrain_too_large_for_one_answer_is_refused_with_the_step_that_fits():
-    site = site_model(shape=(300, 300), cell_m=0.1)
+    site = site_model(shape=(600, 600), cell_m=0.1)
     snap = queries.TerrainSnapshot.of(cycle_of(site), None)
     with pytest.raises(CommandError) as exc:
         queries.terrain_answer(snap, {})
     assert exc.value.code == schema.E_INVALID and '"step": 2' in exc.value.message
-    assert queries.terrain_answer(snap, {"step": 2})["sample"]["ni"] == 150
+    assert queries.terrain_answer(snap, {"step": 2})["sample"]["ni"] == 300
 
 
 @pytest.mark.parametrize("params, word", [({"step": 0}, "step"), ({"step": 1.5}, "step"), ({"step": True}, "step"),
@@ -101,7 +104,8 @@ def test_the_design_answer_carries_its_surface_unless_asked_for_the_summary():
     a = queries.design_answer(tin, "/site/grade.xml", 9, {})
     assert (a["name"], a["source"], a["zone"], a["points"], a["triangles"]) == ("grade", "/site/grade.xml", 9, 4, 2)
     assert a["extent"] == {"x_min_m": 0.0, "x_max_m": 10.0, "y_min_m": 0.0, "y_max_m": 10.0}
-    assert a["tin"]["triangles"] == [[0, 1, 2], [0, 2, 3]] and a["tin"]["points_xyh"][2] == [10.0, 10.0, 9.0]
+    assert queries.unpacked(a["tin"]["triangles"]).tolist() == [[0, 1, 2], [0, 2, 3]]
+    assert queries.unpacked(a["tin"]["points_xyh"])[2].tolist() == [10.0, 10.0, 9.0]
     assert "tin" not in queries.design_answer(tin, None, 9, {"tin": False})
 
 
@@ -119,7 +123,7 @@ def test_the_records_answer_lists_the_committed_passes_after_the_one_asked_from(
     path = tmp_path / "asbuilt.sqlite"
     _store_with_passes(path, 3)
     report = {"passes_written": 3, "pending": 0, "errors": 0}
-    a = queries.records_answer(path, {}, report)
+    a = queries.records_answer(path, {}, lambda: report)
     assert a["passes_total"] == 3 and a["zone"] == 9 and a["writer"] == report
     assert a["grid"] == {"x0_m": 0.0, "y0_m": 0.0, "cell_m": 0.5, "ni": 4, "nj": 4}
     assert a["cut_m3_total"] == pytest.approx(0.25 * 2 * (0.5 + 0.6 + 0.7))
@@ -151,3 +155,23 @@ def test_the_records_query_opens_the_store_read_only(tmp_path):
     before = path.read_bytes()
     queries.records_answer(path, {})
     assert path.read_bytes() == before
+
+
+def test_the_records_are_read_beside_an_open_writer_and_show_only_committed_passes(tmp_path):
+    """As in the daemon: the writer's connection open (WAL), a pass being written; the query
+    sees the committed passes, and its totals agree with its list."""
+    path = tmp_path / "asbuilt.sqlite"
+    base = TerrainGrid(0.0, 0.0, 0.5, np.full((4, 4), 10.0), "survey")
+    store = AsBuiltStore.create(path, base, 9, created_s=0.0)
+    try:
+        cut = Cut(np.array([0, 1]), np.full(2, 10.0), np.full(2, 9.5), base.cell_area_m2)
+        store.record_pass(cut, 0.0, 8.0, "trench", "ex01")
+        open_pass = store.begin_pass(10.0, "trench", "ex01")
+        open_pass.add_cut(cut)  # not committed
+        a = queries.records_answer(path, {})
+        assert a["passes_total"] == 1 and [p["pass_id"] for p in a["passes"]] == [1]
+        assert a["cut_m3_total"] == pytest.approx(sum(p["cut_m3"] for p in a["passes"]))
+        open_pass.commit(18.0)
+        assert queries.records_answer(path, {})["passes_total"] == 2
+    finally:
+        store.close()

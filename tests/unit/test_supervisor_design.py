@@ -116,3 +116,42 @@ def test_a_front_already_in_a_zone_may_move_out_and_not_deeper(settings):
     other = now.copy()
     other[1, 0] = 1.0 + margin - 0.05
     assert [a.readings["part"] for a in zone_alarms(settings, now, other, parts)] == ["bucket"]
+
+
+def test_a_zone_is_judged_on_the_motion_left_after_design_protection_stops_a_joint(settings):
+    """Below the design tolerance the boom's lowering is stopped by design protection; the
+    zone is then judged with the boom standing: a bucket curl that takes a point into the
+    zone while the boom's (stopped) lift would have kept it out is stopped too."""
+    import numpy as np
+
+    from daemon.safety.supervisor import ExclusionZone
+
+    margin = settings.safety.exclusion_margin_m
+    tol = settings.safety.design_tolerance_m
+    sup = Supervisor(settings)
+    sup.exclusion_zones.append(ExclusionZone("post", 0.0, 0.0, 1.0, 3.0))
+    parts = np.array([2])
+    now = np.array([[1.0 + margin + 0.1, 0.0, 1.0]])
+
+    def front(rates):
+        # the point moves in with the bucket's rate, out with the boom's
+        if rates is None:
+            return now, parts
+        p = now.copy()
+        p[0, 0] += -0.5 * rates.get("bucket", 0.0) - 1.0 * rates.get("boom", 0.0)  # m per rad/s
+        return p, parts
+
+    def clearance(rates):  # the boom presses the bucket deeper, as in `judge`
+        return -tol - 0.01 + 0.05 * rates.get("boom", 0.0)
+
+    measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
+    flows = {"swing": 0.0, "arm": 0.0, "boom": -60.0, "bucket": 40.0}
+    alarms = sup.after_control(measured, measured, {}, flows, SimpleNamespace(valve_flows={}), True, 1.0,
+                               SimpleNamespace(clearance_m=-tol - 0.01), clearance, front)
+    codes = [(a.code, a.joint) for a in alarms if a.code in ("DESIGN_SURFACE", "EXCLUSION_ZONE")]
+    assert ("DESIGN_SURFACE", "boom") in codes, codes
+    assert ("EXCLUSION_ZONE", None) in codes, "the curl alone takes the point into the post"
+    # the premise: with the boom's rate counted (0.36 m out against the curl's 0.2 m in) the
+    # point would stay out, so a judgement on the commanded motion let the curl go on
+    with_boom, _ = front(sup._commanded_rates(flows))
+    assert sup.exclusion_zones[0].intrusion_array(with_boom, margin).max() < 0.0
