@@ -208,8 +208,7 @@ class WorkCycle:
         # how far past the dump azimuth that judgement may see the swing stop (rad): half the
         # clearance the dump keeps beyond the supervisor's margin, at the bucket's radius
         self._zone_slack_rad = 0.0
-        self._unload_u: dict[int, float] = {}
-        self._unload_zone: dict[int, str] = {}
+        self._unload_moved: dict[int, tuple[float, str]] = {}  # the dumps found clear of the zones: position -> (u, zone)
         self.phase = Phase.SELECT
         self.job: JobRequest | None = None
         self.truck: TruckSpec | None = None
@@ -304,7 +303,7 @@ class WorkCycle:
             raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre: too close to dump into")
         self.truck = truck
         self.exclusion_zones = [truck.cab_zone()]
-        self._unload_u, self._unload_zone = {}, {}  # the dumps found clear of the zones, by position
+        self._unload_moved = {}  # the truck moved: the dumps are found clear again
         self._event("truck_set", x_m=truck.x_m, y_m=truck.y_m, heading_rad=truck.heading_rad)
         return {"distance_m": d}
 
@@ -638,7 +637,7 @@ class WorkCycle:
         position = self.loads % max(1, self.cfg.unload_positions)
         # where this position's dump was found clear before (the truck has not moved): each
         # try is a plan of a few milliseconds inside the tick
-        u, zone = self._unload_u.get(position, u0), ""
+        u, zone = self._unload_moved.get(position, (u0, ""))
         for _ in range(ZONE_TRIES):
             try:
                 plan, swing, frame, top = self._loading_plan(state, measured, truck.to_site(u, 0.0))
@@ -660,10 +659,8 @@ class WorkCycle:
                              f"within {ZONE_TRIES} tries: move the truck")
             return
         if u != u0:
-            self._unload_u[position] = u
-            self._event("unloading_moved", load=self.loads, u_m=u, moved_m=u - u0, zone=zone or self._unload_zone.get(position, ""))
-            if zone:
-                self._unload_zone[position] = zone
+            self._unload_moved[position] = (u, zone)
+            self._event("unloading_moved", load=self.loads, u_m=u, moved_m=u - u0, zone=zone)
         point = truck.to_site(u, 0.0)
         reach = math.hypot(point[0] - state.pose.x_m, point[1] - state.pose.y_m) + self.geometry.bucket_length_m
         self._zone_slack_rad = 0.5 * ZONE_CLEARANCE_M / max(reach, 1.0)
@@ -712,12 +709,7 @@ class WorkCycle:
         if not keep.any():
             return None
         ox, oz = kin.bucket_outline_array(path.x_m[keep], path.z_m[keep], path.phi_rad[keep], self.geometry)
-        half = 0.5 * self.geometry.bucket_width_m
-        n = ox.size
-        body = np.empty((2 * n, 3))
-        body[:n, 0], body[:n, 1], body[:n, 2] = ox.ravel(), half, oz.ravel()
-        body[n:, 0], body[n:, 1], body[n:, 2] = ox.ravel(), -half, oz.ravel()
-        site = frame.to_site_array(body)
+        site = frame.to_site_array(kin.at_side_plates(ox, oz, self.geometry.bucket_width_m))
         margin = self.settings.safety.exclusion_margin_m + ZONE_CLEARANCE_M
         worst, way, name = 0.0, 0.0, ""
         for zone in zones:

@@ -427,20 +427,27 @@ def front_points_body(theta1: float, theta2: float, theta3: float, geometry,
     corners = np.array(bucket_outline(tip.x_m, tip.z_m, phi, geometry))
     # the outline's corners, then the middle of each edge (rim -> tip is 0.85 L3 long)
     outline = np.vstack([corners, 0.5 * (corners + np.roll(corners, -1, axis=0))])
-    half = 0.5 * geometry.bucket_width_m
     k = len(outline)
-    n = n_boom + len(f_arm) + 2 * k
-    pts = np.zeros((n, 3))
-    pts[:n_boom, 0], pts[:n_boom, 2] = f_boom * arm_pin_x, f_boom * arm_pin_z
     a = n_boom + len(f_arm)
+    pts = np.zeros((a + 2 * k, 3))
+    pts[:n_boom, 0], pts[:n_boom, 2] = f_boom * arm_pin_x, f_boom * arm_pin_z
     pts[n_boom:a, 0] = arm_pin_x + f_arm * (pin_x - arm_pin_x)
     pts[n_boom:a, 2] = arm_pin_z + f_arm * (pin_z - arm_pin_z)
-    for side, y in enumerate((half, -half)):
-        rows = slice(a + side * k, a + (side + 1) * k)
-        pts[rows, 0], pts[rows, 1], pts[rows, 2] = outline[:, 0], y, outline[:, 1]
+    pts[a:] = at_side_plates(outline[:, 0], outline[:, 1], geometry.bucket_width_m)
     parts = np.concatenate([np.zeros(n_boom, dtype=np.int8), np.ones(len(f_arm), dtype=np.int8),
                             np.full(2 * k, 2, dtype=np.int8)])
     return pts, parts
+
+
+def at_side_plates(x_m, z_m, width_m: float) -> np.ndarray:
+    """Body-frame points (x, y, z) of the bucket outline points (x, z) (any shape, flattened)
+    at both side plates of a bucket `width_m` wide: (2 n, 3), the left plate (y = +w/2) first."""
+    x, z = np.ravel(x_m), np.ravel(z_m)
+    n = x.size
+    out = np.empty((2 * n, 3))
+    out[:n, 0], out[:n, 1], out[:n, 2] = x, 0.5 * width_m, z
+    out[n:, 0], out[n:, 1], out[n:, 2] = x, -0.5 * width_m, z
+    return out
 
 
 def bucket_offsets(phi_rad: float, geometry) -> list[tuple[float, float]]:

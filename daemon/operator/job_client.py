@@ -7,9 +7,10 @@ through an `OperatorClient`, whose liveliness token is the deadman for as long a
 
 1. ``enable``; wait until the machine is READY and knows its position and the bucket tip
    (`WAIT_FOR_POSE_S` from the first telemetry);
-2. the design and the present terrain confirmed (seed 2.3 (1)): ``query/design`` and
-   ``query/terrain``'s summaries, logged and kept in `design_confirmed` and `terrain_confirmed`; then ``set_unload_speed``, ``set_truck``, ``select_pattern`` (the
-   job file's pattern and start point, with ``advance`` so that the system goes on along the
+2. the design and the present terrain confirmed (seed 2.3 (1)): ``query/design``'s and
+   ``query/terrain``'s summaries, logged and kept in `design_confirmed` and
+   `terrain_confirmed`; then ``set_unload_speed``, ``set_truck``, ``select_pattern`` (the job
+   file's pattern and start point, with ``advance`` so that the system goes on along the
    design), ``start``;
 3. on a ``stalled`` event while the pass still stands in ``excavate``: ``set_depth`` 30 %
    shallower (`eased_depth`), or ``end_pass`` when none is left to try or it is refused;

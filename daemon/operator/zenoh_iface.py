@@ -912,8 +912,6 @@ class ZenohOperator(OperatorInbox):
             query.drop()
 
     def _answer(self, name: str, params: dict[str, Any]) -> dict[str, Any]:
-        if name in ("status", "config") and params:
-            raise CommandError(schema.E_INVALID, f"query/{name} takes no parameters, got {', '.join(sorted(params))}")
         if name == "status":
             return {**self.status(), "recent_events": self.recent_events()[-20:]}
         if name == "config":

@@ -63,14 +63,9 @@ class ExclusionZone:
     radius_m: float
     top_h_m: float
 
-    def intrusion_m(self, x_m: float, y_m: float, h_m: float, margin_m: float) -> float:
-        """How deep a point is inside the zone grown by `margin_m`; <= 0 outside."""
-        horizontal = self.radius_m + margin_m - math.hypot(x_m - self.x_m, y_m - self.y_m)
-        vertical = self.top_h_m + margin_m - h_m
-        return min(horizontal, vertical)
-
     def intrusion_array(self, points_xyh: np.ndarray, margin_m: float) -> np.ndarray:
-        """`intrusion_m` of each site point of an (N, 3) array."""
+        """How deep each site point of an (N, 3) array is inside the zone grown by
+        `margin_m`; <= 0 outside."""
         p = np.asarray(points_xyh, dtype=float).reshape(-1, 3)
         horizontal = self.radius_m + margin_m - np.hypot(p[:, 0] - self.x_m, p[:, 1] - self.y_m)
         return np.minimum(horizontal, self.top_h_m + margin_m - p[:, 2])

@@ -420,7 +420,7 @@ def test_exclusion_zone_is_judged_on_the_whole_front_not_the_tip_alone(settings,
     front_there = fr.BodyFrame(swung, g).to_site_array(body)
     assert zone.intrusion_array(front_there, 0.0).max() == pytest.approx(0.1), "the premise: the free swing enters the post"
     tip = front_there[np.flatnonzero(parts == FRONT_PARTS.index("bucket"))[0]]  # the outline starts at the tip
-    assert zone.intrusion_m(*tip, margin) < -0.5, "the premise: the tip passes well clear of the grown zone"
+    assert zone.intrusion_array(tip, margin)[0] < -0.5, "the premise: the tip passes well clear of the grown zone"
     seen = {"deepest_m": -math.inf, "alarm_t": None, "blocked_t": None, "message": ""}
 
     def on_step(t, ctl, sim):
