@@ -68,6 +68,12 @@ class SiteModel:
         # terrain): a reader on another thread copies the heights when it has moved
         self.revision = 0
 
+    @property
+    def design_heights(self) -> np.ndarray:
+        """The design's height at each terrain cell's centre (NaN off the design); worked out
+        once, never changed."""
+        return self._design_h
+
     def terrain_changed(self) -> None:
         """The terrain's heights were changed in place (by a cut, or set from a store)."""
         self.revision += 1

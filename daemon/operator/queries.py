@@ -105,7 +105,7 @@ class TerrainSnapshot:
         h = grid.h_m.copy()
         h.flags.writeable = False
         region = site.region.polygon().tolist() if site.region is not None else None
-        return cls(grid.name, grid.x0_m, grid.y0_m, grid.cell_m, h, site._design_h, site.revision, float(site.cut_m3),
+        return cls(grid.name, grid.x0_m, grid.y0_m, grid.cell_m, h, site.design_heights, site.revision, float(site.cut_m3),
                    cycle.remaining_m3, region, int(cycle.passes), t_s)
 
 
