@@ -230,15 +230,25 @@ class Supervisor:
                 out.append((name, alone))
         return out
 
-    def _design_alarms(self, now: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
+    def design_allowance_m(self, pose: Any) -> float:
+        """How far below the design the bucket's estimate may be driven: the tolerance, less
+        `design_height_sigmas` standard deviations of the pose's height (the GNSS fix is the
+        clearance's largest error, about 6 mm at 1 sigma with RTK fixed, against 0.2 mrad of
+        the joints), so that the true bucket stays within the tolerance with that confidence.
+        Below zero when the height is that uncertain: the bucket is then held above the
+        design by the excess, and a job that has to reach the design stalls rather than digs
+        deeper than the tolerance."""
+        return self.safety.design_tolerance_m - self.safety.design_height_sigmas * pose.std_h_m
+
+    def _design_alarms(self, now: float, allowance: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
         """Design protection, on the motion the valves are about to command.
 
-        A motion that as a whole takes the bucket deeper than the tolerance below the design
-        is not made: the joints whose own motion goes deeper are stopped, and the others go on
+        A motion that as a whole takes the bucket deeper than `allowance` below the design
+        (`design_allowance_m`) is not made: the joints whose own motion goes deeper are stopped, and the others go on
         when what they do together is not deeper (a boom lifting the bucket out while the swing
         would turn it into a trench wall); else every joint stops.
 
-        Below the tolerance already, with a motion that as a whole would lift the bucket out,
+        Below the allowance already, with a motion that as a whole would lift the bucket out,
         each joint whose own motion takes it deeper is stopped all the same: the whole
         motion's prediction assumes every joint moves as commanded, and a joint held back (the
         pump shared with the others, soil on the bucket, a stuck valve) does not. A curling
@@ -249,20 +259,22 @@ class Supervisor:
         ahead = predict_clearance(commanded)
         if ahead is None:
             return []
-        deeper_as_a_whole = ahead < -s.design_tolerance_m and ahead < now
-        if not deeper_as_a_whole and now >= -s.design_tolerance_m:
+        deeper_as_a_whole = ahead < -allowance and ahead < now
+        if not deeper_as_a_whole and now >= -allowance:
             return []
         deepening = self._deepening_joints(commanded, predict_clearance)
         if deeper_as_a_whole:
             rest = {n: r for n, r in commanded.items() if n not in {j for j, _ in deepening}}
             rest_ahead = predict_clearance(rest) if deepening else None
-            if rest_ahead is None or (rest_ahead < -s.design_tolerance_m and rest_ahead < now):
+            if rest_ahead is None or (rest_ahead < -allowance and rest_ahead < now):
                 return [Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
-                              f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s: stopped at the design", t_s,
-                              {"clearance_m": now, "clearance_ahead_m": ahead}, joint=None)]
+                              f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s "
+                              f"(allowed {-allowance:+.3f} m): stopped at the design", t_s,
+                              {"clearance_m": now, "clearance_ahead_m": ahead, "allowance_m": allowance}, joint=None)]
         return [Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
-                      f"bucket {now:+.3f} m from the design: {name} alone would take it to {alone:+.3f} m; stopped, the others go on", t_s,
-                      {"clearance_m": now, "clearance_ahead_m": alone}, joint=name) for name, alone in deepening]
+                      f"bucket {now:+.3f} m from the design (allowed {-allowance:+.3f} m): {name} alone would take it to "
+                      f"{alone:+.3f} m; stopped, the others go on", t_s,
+                      {"clearance_m": now, "clearance_ahead_m": alone, "allowance_m": allowance}, joint=name) for name, alone in deepening]
 
     def after_control(self, measured: dict[str, float], joint_angles: dict[str, float], references: dict[str, float], flows: dict[str, float],
                       sensors: Any, moving: bool, t_s: float, state: Any = None,
@@ -327,7 +339,7 @@ class Supervisor:
             # this tick stops at its end stop's margin counted as standing), so a motion that
             # takes the bucket deeper below the design than the tolerance is not made, and one
             # that lifts it out is.
-            design = self._design_alarms(now, commanded, predict_clearance, t_s)
+            design = self._design_alarms(now, self.design_allowance_m(state.pose), commanded, predict_clearance, t_s)
             alarms.extend(design)
             held = {a.joint for a in design if a.reaction is Reaction.INHIBIT}
             # the zones are judged on the motion left after design protection's stops: a

@@ -15,14 +15,15 @@ from daemon.safety.supervisor import Reaction, Supervisor
 GAIN = {"boom": 0.05, "arm": 0.0, "bucket": -0.02}
 
 
-def judge(settings, now_m: float, flows: dict[str, float], coast_m: float = 0.0):
-    """`coast_m`: where the joints' present rates carry the bucket with every valve closed."""
+def judge(settings, now_m: float, flows: dict[str, float], coast_m: float = 0.0, std_h_m: float = 0.0):
+    """`coast_m`: where the joints' present rates carry the bucket with every valve closed;
+    `std_h_m`: the pose's height uncertainty (1 sigma)."""
     sup = Supervisor(settings)
 
     def predict(rates: dict[str, float]) -> float:
         return now_m + coast_m + sum(GAIN.get(n, 0.0) * r for n, r in rates.items())
 
-    state = SimpleNamespace(clearance_m=now_m)
+    state = SimpleNamespace(clearance_m=now_m, pose=SimpleNamespace(std_h_m=std_h_m))
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
     alarms = sup.after_control(measured, measured, {}, {"swing": 0.0, "arm": 0.0, **flows}, SimpleNamespace(valve_flows={}),
                                True, 1.0, state, predict, None)
@@ -62,6 +63,30 @@ def test_a_bucket_carried_deeper_by_its_own_momentum_stops_every_joint(settings)
 def test_below_the_tolerance_motions_that_each_lift_out_are_left_alone(settings, flows):
     tol = settings.safety.design_tolerance_m
     assert judge(settings, -tol - 0.01, flows) == []
+
+
+def test_the_pose_height_uncertainty_is_taken_off_the_tolerance(settings):
+    """The GNSS height's uncertainty is the clearance's largest error: the estimate keeps
+    `design_height_sigmas` of it, so a lowering that the bare tolerance would allow is stopped."""
+    s = settings.safety
+    std = 0.25 * s.design_tolerance_m / s.design_height_sigmas  # leaves 3/4 of the tolerance
+    now = -0.9 * s.design_tolerance_m  # within the tolerance, beyond what it leaves
+    assert judge(settings, now, {"boom": 60.0, "bucket": 60.0}, std_h_m=0.0) == []
+    alarms = judge(settings, now, {"boom": 60.0, "bucket": 60.0}, std_h_m=std)
+    assert [(a.joint, a.reaction) for a in alarms] == [("bucket", Reaction.INHIBIT)]
+    assert alarms[0].readings["allowance_m"] == pytest.approx(0.75 * s.design_tolerance_m)
+    # and a motion that lowers it further, as a whole, is not made either
+    alarms = judge(settings, -0.5 * s.design_tolerance_m, {"boom": -100.0, "bucket": -60.0}, std_h_m=std)
+    assert [a.joint for a in alarms] == ["boom"]
+
+
+def test_a_height_too_uncertain_for_the_tolerance_holds_the_bucket_above_the_design(settings):
+    s = settings.safety
+    std = (s.design_tolerance_m + 0.02) / s.design_height_sigmas  # leaves -2 cm: 2 cm above the design
+    alarms = judge(settings, 0.01, {"boom": -100.0, "bucket": 0.0}, std_h_m=std)
+    assert [a.joint for a in alarms] == ["boom"]
+    assert alarms[0].readings["allowance_m"] == pytest.approx(-0.02)
+    assert judge(settings, 0.01, {"boom": 60.0, "bucket": 0.0}, std_h_m=std) == []  # lifting out goes on
 
 
 # ----------------------------------------------------------------------------------------
@@ -147,7 +172,7 @@ def test_a_zone_is_judged_on_the_motion_left_after_design_protection_stops_a_joi
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
     flows = {"swing": 0.0, "arm": 0.0, "boom": -60.0, "bucket": 40.0}
     alarms = sup.after_control(measured, measured, {}, flows, SimpleNamespace(valve_flows={}), True, 1.0,
-                               SimpleNamespace(clearance_m=-tol - 0.01), clearance, front)
+                               SimpleNamespace(clearance_m=-tol - 0.01, pose=SimpleNamespace(std_h_m=0.0)), clearance, front)
     codes = [(a.code, a.joint) for a in alarms if a.code in ("DESIGN_SURFACE", "EXCLUSION_ZONE")]
     assert ("DESIGN_SURFACE", "boom") in codes, codes
     assert ("EXCLUSION_ZONE", None) in codes, "the curl alone takes the point into the post"
