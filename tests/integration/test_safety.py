@@ -333,21 +333,29 @@ def test_design_protection_stops_the_bucket_at_the_design(settings, sim_settings
     design_h = lowest - 0.4  # the design plane 0.4 m below the bucket's lowest point
     design = grid_tin(xs, ys, np.full((41, 41), design_h))
     protection = DesignProtection.from_geometry(design, settings.geometry)
-    deepest = {"m": 0.0, "t_stop": None}
+    deepest = {"m": 0.0, "lowest_m": math.inf, "t_stop": None, "allowance_m": None, "std_h_m": None}
 
     def on_step(t, ctl, sim):
         state = ctl.last.state if ctl.last else None
         if state is not None and state.clearance_m is not None:
             deepest["m"] = min(deepest["m"], state.clearance_m)
-        if deepest["t_stop"] is None and ctl.last is not None and any(a.code == "DESIGN_SURFACE" for a in ctl.last.alarms):
+            deepest["lowest_m"] = min(deepest["lowest_m"], state.clearance_m)
+        design = [a for a in ctl.last.alarms if a.code == "DESIGN_SURFACE"] if ctl.last is not None else []
+        if deepest["t_stop"] is None and design:
             deepest["t_stop"] = t
+            deepest["allowance_m"], deepest["std_h_m"] = design[0].readings["allowance_m"], state.pose.std_h_m
 
     op = ScriptedOperator([Move(boom_rad=settings.joints.boom.min_rad + 0.05, hold_s=2.0, timeout_s=6.0)])
     result = run_lockstep(settings, sim_settings, op, 6.0, protection=protection, on_step=on_step)
     assert deepest["t_stop"] is not None, f"design protection never acted: {deepest}, {result.controller.last.state.clearance_m}, {op.progress}"
     tolerance = settings.safety.design_tolerance_m
-    # stopped at the design: no deeper than the tolerance plus the closing spool's coast
-    assert -deepest["m"] <= tolerance + 0.02, deepest
+    # the GNSS height's uncertainty is taken off the tolerance: 1.4 s into the run the pose has
+    # had a fix or two (2 cm at 1 sigma), so the bucket is held 2 cm above the design (about
+    # 0.7 cm below it is left once the filter has settled, some 10 s on) ...
+    allowance = tolerance - settings.safety.design_height_sigmas * deepest["std_h_m"]
+    assert deepest["allowance_m"] == pytest.approx(allowance, abs=1e-6) and allowance < tolerance - 0.005, deepest
+    # ... and the bucket stopped at the design: no deeper than that plus the closing spool's coast
+    assert -deepest["lowest_m"] <= allowance + 0.02, deepest
     assert result.controller.overdig_max_m == pytest.approx(-deepest["m"], abs=1e-9)
     assert all(v == 0.0 for v in result.sim.valve_outputs().values())  # and it stays there
     assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE  # an inhibit: it may lift out
