@@ -89,6 +89,10 @@ MOVING_TIP_M_S = 1e-3
 DIRECTION_STEP_S = 0.01
 # A planned pass is kept for the 3D view with at most about this many points.
 PLANNED_POINTS = 200
+# A bucket whose mouth (top face) is more than this from level pours its heaped load out once
+# it is out of the ground (rad; 20 deg, the heap's slope [E]): a pass the operator ends in the
+# scooping with the bucket still that open curls it on the way up first (`end_pass`).
+HOLDING_MOUTH_RAD = 0.35
 
 
 @dataclass(frozen=True)
@@ -335,15 +339,18 @@ class WorkCycle:
     def end_pass(self) -> dict:
         """Phase 3: the operator ends the pass where the bucket is (a stalled cut the depth
         cannot free). In the cutting or pull, the bucket curls from here to hold what it has
-        cut and lifts clear (`planning.finish_here`), and the cycle goes on to the truck; a
-        bucket already curling or lifting (or held fast ending a pass) goes from here to the
+        cut and lifts clear (`planning.finish_here`), and the cycle goes on to the truck; so
+        it does in the scooping while the bucket is still too open to hold its load (a curl
+        the soil stopped early: lifted as it is, it would pour the load out on the way). A
+        bucket curled that far, or lifting (or held fast ending a pass), goes from here to the
         truck with what it holds."""
         if self.phase is not Phase.EXCAVATE or self.plan is None:
             raise JobError("BAD_PHASE", f"a pass is ended in phase {Phase.EXCAVATE.value}; the cycle is in {self.phase.value}")
         state = self._need_state()
         t_s = self.t_last_s or 0.0
         segment = self.plan.segment_at(self.plan_t)
-        if segment not in ("scooping", "lift") and "ended_at_s" not in self.plan.info:
+        open_ = segment == "scooping" and kin.mouth_angle_rad(state.tip_body.phi_rad) > HOLDING_MOUTH_RAD
+        if (segment not in ("scooping", "lift") or open_) and "ended_at_s" not in self.plan.info:
             rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in ARM_JOINTS))
             try:
                 self.plan, self.plan_t = finish_here(self.plan, self.plan_t, pose=state.tip_body, rates=rates), 0.0

@@ -315,3 +315,37 @@ def test_the_work_cycle_keeps_its_pace_with_the_frames_3_ms_late_each_way():
     assert len(run.cycle.cycles) >= 4  # each began with a travel
     assert run.summary["phase_median_s"]["travel"] <= 3.2, run.summary["phase_median_s"]
     assert run.cycle.clock_report()["travel"]["mean_speed"] >= 0.75
+
+
+def test_a_pass_ended_early_in_the_scooping_curls_the_bucket_before_it_goes_to_the_truck():
+    """The operator ends the first pass just after its scooping began (a curl the soil
+    stopped, say), the bucket still open at its pull attitude. Lifted as it was, it poured its
+    whole load out on the way to the truck (seed 3 of the benchmark: 0.83 m3 in one load). It
+    curls on the way up first, and the load goes into the truck."""
+    from daemon.geometry import kinematics as kin
+
+    seen = {"ended": None, "spilled_at_end": None, "bucket_at_end": None, "truck_at_end": None, "spilled_after": None}
+
+    def on_step(t, ctl, sim):
+        cycle, last = ctl.cycle, ctl.last
+        led = sim.plant.ledger
+        if seen["ended"] is None:
+            if (cycle.phase.value == "excavate" and cycle.plan is not None and cycle.plan.segment_at(cycle.plan_t) == "scooping"
+                    and last is not None and last.state is not None and last.state.tip_body is not None
+                    and kin.mouth_angle_rad(last.state.tip_body.phi_rad) > 1.2):
+                cycle.end_pass()
+                seen.update(ended=t, spilled_at_end=led.spilled_m3, bucket_at_end=led.bucket_m3, truck_at_end=led.truck_m3)
+        elif seen["spilled_after"] is None and cycle.phase.value == "unload":
+            seen["spilled_after"] = led.spilled_m3  # what fell on the way, before the dump
+
+    run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=20.0, on_step=on_step)
+    ended = [e for e in run.cycle.events if e["event"] == "pass_ended"]
+    assert seen["ended"] is not None and ended, seen
+    assert ended[0]["curl"] is True  # curled on the way up, not lifted open
+    assert seen["bucket_at_end"] > 0.3, seen  # a load worth carrying
+    assert seen["spilled_after"] is not None, seen  # it reached the truck
+    # on the way: at most a few litres (an open lift poured out all of it)
+    assert seen["spilled_after"] - seen["spilled_at_end"] < 0.05, seen
+    led = run.lockstep.sim.plant.ledger
+    assert led.truck_m3 - seen["truck_at_end"] > 0.8 * seen["bucket_at_end"], (led.truck_m3, seen)
+    assert run.summary["alarms"] == []
