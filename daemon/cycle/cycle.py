@@ -45,6 +45,7 @@ from daemon.control.reference import RampReference
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
 from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.site import REACH_M, SiteModel
+from daemon.estimation.state import stopping_times_s
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
 from daemon.planning import Plan, PlanningError, finish_here, plan_pass, regenerate
@@ -207,8 +208,9 @@ class WorkCycle:
         self.swing_joint = swing
         self.swing_ref = RampReference(self.cfg.swing_rate_share * swing.max_rate_rad_s, swing.max_accel_rad_s2, continuous=True)
         # how long the supervisor's stopping judgement lets a joint run on before it brakes
-        # (MachineEstimator._ahead: the lookahead at the commanded rate, the valve's response)
-        self.zone_latency_s = settings.safety.design_lookahead_s + settings.control.feedforward_lead_s
+        # (the lookahead at the commanded rate, the valve's response; the loaded swing's rate
+        # is both)
+        self.zone_latency_s = sum(stopping_times_s(settings))
         # how far past the dump azimuth that judgement may see the swing stop (rad): half the
         # clearance the dump keeps beyond the supervisor's margin, at the bucket's radius
         self._zone_slack_rad = 0.0

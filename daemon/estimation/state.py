@@ -31,6 +31,14 @@ from drivers.codec import (
 )
 
 
+def stopping_times_s(settings: Settings) -> tuple[float, float]:
+    """How long the supervisor's stopping judgement (`Estimator._ahead`) lets a joint run on
+    before it brakes: the lookahead, at the commanded rate, and the valve's response time, at
+    the present rate. The one place both are read, for the estimator and for the work cycle's
+    swing, which brakes that much early toward an exclusion zone."""
+    return settings.safety.design_lookahead_s, settings.control.feedforward_lead_s
+
+
 @dataclass(frozen=True)
 class MachineState:
     t_s: float
@@ -51,9 +59,8 @@ class Estimator:
         or None when the work is not design-relative."""
         self.geometry = settings.geometry
         self.protection = protection
-        self.lookahead_s = settings.safety.design_lookahead_s
+        self.lookahead_s, self.valve_response_s = stopping_times_s(settings)
         self.brake_rad_s2 = {name: joint.max_accel_rad_s2 for name, joint in settings.joints.items()}
-        self.valve_response_s = settings.control.feedforward_lead_s
         self._frame = None  # the body frame and joints of the last estimate, for clearance_after
         self._machine = None  # the machine pose of the last estimate, for front_after
         self._joints: dict[str, JointEstimate] = {}
