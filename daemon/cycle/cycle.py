@@ -268,6 +268,7 @@ class WorkCycle:
         self._recorded_plan: Plan | None = None
         self.last_dig_depth_m: float | None = None  # the depth the last pass was planned for
         self.refused: list[str] = []  # why the last search for a next start point found none
+        self.left_at: list[dict] = []  # ... and where the soil it left lies (site X, Y, height above the design)
         # Told of every finished pass that cut something (the as-built record). It is called
         # in the tick: it must only hand the pass on (a queue), never write to disk itself.
         self.on_pass: Callable[[PassDone], None] | None = None
@@ -767,7 +768,7 @@ class WorkCycle:
         self.message = f"job done: {why}"
         self._set_phase(Phase.DONE, t_s)
         self._event("job_done", reason=why, cycles=len(self.cycles), cut_m3=self.site.cut_m3,
-                    remaining_m3=self.remaining_m3)
+                    remaining_m3=self.remaining_m3, left_at=list(self.left_at) if self.refused else [])
 
     def _park(self) -> None:
         if self.plan is not None and self.plan.mode == "loading":
@@ -780,7 +781,12 @@ class WorkCycle:
         remaining = self.remaining_m3 or 0.0
         if not self.refused:
             return f"the region reached the design ({remaining:.2f} m3 above it, none deeper than {self.cfg.min_cut_m:g} m)"
-        return f"no further pass can be planned from here ({remaining:.2f} m3 remain above the design): {self.refused[0]}"
+        where = ""
+        if self.left_at:
+            deepest = max(self.left_at, key=lambda c: c["excess_m"])
+            where = (f"; the soil left is up to {deepest['excess_m']:.2f} m above the design, deepest at X={deepest['x_m']:.2f} "
+                     f"Y={deepest['y_m']:.2f} (`left_at`): another pattern or start point may take it")
+        return f"no further pass can be planned from here ({remaining:.2f} m3 remain above the design): {self.refused[0]}{where}"
 
     def _next_pass(self, state):
         """The next pass along the design (the operator asked for ``advance``): the start
@@ -790,6 +796,12 @@ class WorkCycle:
         layer = self.depth_m or self.last_dig_depth_m or 0.0  # one pass's depth
         candidates = self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer)
         self.refused = []
+        # where the soil still above the design lies, in site coordinates, for the operator
+        # when no pass can be planned from here
+        self.left_at = []
+        for x, excess in candidates:
+            p = frame.to_site(frames.BodyPoint(x, 0.0, 0.0))
+            self.left_at.append({"x_m": round(p.x_m, 3), "y_m": round(p.y_m, 3), "excess_m": round(excess, 3)})
         for x, excess in candidates:
             depth = self.depth_m
             try:
@@ -1052,7 +1064,7 @@ class WorkCycle:
             why = f"the approach is held in soil the terrain model does not have, and no pass starts there: {exc}"
             if job.advance:
                 # what is left is where the machine cannot dig it from here: lift out and end
-                self.refused = [why]
+                self.refused, self.left_at = [why], []
                 self.plan = None
                 self._park()
                 self.swing_target, self.parking = None, False

@@ -376,3 +376,36 @@ def test_the_dump_begins_once_the_bucket_is_over_the_bed_while_the_swing_still_b
     assert [e["phase"] for e in early.events if e["event"] == "phase"] == ["to_unload", "unload"]
     assert at_dump_pose(False, 1.3).phase is Phase.SWING_TO_TRUCK  # not over the bed yet: no dump
     assert at_dump_pose(False, 1.5).phase is Phase.UNLOAD  # arrived: the dump begins as it did
+
+
+def test_a_job_that_can_plan_no_further_pass_says_where_the_soil_left_lies():
+    """The operator chooses the next pattern and start point (Table 1): when no pass along the
+    design can be planned from here, the job's end says where the soil above the design is."""
+    from daemon.geometry import frames
+    from daemon.planning import PlanningError
+
+    settings = load_file()
+    site = _flat_site(0.5)
+    site.terrain.h_m[:, :] = 9.5 + 0.01  # done, but for one deep patch
+    site.terrain.h_m[60:64, 40:60] = 10.0  # 0.5 m above the design at X 6.0-6.4 m
+    cycle = WorkCycle(settings, site)
+    pose = SimpleNamespace(x_m=0.0, y_m=5.0, h_m=10.0, heading_rad=0.0)
+    machine = frames.MachinePose(0.0, 5.0, 10.0, 0.0, 0.0, 0.0, 0.0)
+    cycle._frame = lambda state, swing: frames.BodyFrame(machine, settings.geometry)
+
+    def refuse(*args, **kwargs):
+        raise PlanningError("the design rises across the pull")
+
+    cycle._plan_at = refuse
+    cycle.job, cycle.depth_m, cycle.dig_swing = SimpleNamespace(), 0.3, 0.0
+    assert cycle._next_pass(SimpleNamespace(pose=pose)) is None
+    assert cycle.left_at, cycle.refused
+    deepest = max(cycle.left_at, key=lambda c: c["excess_m"])
+    assert deepest["excess_m"] == pytest.approx(0.5, abs=0.005)
+    assert 6.0 - 0.15 <= deepest["x_m"] <= 6.4 + 0.15 and deepest["y_m"] == pytest.approx(5.0, abs=0.01)
+    why = cycle._why_no_pass()
+    assert why.startswith("no further pass can be planned from here") and "the design rises across the pull" in why
+    assert f"X={deepest['x_m']:.2f} Y={deepest['y_m']:.2f}" in why
+    cycle._end_job(1.0, why)
+    done = [e for e in cycle.events if e["event"] == "job_done"]
+    assert done and done[-1]["left_at"] == cycle.left_at
