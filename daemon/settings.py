@@ -494,9 +494,17 @@ class Safety:
     estop_timeout_s: float = setting(0.11, unit="s", doc="an e-stop receiver silent this long is an e-stop (2 periods of 50 ms)", gt=0.0, le=5.0)
     overrun_streak: int = setting(5, doc="this many ticks in a row more than half a period late is a fault", ge=1, le=1000)
     design_tolerance_m: float = setting(0.02, unit="m", doc="the bucket may not be driven deeper than this below the design", ge=0.0, le=1.0)
-    design_height_sigmas: float = setting(2.0, doc="... judged this many standard deviations of the machine's GNSS height below the estimate", ge=0.0, le=5.0)
+    design_height_sigmas: float = setting(2.0, unit="sigma", doc="the tolerance less this many standard deviations of the pose's GNSS height is what the bucket's estimate may go below the design", ge=0.0, le=5.0)
     exclusion_margin_m: float = setting(0.5, unit="m", doc="every point of the front (boom, arm, bucket) keeps this far from an exclusion zone", ge=0.0, le=10.0)
     design_lookahead_s: float = setting(0.1, unit="s", doc="how far ahead the joints' rates are followed for design protection", ge=0.0, le=2.0)
+
+
+def stopping_times_s(settings: "Settings") -> tuple[float, float]:
+    """How long the supervisor's stopping judgement (`estimation.state.Estimator._ahead`) lets
+    a joint run on before it brakes: the lookahead, at the commanded rate, and the valve's
+    response time, at the present rate. The one place both are read, for the estimator and for
+    the work cycle's swing, which brakes that much early toward an exclusion zone."""
+    return settings.safety.design_lookahead_s, settings.control.feedforward_lead_s
 
 
 # The [service] table is owned by daemon.service (it imports `setting` from here, so the import

@@ -45,14 +45,13 @@ from daemon.control.reference import RampReference
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
 from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.site import REACH_M, SiteModel
-from daemon.estimation.state import stopping_times_s
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
 from daemon.planning import Plan, PlanningError, finish_here, plan_pass, regenerate
 from daemon.planning.loading import Truck
 from daemon.product_model.protection import cutting_edge_site
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import Settings
+from daemon.settings import Settings, stopping_times_s
 
 ARM_JOINTS = ("boom", "arm", "bucket")
 SHAPING_NEAR_DESIGN_M = 0.03  # a planned tip this close above the design is shaping it
@@ -289,6 +288,7 @@ class WorkCycle:
         self.plan, self.plan_t, self.dig_swing = plan, 0.0, dig_swing
         self.plan_start_x_m = start_x
         self.parking = False
+        self.refused, self.left_at = [], []  # the last job's search for a next start point
         self.phase = Phase.SELECT
         pose = state.pose
         azimuth = (pose.heading_rad - dig_swing) % (2 * math.pi)
@@ -739,6 +739,7 @@ class WorkCycle:
         self.cycles.append(record)
         self._event("cycle_done", **record.to_dict(), remaining_m3=self.remaining_m3)
         job = self.job
+        left_at: list[dict] = []
         if job is not None and job.advance and self.passes < self.cfg.max_passes:
             nxt = self._next_pass(state)
             if nxt is not None:
@@ -749,6 +750,7 @@ class WorkCycle:
                 self._set_phase(Phase.TRAVEL, t_s)
                 return
             done_why = self._why_no_pass()
+            left_at = self.left_at if self.refused else []
         elif job is not None and job.advance:
             done_why = f"the pass limit of {self.cfg.max_passes} was reached"
         else:
@@ -756,19 +758,22 @@ class WorkCycle:
         # back over the dig area: up, swing clear of the truck, then the rest of the loading plan
         self._park()
         if job is not None and job.advance:
-            self._end_job(t_s, done_why)
+            self._end_job(t_s, done_why, left_at)
         else:
             self.started = False
             self.job = None
             self.message = "waiting for the operator: next pattern and start point"
             self._set_phase(Phase.SELECT, t_s)
 
-    def _end_job(self, t_s: float, why: str) -> None:
+    def _end_job(self, t_s: float, why: str, left_at: list[dict] | None = None) -> None:
+        """`left_at`: where the soil left above the design lies, when the job ends because no
+        further pass can be planned from here (empty: the region reached the design, or the
+        pass limit ended it)."""
         self.started = False  # a new select_pattern waits for its own start
         self.message = f"job done: {why}"
         self._set_phase(Phase.DONE, t_s)
         self._event("job_done", reason=why, cycles=len(self.cycles), cut_m3=self.site.cut_m3,
-                    remaining_m3=self.remaining_m3, left_at=list(self.left_at) if self.refused else [])
+                    remaining_m3=self.remaining_m3, left_at=list(left_at or []))
 
     def _park(self) -> None:
         if self.plan is not None and self.plan.mode == "loading":
@@ -788,6 +793,16 @@ class WorkCycle:
                      f"Y={deepest['y_m']:.2f} (`left_at`): another pattern or start point may take it")
         return f"no further pass can be planned from here ({remaining:.2f} m3 remain above the design): {self.refused[0]}{where}"
 
+    @staticmethod
+    def _left_at(frame: frames.BodyFrame, candidates: list[tuple[float, float]]) -> list[dict]:
+        """Where the soil still above the design lies (the start candidates along the dig
+        line), in site coordinates, for the operator when no pass can be planned from here."""
+        out = []
+        for x, excess in candidates:
+            p = frame.to_site(frames.BodyPoint(x, 0.0, 0.0))
+            out.append({"x_m": round(p.x_m, 3), "y_m": round(p.y_m, 3), "excess_m": round(excess, 3)})
+        return out
+
     def _next_pass(self, state):
         """The next pass along the design (the operator asked for ``advance``): the start
         candidates of the region, best first; the first that can be planned."""
@@ -796,12 +811,7 @@ class WorkCycle:
         layer = self.depth_m or self.last_dig_depth_m or 0.0  # one pass's depth
         candidates = self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer)
         self.refused = []
-        # where the soil still above the design lies, in site coordinates, for the operator
-        # when no pass can be planned from here
-        self.left_at = []
-        for x, excess in candidates:
-            p = frame.to_site(frames.BodyPoint(x, 0.0, 0.0))
-            self.left_at.append({"x_m": round(p.x_m, 3), "y_m": round(p.y_m, 3), "excess_m": round(excess, 3)})
+        self.left_at = self._left_at(frame, candidates)
         for x, excess in candidates:
             depth = self.depth_m
             try:
@@ -1064,11 +1074,15 @@ class WorkCycle:
             why = f"the approach is held in soil the terrain model does not have, and no pass starts there: {exc}"
             if job.advance:
                 # what is left is where the machine cannot dig it from here: lift out and end
-                self.refused, self.left_at = [why], []
+                frame = self._frame(state, self.dig_swing)
+                layer = self.depth_m or self.last_dig_depth_m or 0.0
+                self.refused = [why]
+                self.left_at = self._left_at(frame, self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer))
                 self.plan = None
                 self._park()
                 self.swing_target, self.parking = None, False
-                self._end_job(t_s, f"no further pass can be planned from here ({self.remaining_m3 or 0.0:.2f} m3 remain above the design): {why}")
+                self._end_job(t_s, f"no further pass can be planned from here ({self.remaining_m3 or 0.0:.2f} m3 remain above the design): {why}",
+                              self.left_at)
             else:
                 self._abort(t_s, why)
             return

@@ -20,7 +20,7 @@ from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.geometry import frames
 from daemon.geometry.frames import boom_plane_pitch_rad
 from daemon.geometry.kinematics import Pose, forward, front_points_body
-from daemon.settings import JOINT_NAMES, Settings, SiteSettings
+from daemon.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.codec import (
     EncoderReading,
     FigureOfMerit,
@@ -29,14 +29,6 @@ from drivers.codec import (
     GnssRapidPosition,
     SlopeReading,
 )
-
-
-def stopping_times_s(settings: Settings) -> tuple[float, float]:
-    """How long the supervisor's stopping judgement (`Estimator._ahead`) lets a joint run on
-    before it brakes: the lookahead, at the commanded rate, and the valve's response time, at
-    the present rate. The one place both are read, for the estimator and for the work cycle's
-    swing, which brakes that much early toward an exclusion zone."""
-    return settings.safety.design_lookahead_s, settings.control.feedforward_lead_s
 
 
 @dataclass(frozen=True)

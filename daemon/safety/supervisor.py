@@ -81,7 +81,7 @@ class BusHealth:
 
 # The joints whose motion moves the bucket against the design (the swing's sideways).
 DESIGN_JOINTS = ("boom", "arm", "bucket", "swing")
-# Below the design tolerance, a joint whose own motion brings the bucket this much closer to
+# Below the design allowance, a joint whose own motion brings the bucket this much closer to
 # (deeper under) the design in the lookahead is stopped (m; a rounding floor, not a margin).
 DEEPER_M = 1e-4
 # Transmission periods of the message set (DESIGN.md); the one place the daemon keeps them
@@ -237,7 +237,10 @@ class Supervisor:
         the joints), so that the true bucket stays within the tolerance with that confidence.
         Below zero when the height is that uncertain: the bucket is then held above the
         design by the excess, and a job that has to reach the design stalls rather than digs
-        deeper than the tolerance."""
+        deeper than the tolerance. The deviation is the pose filter's, which takes the fixes'
+        errors as independent; a receiver whose height error wanders over minutes (multipath,
+        a base far away) is better than that figure says only on paper: raise the sigmas or
+        the filter's `gnss_vertical_noise_m` for it (docs/safety.md)."""
         return self.safety.design_tolerance_m - self.safety.design_height_sigmas * pose.std_h_m
 
     def _design_alarms(self, now: float, allowance: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
@@ -269,7 +272,7 @@ class Supervisor:
             if rest_ahead is None or (rest_ahead < -allowance and rest_ahead < now):
                 return [Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
                               f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s "
-                              f"(allowed {-allowance:+.3f} m): stopped at the design", t_s,
+                              f"(allowed {-allowance:+.3f} m): every joint stopped", t_s,
                               {"clearance_m": now, "clearance_ahead_m": ahead, "allowance_m": allowance}, joint=None)]
         return [Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
                       f"bucket {now:+.3f} m from the design (allowed {-allowance:+.3f} m): {name} alone would take it to "
@@ -337,7 +340,7 @@ class Supervisor:
         if now is not None and predict_clearance is not None:
             # Design protection: judged on the motion the valves are about to command (a joint
             # this tick stops at its end stop's margin counted as standing), so a motion that
-            # takes the bucket deeper below the design than the tolerance is not made, and one
+            # takes the bucket deeper below the design than the allowance is not made, and one
             # that lifts it out is.
             design = self._design_alarms(now, self.design_allowance_m(state.pose), commanded, predict_clearance, t_s)
             alarms.extend(design)

@@ -307,9 +307,13 @@ def test_faults_latch_until_a_reset_and_startup_never_moves(settings, sim_settin
     assert all(f == 0.0 for f in result.controller.last.flow_pct.values())
 
 
-def test_design_protection_stops_the_bucket_at_the_design(settings, sim_settings):
+@pytest.mark.parametrize("settle_s", [0.0, 12.0])
+def test_design_protection_stops_the_bucket_at_the_design(settings, sim_settings, settle_s):
     """A flat design 0.4 m below the bucket's cutting edge; the operator drives the boom all
-    the way down: the valves Block at the design, within the tolerance."""
+    the way down: the valves Block at the design, within the tolerance less the pose's height
+    uncertainty. At once after start (`settle_s` 0) the GNSS height has had a fix or two (2 cm
+    at 1 sigma) and the bucket is held above the design; after 12 s the filter has settled and
+    the bucket stops just below it."""
     import numpy as np
 
     from daemon.geometry import frames as fr
@@ -345,17 +349,25 @@ def test_design_protection_stops_the_bucket_at_the_design(settings, sim_settings
             deepest["t_stop"] = t
             deepest["allowance_m"], deepest["std_h_m"] = design[0].readings["allowance_m"], state.pose.std_h_m
 
-    op = ScriptedOperator([Move(boom_rad=settings.joints.boom.min_rad + 0.05, hold_s=2.0, timeout_s=6.0)])
-    result = run_lockstep(settings, sim_settings, op, 6.0, protection=protection, on_step=on_step)
+    moves = [Move(boom_rad=ang["boom"], hold_s=settle_s, timeout_s=settle_s + 2.0)] if settle_s else []
+    moves.append(Move(boom_rad=settings.joints.boom.min_rad + 0.05, hold_s=2.0, timeout_s=6.0))
+    op = ScriptedOperator(moves)
+    result = run_lockstep(settings, sim_settings, op, 6.0 + settle_s, protection=protection, on_step=on_step)
     assert deepest["t_stop"] is not None, f"design protection never acted: {deepest}, {result.controller.last.state.clearance_m}, {op.progress}"
     tolerance = settings.safety.design_tolerance_m
-    # the GNSS height's uncertainty is taken off the tolerance: 1.4 s into the run the pose has
-    # had a fix or two (2 cm at 1 sigma), so the bucket is held 2 cm above the design (about
-    # 0.7 cm below it is left once the filter has settled, some 10 s on) ...
+    # the GNSS height's uncertainty is taken off the tolerance ...
     allowance = tolerance - settings.safety.design_height_sigmas * deepest["std_h_m"]
     assert deepest["allowance_m"] == pytest.approx(allowance, abs=1e-6) and allowance < tolerance - 0.005, deepest
     # ... and the bucket stopped at the design: no deeper than that plus the closing spool's coast
     assert -deepest["lowest_m"] <= allowance + 0.02, deepest
+    # (a boom driven down at full speed stops a lookahead's travel short of the allowance:
+    # the judged motion is the commanded one)
+    if settle_s:
+        assert 0.0 < allowance < tolerance, deepest  # settled: about 0.7 cm below the design is left
+        assert deepest["lowest_m"] < 0.05, deepest  # and the bucket comes down to within that travel
+    else:
+        # held above the design by the excess at least (the spool's coast aside)
+        assert allowance < 0.0 and deepest["lowest_m"] > -allowance - 0.005, deepest
     assert result.controller.overdig_max_m == pytest.approx(-deepest["m"], abs=1e-9)
     assert all(v == 0.0 for v in result.sim.valve_outputs().values())  # and it stays there
     assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE  # an inhibit: it may lift out

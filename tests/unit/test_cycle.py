@@ -406,6 +406,6 @@ def test_a_job_that_can_plan_no_further_pass_says_where_the_soil_left_lies():
     why = cycle._why_no_pass()
     assert why.startswith("no further pass can be planned from here") and "the design rises across the pull" in why
     assert f"X={deepest['x_m']:.2f} Y={deepest['y_m']:.2f}" in why
-    cycle._end_job(1.0, why)
+    cycle._end_job(1.0, why, cycle.left_at)
     done = [e for e in cycle.events if e["event"] == "job_done"]
     assert done and done[-1]["left_at"] == cycle.left_at

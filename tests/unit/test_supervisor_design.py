@@ -75,16 +75,23 @@ def test_the_pose_height_uncertainty_is_taken_off_the_tolerance(settings):
     alarms = judge(settings, now, {"boom": 60.0, "bucket": 60.0}, std_h_m=std)
     assert [(a.joint, a.reaction) for a in alarms] == [("bucket", Reaction.INHIBIT)]
     assert alarms[0].readings["allowance_m"] == pytest.approx(0.75 * s.design_tolerance_m)
-    # and a motion that lowers it further, as a whole, is not made either
-    alarms = judge(settings, -0.5 * s.design_tolerance_m, {"boom": -100.0, "bucket": -60.0}, std_h_m=std)
+    # and a lowering that the bare tolerance allows, as a whole, is not made either
+    lowering = {"boom": -30.0, "bucket": 0.0}
+    assert judge(settings, -0.5 * s.design_tolerance_m, lowering, std_h_m=0.0) == []
+    alarms = judge(settings, -0.5 * s.design_tolerance_m, lowering, std_h_m=std)
     assert [a.joint for a in alarms] == ["boom"]
+    assert -s.design_tolerance_m < alarms[0].readings["clearance_ahead_m"] < -0.75 * s.design_tolerance_m, alarms[0].readings
 
 
 def test_a_height_too_uncertain_for_the_tolerance_holds_the_bucket_above_the_design(settings):
     s = settings.safety
     std = (s.design_tolerance_m + 0.02) / s.design_height_sigmas  # leaves -2 cm: 2 cm above the design
-    alarms = judge(settings, 0.01, {"boom": -100.0, "bucket": 0.0}, std_h_m=std)
+    # a lowering that ends 1-2 cm above the design: allowed with a settled height, not with this one
+    lowering = {"boom": -50.0, "bucket": 0.0}
+    assert judge(settings, 0.03, lowering, std_h_m=0.0) == []
+    alarms = judge(settings, 0.03, lowering, std_h_m=std)
     assert [a.joint for a in alarms] == ["boom"]
+    assert 0.0 < alarms[0].readings["clearance_ahead_m"] < 0.02, alarms[0].readings
     assert alarms[0].readings["allowance_m"] == pytest.approx(-0.02)
     assert judge(settings, 0.01, {"boom": 60.0, "bucket": 0.0}, std_h_m=std) == []  # lifting out goes on
 
