@@ -12,6 +12,9 @@ Each line starts with ``ok``, ``fix`` (what is wrong and what to do about it) or
   GNSS rapid position, heading and position data, e-stop receiver, four valve sections) is
   compared with its period in DESIGN.md; frames the codec refused are counted;
 - GNSS fix quality from PGN 129029 against ``[gnss] design_fix``;
+- design protection: how far below the design the bucket may go once the GNSS height has
+  settled (the tolerance less ``[safety] design_height_sigmas`` of the pose filter's height
+  deviation); ``fix`` when nothing is left and the design can never be reached;
 - valve nodes: fail-safe mode, state and limit status from the estimated-flow messages;
 - Zenoh: a TCP connect to each endpoint of ``--zenoh-config`` (default
   config/zenoh-router.json5 when it exists) or ``--zenoh tcp/HOST:PORT``;
@@ -468,6 +471,26 @@ def check_clock(now_s: float | None = None, run: Runner | None = None) -> list[L
 # The command
 
 
+def check_design_allowance(settings: Any) -> list[Line]:
+    """How far below the design design protection lets the bucket go once the GNSS height has
+    settled: the tolerance less `design_height_sigmas` of the pose filter's settled height
+    deviation. At zero or less the bucket is held above the design and a job never reaches it."""
+    from daemon.estimation.pose import settled_height_std_m
+
+    s = settings.safety
+    std = settled_height_std_m(settings)
+    allowance = s.design_tolerance_m - s.design_height_sigmas * std
+    figures = (f"[safety] design_tolerance_m {s.design_tolerance_m:g} m less {s.design_height_sigmas:g} x the settled GNSS "
+               f"height deviation {1000 * std:.1f} mm ([estimation] gnss_vertical_noise_m "
+               f"{settings.estimation.gnss_vertical_noise_m:g} m)")
+    if allowance <= 0.0:
+        return [fix("design protection", f"{figures} leaves {100 * allowance:+.1f} cm: the bucket is held above the design "
+                                          "and design-relative work never reaches it; a receiver with less vertical noise, "
+                                          "or a larger tolerance or fewer sigmas (docs/safety.md)")]
+    return [ok("design protection", f"the bucket may go {100 * allowance:.1f} cm below the design once the GNSS height has "
+                                     f"settled: {figures}")]
+
+
 def run_doctor(args: argparse.Namespace, run: Runner | None = None) -> list[Line]:
     run = run or run_command  # looked up now, so that tests can stand in for the system tools
     from daemon import settings as machine_settings
@@ -483,6 +506,7 @@ def run_doctor(args: argparse.Namespace, run: Runner | None = None) -> list[Line
     else:
         lines.append(ok("configuration", f"{args.machine or machine_settings.DEFAULT_MACHINE_FILE} valid, machine {settings.machine.id}"))
     if settings is not None:
+        lines.extend(check_design_allowance(settings))
         lines.extend(check_interface(settings.can, run))
         heard_lines, sources, codec = listen(settings, args.listen, args.start_encoders)
         lines.extend(heard_lines)

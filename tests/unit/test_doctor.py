@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import threading
 import time
@@ -162,3 +163,34 @@ def test_clock_checks():
     assert [l.status for l in lines] == ["ok", "ok", "skip"]
     unsynced = lambda argv: subprocess.CompletedProcess(argv, 0, "no\n", "")  # noqa: E731
     assert doctor.check_clock(None, unsynced)[2].status == "fix"
+
+
+def test_doctor_says_how_far_below_the_design_the_bucket_may_go_and_when_it_never_reaches_it():
+    from daemon.settings import load_file
+
+    line = doctor.check_design_allowance(load_file())[0]
+    assert line.status == "ok" and "0.7 cm below the design" in line.text, line
+    noisy = doctor.check_design_allowance(load_file(None, ["estimation.gnss_vertical_noise_m=0.08"]))[0]
+    assert noisy.status == "fix" and "never reaches it" in noisy.text, noisy
+
+
+def test_the_settled_height_deviation_is_the_pose_filter_s_steady_state():
+    """The closed form against the recursion the pose filter runs (filterpy, one fix a second)."""
+    import numpy as np
+    from filterpy.kalman import KalmanFilter
+
+    from daemon.estimation.pose import settled_height_std_m
+    from daemon.settings import load_file
+
+    settings = load_file()
+    est = settings.estimation
+    kf = KalmanFilter(dim_x=1, dim_z=1)
+    kf.x, kf.F, kf.H = np.zeros(1), np.eye(1), np.eye(1)
+    kf.P, kf.R = np.eye(1) * est.gnss_vertical_noise_m ** 2, np.eye(1) * est.gnss_vertical_noise_m ** 2
+    kf.Q = np.eye(1) * est.pose_drift_m_per_sqrt_s ** 2 * 1.0
+    for _ in range(200):
+        kf.predict()
+        prior = float(kf.P[0, 0])
+        kf.update(np.zeros(1))
+    assert settled_height_std_m(settings) == pytest.approx(math.sqrt(prior), rel=1e-6)
+    assert 0.006 < settled_height_std_m(settings) < 0.007  # the lockstep runs' median: 6.4 mm
