@@ -476,10 +476,11 @@ def check_design_allowance(settings: Any) -> list[Line]:
     settled: the tolerance less `design_height_sigmas` of the pose filter's settled height
     deviation. At zero or less the bucket is held above the design and a job never reaches it."""
     from daemon.estimation.pose import settled_height_std_m
+    from daemon.safety.supervisor import SOURCE_PERIODS_S, design_allowance_m
 
     s = settings.safety
-    std = settled_height_std_m(settings)
-    allowance = s.design_tolerance_m - s.design_height_sigmas * std
+    std = settled_height_std_m(settings, SOURCE_PERIODS_S["gnss_position"])
+    allowance = design_allowance_m(s, std)
     figures = (f"[safety] design_tolerance_m {s.design_tolerance_m:g} m less {s.design_height_sigmas:g} x the settled GNSS "
                f"height deviation {1000 * std:.1f} mm ([estimation] gnss_vertical_noise_m "
                f"{settings.estimation.gnss_vertical_noise_m:g} m)")

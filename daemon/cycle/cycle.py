@@ -750,7 +750,7 @@ class WorkCycle:
                 self._set_phase(Phase.TRAVEL, t_s)
                 return
             done_why = self._why_no_pass()
-            left_at = self.left_at if self.refused else []
+            left_at = self.left_at
         elif job is not None and job.advance:
             done_why = f"the pass limit of {self.cfg.max_passes} was reached"
         else:
@@ -803,15 +803,20 @@ class WorkCycle:
             out.append({"x_m": round(p.x_m, 3), "y_m": round(p.y_m, 3), "excess_m": round(excess, 3)})
         return out
 
-    def _next_pass(self, state):
-        """The next pass along the design (the operator asked for ``advance``): the start
-        candidates of the region, best first; the first that can be planned."""
-        job = self.job
+    def _start_candidates(self, state):
+        """The dig line's body frame and where a next pass may start on it, best first
+        (`SiteModel.start_candidates`, a pass's depth counted as one layer)."""
         frame = self._frame(state, self.dig_swing)
         layer = self.depth_m or self.last_dig_depth_m or 0.0  # one pass's depth
-        candidates = self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer)
-        self.refused = []
-        self.left_at = self._left_at(frame, candidates)
+        return frame, self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer)
+
+    def _next_pass(self, state):
+        """The next pass along the design (the operator asked for ``advance``): the start
+        candidates of the region, best first; the first that can be planned. None when none
+        can, with why in `refused` and where the soil left lies in `left_at`."""
+        job = self.job
+        frame, candidates = self._start_candidates(state)
+        self.refused, self.left_at = [], []
         for x, excess in candidates:
             depth = self.depth_m
             try:
@@ -823,6 +828,7 @@ class WorkCycle:
                 self.refused.append(f"x={x:.2f} m: the pass would sweep only {plan.area_m2:.3f} m2")
                 continue
             return plan, 0.0, x
+        self.left_at = self._left_at(frame, candidates)
         return None
 
     # -- planning --------------------------------------------------------------------------
@@ -1074,10 +1080,8 @@ class WorkCycle:
             why = f"the approach is held in soil the terrain model does not have, and no pass starts there: {exc}"
             if job.advance:
                 # what is left is where the machine cannot dig it from here: lift out and end
-                frame = self._frame(state, self.dig_swing)
-                layer = self.depth_m or self.last_dig_depth_m or 0.0
                 self.refused = [why]
-                self.left_at = self._left_at(frame, self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer))
+                self.left_at = self._left_at(*self._start_candidates(state))
                 self.plan = None
                 self._park()
                 self.swing_target, self.parking = None, False

@@ -43,14 +43,11 @@ FIX_RANK = {
 }
 
 
-# NMEA 2000 Position Data (129029), the only message with the height, comes once a second.
-POSITION_PERIOD_S = 1.0
-
-
-def settled_height_std_m(settings: Settings, period_s: float = POSITION_PERIOD_S) -> float:
+def settled_height_std_m(settings: Settings, period_s: float) -> float:
     """The pose filter's height deviation (1 sigma) once settled, just before a fix: the
     steady state of the random walk (`pose_drift_m_per_sqrt_s`) measured every `period_s`
-    with `gnss_vertical_noise_m`. The prior variance M solves M = P + Q with
+    (NMEA 2000 Position Data, 129029, the only message with the height: once a second) with
+    `gnss_vertical_noise_m`. The prior variance M solves M = P + Q with
     P = M R / (M + R): M = (Q + sqrt(Q^2 + 4 Q R)) / 2. With the shipped figures 6.5 mm
     (6.2 mm just after a fix); design protection takes its allowance off the tolerance."""
     est = settings.estimation

@@ -101,6 +101,20 @@ SOURCE_PERIODS_S = {
 }
 
 
+def design_allowance_m(safety: Any, std_h_m: float) -> float:
+    """How far below the design the bucket's estimate may be driven (`[safety]`): the
+    tolerance, less `design_height_sigmas` standard deviations `std_h_m` of the pose's height
+    (the GNSS fix is the clearance's largest error, about 6 mm at 1 sigma with RTK fixed,
+    against 0.2 mrad of the joints), so that the true bucket stays within the tolerance with
+    that confidence. Below zero when the height is that uncertain: the bucket is then held
+    above the design by the excess, and a job that has to reach the design stalls rather than
+    digs deeper than the tolerance. The deviation is the pose filter's, which takes the fixes'
+    errors as independent; a receiver whose height error wanders over minutes (multipath, a
+    base far away) is better than that figure says only on paper: raise the sigmas or the
+    filter's `gnss_vertical_noise_m` for it (docs/safety.md)."""
+    return safety.design_tolerance_m - safety.design_height_sigmas * std_h_m
+
+
 class Supervisor:
     def __init__(self, settings: Settings):
         self.settings = settings
@@ -230,26 +244,14 @@ class Supervisor:
                 out.append((name, alone))
         return out
 
-    def design_allowance_m(self, pose: Any) -> float:
-        """How far below the design the bucket's estimate may be driven: the tolerance, less
-        `design_height_sigmas` standard deviations of the pose's height (the GNSS fix is the
-        clearance's largest error, about 6 mm at 1 sigma with RTK fixed, against 0.2 mrad of
-        the joints), so that the true bucket stays within the tolerance with that confidence.
-        Below zero when the height is that uncertain: the bucket is then held above the
-        design by the excess, and a job that has to reach the design stalls rather than digs
-        deeper than the tolerance. The deviation is the pose filter's, which takes the fixes'
-        errors as independent; a receiver whose height error wanders over minutes (multipath,
-        a base far away) is better than that figure says only on paper: raise the sigmas or
-        the filter's `gnss_vertical_noise_m` for it (docs/safety.md)."""
-        return self.safety.design_tolerance_m - self.safety.design_height_sigmas * pose.std_h_m
-
     def _design_alarms(self, now: float, allowance: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
         """Design protection, on the motion the valves are about to command.
 
         A motion that as a whole takes the bucket deeper than `allowance` below the design
-        (`design_allowance_m`) is not made: the joints whose own motion goes deeper are stopped, and the others go on
-        when what they do together is not deeper (a boom lifting the bucket out while the swing
-        would turn it into a trench wall); else every joint stops.
+        (`design_allowance_m`) is not made: the joints whose own motion goes deeper are
+        stopped, and the others go on when what they do together is not deeper (a boom lifting
+        the bucket out while the swing would turn it into a trench wall); else every joint
+        stops.
 
         Below the allowance already, with a motion that as a whole would lift the bucket out,
         each joint whose own motion takes it deeper is stopped all the same: the whole
@@ -285,7 +287,7 @@ class Supervisor:
         """`measured` and `references` in the body frame (tracking); `joint_angles` in each
         joint's own frame (its range in the machine file). `predict_front(rates)`: the
         front's site points and their parts where the rates take them (None: now), as
-        `MachineEstimator.front_after`."""
+        `Estimator.front_after`."""
         alarms: list[Alarm] = []
         s = self.safety
         for name, joint in self.settings.joints.items():
@@ -342,7 +344,7 @@ class Supervisor:
             # this tick stops at its end stop's margin counted as standing), so a motion that
             # takes the bucket deeper below the design than the allowance is not made, and one
             # that lifts it out is.
-            design = self._design_alarms(now, self.design_allowance_m(state.pose), commanded, predict_clearance, t_s)
+            design = self._design_alarms(now, design_allowance_m(s, state.pose.std_h_m), commanded, predict_clearance, t_s)
             alarms.extend(design)
             held = {a.joint for a in design if a.reaction is Reaction.INHIBIT}
             # the zones are judged on the motion left after design protection's stops: a
