@@ -231,7 +231,7 @@ class ControlTick:
 
     def step(self, sensors: SensorCache, state: MachineState, commands: Commands, t_s: float,
              bus: BusHealth | None = None, filter_resets: dict[str, int] | None = None,
-             predict_clearance: Callable[[dict[str, float]], float | None] | None = None,
+             predict_clearance: Callable[[list[dict[str, float]]], list[float | None]] | None = None,
              predict_front: Callable[[dict[str, float] | None], Any] | None = None) -> TickResult:
         """One tick: `sensors` says what was heard when (staleness), `state` is the filtered
         estimate at `t_s` (body-frame joint angles). The supervisor's findings are applied
@@ -402,7 +402,7 @@ class Controller:
             self.codec.expire(t_s)  # count a fast packet whose rest never came
             commands = self.operator.commands(self.last, t_s)
             resets = {name: f.implausible_resets for name, f in self.estimator.filters.items()}
-            predict = self.estimator.clearance_after if self.estimator.protection is not None else None
+            predict = self.estimator.clearances_after if self.estimator.protection is not None else None
             state = self.estimator.state_at(t_s)
             if self.cycle is not None:
                 out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)

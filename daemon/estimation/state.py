@@ -42,7 +42,6 @@ class MachineState:
     tip_body: Pose | None = None  # bucket tip (x_m, z_m, phi_rad) in the body frame
     tip_site: frames.TipSitePose | None = None  # ... in the site frame, when the pose is known
     clearance_m: float | None = None  # bucket (edge and bottom, over its width) above the design
-    clearance_ahead_m: float | None = None  # ... where the joints' rates take it in the lookahead
 
 
 class Estimator:
@@ -53,7 +52,7 @@ class Estimator:
         self.protection = protection
         self.lookahead_s, self.valve_response_s = stopping_times_s(settings)
         self.brake_rad_s2 = {name: joint.max_accel_rad_s2 for name, joint in settings.joints.items()}
-        self._frame = None  # the body frame and joints of the last estimate, for clearance_after
+        self._frame = None  # the body frame and joints of the last estimate, for clearances_after
         self._machine = None  # the machine pose of the last estimate, for front_after
         self._joints: dict[str, JointEstimate] = {}
         est = settings.estimation
@@ -124,15 +123,11 @@ class Estimator:
                 frame = frames.BodyFrame(machine, self.geometry)
                 tip_site = frame.tip_pose(*tip_body)
                 if self.protection is not None:
+                    self._frame = frame
+                    now = self.protection.clearance(frame, *tip_body).distance_m
                     return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site,
-                                        *self._clearances(frame, joints, tip_body))
+                                        now if math.isfinite(now) else None)
         return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site)
-
-    def _clearances(self, frame, joints: dict[str, JointEstimate], tip: Pose) -> tuple[float | None, float | None]:
-        self._frame, self._joints = frame, joints
-        now = self.protection.clearance(frame, *tip)
-        ahead = self.clearance_after({n: joints[n].rate_rad_s for n in ("boom", "arm", "bucket")})
-        return (now.distance_m if math.isfinite(now.distance_m) else None), ahead
 
     def _ahead(self, name: str, rates_rad_s: dict[str, float]) -> float:
         """A joint's angle where the commanded rate takes it in the lookahead, plus the way it
@@ -161,20 +156,24 @@ class Estimator:
         body, parts = front_points_body(angles["boom"], angles["arm"], angles["bucket"], self.geometry)
         return frames.BodyFrame(machine, self.geometry).to_site_array(body), parts
 
-    def clearance_after(self, rates_rad_s: dict[str, float]) -> float | None:
-        """Clearance above the design where the given joint rates (the swing's included) take
-        the bucket in the lookahead time and its stopping distance, from the last estimate
-        (None without a design, pose or estimate)."""
+    def clearances_after(self, rates: list[dict[str, float]]) -> list[float | None]:
+        """Clearance above the design where each set of joint rates (the swing's included)
+        takes the bucket in the lookahead time and its stopping distance, from the last
+        estimate, all in one query of design protection (None without a design, pose or
+        estimate)."""
         if self.protection is None or self._frame is None:
-            return None
-        tip = forward(*(self._ahead(n, rates_rad_s) for n in ("boom", "arm", "bucket")), self.geometry)
-        frame = self._frame
+            return [None] * len(rates)
         m = self._machine
-        if m is not None and "swing" in self._joints:
-            # the swing too: a bucket swung sideways out of a trench goes through its wall
-            swing = self._ahead("swing", rates_rad_s)
-            if swing != m.swing_rad:
-                frame = frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, swing, m.pitch_rad, m.roll_rad),
-                                         self.geometry)
-        c = self.protection.clearance(frame, *tip)
-        return c.distance_m if math.isfinite(c.distance_m) else None
+        swinging = m is not None and "swing" in self._joints
+        poses = []
+        for r in rates:
+            tip = forward(*(self._ahead(n, r) for n in ("boom", "arm", "bucket")), self.geometry)
+            frame = self._frame
+            if swinging:
+                # the swing too: a bucket swung sideways out of a trench goes through its wall
+                swing = self._ahead("swing", r)
+                if swing != m.swing_rad:
+                    frame = frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, swing, m.pitch_rad,
+                                                                m.roll_rad), self.geometry)
+            poses.append((frame, *tip))
+        return [c.distance_m if math.isfinite(c.distance_m) else None for c in self.protection.clearances(poses)]

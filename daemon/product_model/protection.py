@@ -35,6 +35,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daemon.product_model.tin import INSIDE_EPS
+
+try:  # the C build of `_clearances_numpy`'s arithmetic (pyproject.toml: optional)
+    from daemon.product_model import _clearance as _native
+except ImportError:  # pragma: no cover - a machine without a C compiler at install
+    _native = None
+
 DEFAULT_BOTTOM_OFFSET_RAD = 0.65
 DEFAULT_BOTTOM_LENGTH_L3 = 0.55
 
@@ -82,8 +89,54 @@ def cutting_edge_site(frame, tip_x_m: float, tip_z_m: float, width_m: float) -> 
     return ends[0], ends[1]
 
 
+# The cached patch of the design reaches this far beyond what a query needs (m), so that a
+# bucket moving at a few m/s keeps using it for a second or more before it is rebuilt.
+PATCH_MARGIN_M = 1.5
+# Patches kept: the tick asks about the bucket where it is and where the commanded motion
+# (the swing's included) takes it, which can be metres apart; each keeps its own.
+PATCHES_KEPT = 4
+# Per-triangle figures of a patch, the rows of `_Patch.features` (local coordinates).
+_FEATURES = ("ax", "ay", "az", "ux", "uy", "uz", "vx", "vy", "vz", "wx", "wy", "wz", "nx", "ny", "nz",
+             "m00", "m01", "m10", "m11", "dhb", "dhc", "uu", "vv", "ww", "x_lo", "x_hi", "y_lo", "y_hi")
+
+
+class _Patch:
+    """The design's triangles whose index cells touch a plan box, with the arithmetic that
+    depends on the triangle alone done once: its vertex a, its edges a->b, a->c, b->c and their
+    squared lengths, its unit normal, the plan barycentric matrix and height steps of the TIN,
+    its plan bounding box. `features` is (len(_FEATURES), K)."""
+
+    __slots__ = ("x_lo", "x_hi", "y_lo", "y_hi", "features")
+
+    def __init__(self, design, local: np.ndarray, box: tuple[float, float, float, float]):
+        self.x_lo, self.x_hi, self.y_lo, self.y_hi = box
+        ox, oy = design.origin_xy
+        tris = design.triangles_near(box[0] + ox, box[1] + ox, box[2] + oy, box[3] + oy)
+        t = local[design.triangles[tris]]
+        a, b, c = t[:, 0], t[:, 1], t[:, 2]
+        u, v, w = b - a, c - a, c - b
+        n = np.cross(u, v)
+        n /= np.sqrt((n * n).sum(axis=1))[:, None]
+        f = np.empty((len(_FEATURES), len(tris)))
+        f[0:3], f[3:6], f[6:9], f[9:12], f[12:15] = a.T, u.T, v.T, w.T, n.T
+        f[15], f[16], f[17], f[18] = design.m00[tris], design.m01[tris], design.m10[tris], design.m11[tris]
+        f[19], f[20] = design.dhb[tris], design.dhc[tris]
+        f[21], f[22], f[23] = (u * u).sum(axis=1), (v * v).sum(axis=1), (w * w).sum(axis=1)
+        f[24], f[25] = t[:, :, 0].min(axis=1), t[:, :, 0].max(axis=1)
+        f[26], f[27] = t[:, :, 1].min(axis=1), t[:, :, 1].max(axis=1)
+        self.features = f
+
+    def holds(self, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> bool:
+        return self.x_lo <= x_lo and x_hi <= self.x_hi and self.y_lo <= y_lo and y_hi <= self.y_hi
+
+
 class DesignProtection:
-    """Clearance of the bucket above a design TIN; build once per design and bucket."""
+    """Clearance of the bucket above a design TIN; build once per design and bucket.
+
+    Every query is answered from a patch of the design around the points asked about (the
+    triangles that can matter within `exact_within_m`, with their own arithmetic done once),
+    rebuilt only when the points leave it: the 10 ms tick asks several times about a bucket
+    that moves centimetres between ticks. Not thread-safe: one instance per thread."""
 
     def __init__(self, design, width_m: float, bottom_length_m: float,
                  bottom_offset_rad: float = DEFAULT_BOTTOM_OFFSET_RAD, n_across: int = 5, n_along: int = 3,
@@ -97,71 +150,164 @@ class DesignProtection:
         pts = design.points_xyh
         ox, oy = design.origin_xy
         self._local = np.column_stack([pts[:, 0] - ox, pts[:, 1] - oy, pts[:, 2]])
+        self._patches: list[_Patch] = []  # most recently used first
+        self.patches_built = 0
+        self.use_native = True  # False: numpy even where the C build is there (tests compare both)
+        # the samples' layout in the body frame, for `samples_body` at any pose
+        f = np.linspace(0.0, 1.0, n_along) if n_along > 1 else np.zeros(1)
+        y = np.linspace(0.5 * width_m, -0.5 * width_m, n_across)
+        self._along = np.repeat(f * bottom_length_m, n_across)  # distance from the tip along the bottom, per sample
+        self._across = np.tile(y, len(f))
 
     @classmethod
     def from_geometry(cls, design, geometry, **kwargs) -> DesignProtection:
         """From the machine file's geometry (bucket_width_m, bucket_length_m)."""
         return cls(design, geometry.bucket_width_m, DEFAULT_BOTTOM_LENGTH_L3 * geometry.bucket_length_m, **kwargs)
 
+    @property
+    def samples(self) -> int:
+        """Bucket samples per pose."""
+        return self._along.size
+
     def samples_body(self, tip_x_m: float, tip_z_m: float, phi_rad: float) -> np.ndarray:
-        return bucket_samples_body(tip_x_m, tip_z_m, phi_rad, self.width_m, self.bottom_length_m,
-                                   self.bottom_offset_rad, self.n_across, self.n_along)
+        """The bucket's samples (`bucket_samples_body`) for a body-frame tip pose."""
+        a = phi_rad + math.pi - self.bottom_offset_rad
+        out = np.empty((self._along.size, 3))
+        out[:, 0] = tip_x_m + self._along * math.cos(a)
+        out[:, 1] = self._across
+        out[:, 2] = tip_z_m + self._along * math.sin(a)
+        return out
 
     def clearance(self, frame, tip_x_m: float, tip_z_m: float, phi_rad: float) -> Clearance:
         """Clearance for a body-frame tip pose (`kinematics.forward`) in the tick's frame."""
-        return self.clearance_site(frame.to_site_array(self.samples_body(tip_x_m, tip_z_m, phi_rad)))
+        return self.clearances([(frame, tip_x_m, tip_z_m, phi_rad)])[0]
+
+    def clearances(self, poses) -> list[Clearance]:
+        """Clearances of several poses at once, each (frame, tip_x_m, tip_z_m, phi_rad) as
+        `clearance` takes them (a `frames.BodyFrame` and a body-frame tip pose)."""
+        rows = []
+        reach = self.bottom_length_m + 0.5 * self.width_m + self.exact_within_m  # from the tip to any sample, and on
+        x_lo = y_lo = math.inf
+        x_hi = y_hi = -math.inf
+        ox, oy = self.design.origin_xy
+        for frame, x, z, phi in poses:
+            pin, ex, ey, ez = frame.pin, frame.ex, frame.ey, frame.ez
+            tx = pin.x_m + x * ex[0] + z * ez[0] - ox
+            ty = pin.y_m + x * ex[1] + z * ez[1] - oy
+            x_lo, x_hi, y_lo, y_hi = min(x_lo, tx), max(x_hi, tx), min(y_lo, ty), max(y_hi, ty)
+            rows.append((pin.x_m, pin.y_m, pin.h_m, *ex, *ey, *ez, x, z, phi))
+        f = self._patch_for(x_lo - reach, x_hi + reach, y_lo - reach, y_hi + reach).features
+        if self.native:
+            found = _native.pose_clearances(np.array(rows), f, f.shape[1], self._along, self._across, self.bottom_offset_rad,
+                                            ox, oy, self.exact_within_m, INSIDE_EPS)
+        else:
+            found = _clearances_numpy(self._pose_points(np.array(rows)), len(rows), f, self.exact_within_m)
+        return [_clearance(r, ox, oy) for r in found]
+
+    def _pose_points(self, rows: np.ndarray) -> np.ndarray:
+        """The samples at each pose of `clearances`' rows, local coordinates (poses * P, 3),
+        in the C build's order of arithmetic."""
+        a = rows[:, 14:15] + math.pi - self.bottom_offset_rad
+        bx = rows[:, 12:13] + self._along * np.cos(a)
+        by = np.broadcast_to(self._across, bx.shape)
+        bz = rows[:, 13:14] + self._along * np.sin(a)
+        ox, oy = self.design.origin_xy
+        out = np.empty(bx.shape + (3,))
+        for c, shift in ((0, ox), (1, oy), (2, 0.0)):
+            out[..., c] = rows[:, c:c + 1] + bx * rows[:, 3 + c:4 + c] + by * rows[:, 6 + c:7 + c] + bz * rows[:, 9 + c:10 + c] - shift
+        return out.reshape(-1, 3)
 
     def clearance_site(self, points_xyh: np.ndarray) -> Clearance:
         """Clearance of site points (P, 3): the smallest signed distance to the design."""
         p = np.asarray(points_xyh, dtype=float).reshape(-1, 3)
-        design = self.design
-        dv = p[:, 2] - design.heights_at(p[:, 0], p[:, 1])
-        covered = np.isfinite(dv)
-        uncovered = int((~covered).sum())
-        if not covered.any():
-            return Clearance(math.nan, math.nan, -1, (math.nan,) * 3, uncovered)
-        reach = min(float(np.abs(dv[covered]).max()), self.exact_within_m)
-        q = p[covered]
-        tris = design.triangles_near(q[:, 0].min() - reach, q[:, 0].max() + reach,
-                                     q[:, 1].min() - reach, q[:, 1].max() + reach)
-        ox, oy = design.origin_xy
-        local = np.column_stack([q[:, 0] - ox, q[:, 1] - oy, q[:, 2]])
-        dist = _point_triangle_distance(local, self._local[design.triangles[tris]], design, tris)
-        # Never report more than the vertical distance: the point straight below/above is on the surface.
-        dist = np.minimum(dist, np.abs(dv[covered]))
-        signed = np.where(dv[covered] < 0, -dist, dist)
-        k = int(np.argmin(signed))
-        index = int(np.flatnonzero(covered)[k])
-        return Clearance(float(signed[k]), float(dv[index]), index, tuple(float(v) for v in p[index]), uncovered)
+        ox, oy = self.design.origin_xy
+        local = p - (ox, oy, 0.0)
+        within = self.exact_within_m
+        x_lo, y_lo, _ = local.min(axis=0)
+        x_hi, y_hi, _ = local.max(axis=0)
+        f = self._patch_for(float(x_lo) - within, float(x_hi) + within, float(y_lo) - within, float(y_hi) + within).features
+        if self.native:
+            found = _native.clearances(np.ascontiguousarray(local), f, f.shape[1], len(local), within, INSIDE_EPS)
+        else:
+            found = _clearances_numpy(local, 1, f, within)
+        return _clearance(found[0], ox, oy)
+
+    def _patch_for(self, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> _Patch:
+        """A patch holding the plan box (local coordinates), built when none of those kept does."""
+        patches = self._patches
+        for i, patch in enumerate(patches):
+            if patch.holds(x_lo, x_hi, y_lo, y_hi):
+                if i:
+                    patches.insert(0, patches.pop(i))
+                return patch
+        m = PATCH_MARGIN_M
+        patch = _Patch(self.design, self._local, (x_lo - m, x_hi + m, y_lo - m, y_hi + m))
+        self.patches_built += 1
+        patches.insert(0, patch)
+        del patches[PATCHES_KEPT:]
+        return patch
+
+    @property
+    def native(self) -> bool:
+        """Whether the C build of the arithmetic answers (else numpy: the same figures)."""
+        return _native is not None and self.use_native
 
 
-def _point_triangle_distance(p: np.ndarray, tri_xyz: np.ndarray, design, tris: np.ndarray) -> np.ndarray:
-    """Smallest Euclidean distance from each point (P, 3) to the triangles (K, 3, 3), local
-    coordinates; the plan barycentric matrices of `design` decide whether the foot of the
-    perpendicular lies inside a face (valid because no face is vertical). Written per
-    component on (P, K) arrays: for the few hundred pairs of a tick that is several times
-    faster than numpy's cross/einsum."""
-    if len(tris) == 0:
-        return np.full(len(p), np.inf)
-    px, py, pz = p[:, 0:1], p[:, 1:2], p[:, 2:3]
-    ax, ay, az = tri_xyz[:, 0, 0], tri_xyz[:, 0, 1], tri_xyz[:, 0, 2]
-    ux, uy, uz = tri_xyz[:, 1, 0] - ax, tri_xyz[:, 1, 1] - ay, tri_xyz[:, 1, 2] - az
-    vx, vy, vz = tri_xyz[:, 2, 0] - ax, tri_xyz[:, 2, 1] - ay, tri_xyz[:, 2, 2] - az
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-    nx, ny, nz = nx / norm, ny / norm, nz / norm
+def _clearance(found: tuple, ox: float, oy: float) -> Clearance:
+    signed, dv, k, uncovered, x, y, h = found
+    if k < 0:
+        return Clearance(math.nan, math.nan, -1, (math.nan,) * 3, uncovered)
+    return Clearance(signed, dv, k, (x + ox, y + oy, h), uncovered)
+
+
+def _clearances_numpy(local: np.ndarray, groups: int, f: np.ndarray, within: float) -> list[tuple]:
+    """The C build's `clearances` in numpy, the reference it is tested against: for
+    `groups` equal groups of local points (M, 3) and a patch's features, per group (signed_m,
+    vertical_m, sample, uncovered, x, y, h) of its lowest point (see _clearance.c).
+
+    For each point: the design's height under it (the largest of the patch's triangles that
+    cover it in plan), the signed vertical distance dv, and the Euclidean distance to the
+    nearest face, edge or vertex of the triangles whose plan box comes within `within` of it,
+    never more than |dv| (the point straight below or above is on the surface): exact where
+    the surface is within `within`; beyond that an upper bound of at least `within`."""
+    px, py, pz = local[:, 0:1], local[:, 1:2], local[:, 2:3]
+    (ax, ay, az, ux, uy, uz, vx, vy, vz, wx, wy, wz, nx, ny, nz,
+     m00, m01, m10, m11, dhb, dhc, uu, vv, ww, x_lo, x_hi, y_lo, y_hi) = f
+    near = (x_lo <= px + within) & (x_hi >= px - within) & (y_lo <= py + within) & (y_hi >= py - within)
     rx, ry, rz = px - ax, py - ay, pz - az
+    l1 = m00 * rx + m01 * ry
+    l2 = m10 * rx + m11 * ry
+    eps = INSIDE_EPS
+    over = near & (l1 >= -eps) & (l2 >= -eps) & (l1 + l2 <= 1.0 + eps)
+    heights = np.where(over, az + l1 * dhb + l2 * dhc, -np.inf).max(axis=1, initial=-np.inf)
+    covered = heights > -np.inf
+    dv = np.where(covered, pz[:, 0] - heights, np.nan)
+    # squared distance to each face (where the foot of the perpendicular is inside it: no face
+    # is vertical, so the plan weights of the foot decide) and to each edge
     dp = rx * nx + ry * ny + rz * nz
     fx, fy = rx - dp * nx, ry - dp * ny
-    l1 = design.m00[tris] * fx + design.m01[tris] * fy
-    l2 = design.m10[tris] * fx + design.m11[tris] * fy
-    best = np.where((l1 >= 0) & (l2 >= 0) & (l1 + l2 <= 1), np.abs(dp), np.inf)
-    wx, wy = tri_xyz[:, 2, 0] - tri_xyz[:, 1, 0], tri_xyz[:, 2, 1] - tri_xyz[:, 1, 1]
-    wz = tri_xyz[:, 2, 2] - tri_xyz[:, 1, 2]
-    # edges a->b, a->c from a; b->c from b
-    for (ex, ey, ez), (gx, gy, gz) in (((ux, uy, uz), (rx, ry, rz)), ((vx, vy, vz), (rx, ry, rz)),
-                                         ((wx, wy, wz), (rx - ux, ry - uy, rz - uz))):
-        t = np.clip((gx * ex + gy * ey + gz * ez) / (ex * ex + ey * ey + ez * ez), 0.0, 1.0)
-        dx, dy, dz = gx - t * ex, gy - t * ey, gz - t * ez
-        best = np.minimum(best, np.sqrt(dx * dx + dy * dy + dz * dz))
-    return best.min(axis=1)
+    k1 = m00 * fx + m01 * fy
+    k2 = m10 * fx + m11 * fy
+    best = np.where((k1 >= 0.0) & (k2 >= 0.0) & (k1 + k2 <= 1.0), dp * dp, np.inf)
+    gg = rx * rx + ry * ry + rz * rz
+    sx, sy, sz = rx - ux, ry - uy, rz - uz
+    for gx, gy, gz, ex, ey, ez, ee, g2 in ((rx, ry, rz, ux, uy, uz, uu, gg), (rx, ry, rz, vx, vy, vz, vv, gg),
+                                          (sx, sy, sz, wx, wy, wz, ww, sx * sx + sy * sy + sz * sz)):
+        ge = gx * ex + gy * ey + gz * ez
+        t = np.clip(ge / ee, 0.0, 1.0)
+        best = np.minimum(best, np.maximum(g2 - t * (2.0 * ge - t * ee), 0.0))  # |g - t e|^2
+    dist = np.sqrt(np.where(near, best, np.inf).min(axis=1, initial=np.inf))
+    dist = np.minimum(dist, np.abs(dv))
+    signed = np.where(dv < 0, -dist, dist)
+    out = []
+    n = len(local) // groups
+    for g in range(groups):
+        s, cov = signed[g * n:(g + 1) * n], covered[g * n:(g + 1) * n]
+        uncovered = int(n - cov.sum())
+        if uncovered == n:
+            out.append((math.nan, math.nan, -1, uncovered, math.nan, math.nan, math.nan))
+            continue
+        k = int(np.nanargmin(s))
+        i = g * n + k
+        out.append((float(s[k]), float(dv[i]), k, uncovered, float(local[i, 0]), float(local[i, 1]), float(local[i, 2])))
+    return out

@@ -30,7 +30,7 @@ from daemon.product_model import ProductModelError
 
 # Barycentric slack: a point this far outside a triangle (in barycentric units) still counts
 # as inside, so that points on shared edges are never lost to round-off.
-_INSIDE_EPS = 1e-9
+INSIDE_EPS = 1e-9
 # Section breakpoints closer than this along the line are one point [m].
 _MERGE_M = 1e-7
 
@@ -158,7 +158,7 @@ class Tin:
         dy = y[owner] - self.ay[tris]
         l1 = self.m00[tris] * dx + self.m01[tris] * dy
         l2 = self.m10[tris] * dx + self.m11[tris] * dy
-        inside = (l1 >= -_INSIDE_EPS) & (l2 >= -_INSIDE_EPS) & (l1 + l2 <= 1.0 + _INSIDE_EPS)
+        inside = (l1 >= -INSIDE_EPS) & (l2 >= -INSIDE_EPS) & (l1 + l2 <= 1.0 + INSIDE_EPS)
         h = self.ha[tris] + l1 * self.dhb[tris] + l2 * self.dhc[tris]
         # Shared edges give equal heights; any inside triangle will do.
         out[owner[inside]] = h[inside]
@@ -194,7 +194,7 @@ class Tin:
             root = -a / b
         lower = np.where(b > 0, root, -np.inf)
         upper = np.where(b < 0, root, np.inf)
-        blocked = (b == 0) & (a < -_INSIDE_EPS)
+        blocked = (b == 0) & (a < -INSIDE_EPS)
         lo = np.maximum(lower.max(axis=0), 0.0)
         hi = np.minimum(upper.min(axis=0), length)
         valid = (hi - lo > _MERGE_M) & ~blocked.any(axis=0)

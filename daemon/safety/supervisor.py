@@ -231,18 +231,12 @@ class Supervisor:
     def _deepening_joints(self, commanded: dict[str, float], predict_clearance: Any) -> list[tuple[str, float]]:
         """The joints whose own commanded motion takes the bucket closer to (deeper under) the
         design than coasting to a stop would, each with the clearance it alone leads to."""
-        base = predict_clearance({})  # where the present rates coast to with every valve closed
+        moving = [name for name in DESIGN_JOINTS if commanded.get(name, 0.0) != 0.0]
+        # where the present rates coast to with every valve closed, then each joint alone
+        base, *alone = predict_clearance([{}] + [{name: commanded[name]} for name in moving])
         if base is None:
             return []
-        out = []
-        for name in DESIGN_JOINTS:
-            rate = commanded.get(name, 0.0)
-            if rate == 0.0:
-                continue
-            alone = predict_clearance({name: rate})
-            if alone is not None and alone < base - DEEPER_M:
-                out.append((name, alone))
-        return out
+        return [(name, a) for name, a in zip(moving, alone) if a is not None and a < base - DEEPER_M]
 
     def _design_alarms(self, now: float, allowance: float, commanded: dict[str, float], predict_clearance: Any, t_s: float) -> list[Alarm]:
         """Design protection, on the motion the valves are about to command.
@@ -261,7 +255,7 @@ class Supervisor:
         "leaving"; judged a joint at a time, the bucket only leaves the design by motions that
         each leave it or do not go deeper."""
         s = self.safety
-        ahead = predict_clearance(commanded)
+        ahead = predict_clearance([commanded])[0]
         if ahead is None:
             return []
         deeper_as_a_whole = ahead < -allowance and ahead < now
@@ -270,7 +264,7 @@ class Supervisor:
         deepening = self._deepening_joints(commanded, predict_clearance)
         if deeper_as_a_whole:
             rest = {n: r for n, r in commanded.items() if n not in {j for j, _ in deepening}}
-            rest_ahead = predict_clearance(rest) if deepening else None
+            rest_ahead = predict_clearance([rest])[0] if deepening else None
             if rest_ahead is None or (rest_ahead < -allowance and rest_ahead < now):
                 return [Alarm("DESIGN_SURFACE", Reaction.INHIBIT,
                               f"bucket {now:+.3f} m from the design, {ahead:+.3f} m in {s.design_lookahead_s:g} s "
@@ -287,7 +281,9 @@ class Supervisor:
         """`measured` and `references` in the body frame (tracking); `joint_angles` in each
         joint's own frame (its range in the machine file). `predict_front(rates)`: the
         front's site points and their parts where the rates take them (None: now), as
-        `Estimator.front_after`."""
+        `Estimator.front_after`. `predict_clearance(rates)`: for a list of joint-rate sets,
+        the bucket's clearance above the design where each takes it, as
+        `Estimator.clearances_after`."""
         alarms: list[Alarm] = []
         s = self.safety
         for name, joint in self.settings.joints.items():

@@ -179,11 +179,15 @@ def test_clearance_above_below_and_on_a_slope():
     assert c.uncovered == 1 and math.isnan(c.distance_m)
 
 
-def test_distance_matches_brute_force_on_a_bumpy_tin():
+@pytest.mark.parametrize("use_native", [True, False], ids=["c", "numpy"])
+def test_distance_matches_brute_force_on_a_bumpy_tin(use_native):
+    if use_native and protection._native is None:
+        pytest.skip("design protection's C build is absent (no C compiler at install)")
     x, y = np.arange(0, 6.0, 0.5), np.arange(0, 6.0, 0.5)
     rng = np.random.default_rng(4)
     tin = grid_tin(x, y, 5.0 + 0.3 * rng.standard_normal((len(x), len(y))))
     prot = protection.DesignProtection(tin, 1.0, 0.8)
+    prot.use_native = use_native
     u, v = np.meshgrid(np.linspace(0, 1, 41), np.linspace(0, 1, 41))
     keep = u + v <= 1
     u, v = u[keep], v[keep]
@@ -235,6 +239,66 @@ def test_overdig_is_negative():
     flat = grid_tin(np.arange(0, 12.0), np.arange(-6, 7.0), np.full((12, 13), 8.0))
     c = protection.DesignProtection(flat, 1.0, 0.8).clearance(frame, 6.0, 7.9 - frame.pin.h_m, -math.pi / 2)
     assert c.distance_m == pytest.approx(-0.1) and c.overdig_m == pytest.approx(0.1)
+
+
+def test_the_c_build_and_numpy_give_the_same_clearances():
+    """Design protection's arithmetic runs in C (`_clearance.c`) where it was built and in numpy
+    otherwise: the same figures, bit for bit, for bucket poses around a bumpy design and its
+    edges (points outside it included), one at a time and several at once."""
+    if protection._native is None:
+        pytest.skip("design protection's C build is absent (no C compiler at install): it runs in numpy")
+    x, y = np.arange(0.0, 12.0, 0.7), np.arange(0.0, 12.0, 0.9)
+    rng = np.random.default_rng(7)
+    tin = grid_tin(x + 11000.0, y + 22000.0, 5.0 + 0.4 * rng.standard_normal((len(x), len(y))))
+    native, numpy_ = (protection.DesignProtection(tin, 1.2, 0.8) for _ in range(2))
+    numpy_.use_native = False
+    poses = []
+    for _ in range(400):
+        pose = MachinePose(11000.0 + rng.uniform(-2, 14), 22000.0 + rng.uniform(-2, 14), 8.0, rng.uniform(0, 6.3),
+                           rng.uniform(-1, 1), rng.normal(0, 0.05), rng.normal(0, 0.05))
+        poses.append((BodyFrame(pose, FOOT), rng.uniform(3, 9), rng.uniform(-6.5, -2), rng.uniform(-3.5, 0.0)))
+    for pose in poses:
+        assert native.clearance(*pose) == numpy_.clearance(*pose) or math.isnan(native.clearance(*pose).distance_m)
+        pts = pose[0].to_site_array(native.samples_body(*pose[1:]))
+        a, b = native.clearance_site(pts), numpy_.clearance_site(pts)
+        assert (a == b) or (math.isnan(a.distance_m) and math.isnan(b.distance_m) and a.uncovered == b.uncovered)
+    assert native.clearances(poses[:7]) == [native.clearance(*p) for p in poses[:7]]
+    covered = [native.clearance(*p) for p in poses if math.isfinite(native.clearance(*p).distance_m)]
+    assert len(covered) > 100 and min(c.distance_m for c in covered) < 0.0 < max(c.distance_m for c in covered)
+
+
+@pytest.mark.parametrize("use_native", [True, False], ids=["c", "numpy"])
+def test_clearance_agrees_with_the_samples_placed_by_hand(use_native):
+    """`clearance` at a pose and `clearance_site` of the same samples placed with
+    `BodyFrame.to_site_array` agree (to the rounding of the two ways of placing them)."""
+    if use_native and protection._native is None:
+        pytest.skip("design protection's C build is absent (no C compiler at install)")
+    prot = protection.DesignProtection(ridge_design(0.3), width_m=1.0, bottom_length_m=0.8)
+    prot.use_native = use_native
+    frame = BodyFrame(MachinePose(0.0, 0.0, 10.0, heading_rad=0.1, swing_rad=0.05, roll_rad=0.02), FOOT)
+    for tip_z in (-1.5, -1.2, -0.9):
+        a = prot.clearance(frame, 6.0, tip_z, -2.0)
+        b = prot.clearance_site(frame.to_site_array(prot.samples_body(6.0, tip_z, -2.0)))
+        assert a.sample == b.sample and a.distance_m == pytest.approx(b.distance_m, abs=1e-12)
+
+
+def test_the_patch_of_the_design_is_kept_while_the_bucket_stays_in_it():
+    """The per-triangle arithmetic is done for a patch around the bucket and kept while the
+    bucket moves within it: a bucket creeping along the design builds a patch about every
+    PATCH_MARGIN_M, not every query; one far away gets its own, and the near one is kept."""
+    flat = grid_tin(np.arange(0, 40.0), np.arange(-6, 7.0), np.full((40, 13), 8.0))
+    prot = protection.DesignProtection(flat, 1.0, 0.8)
+    frame = BodyFrame(MachinePose(0.0, 0.0, 10.0, heading_rad=0.0), FOOT)
+    for i in range(301):  # 6 m along X in 2 cm steps
+        # bucket pointing down: its tip is its lowest sample
+        assert prot.clearance(frame, 3.0 + 0.02 * i, -2.5, -math.pi / 2).distance_m == pytest.approx(frame.pin.h_m - 2.5 - 8.0, abs=1e-9)
+    assert 3 <= prot.patches_built <= 6
+    built = prot.patches_built
+    far = BodyFrame(MachinePose(25.0, 0.0, 10.0, heading_rad=0.0), FOOT)
+    for _ in range(3):
+        prot.clearance(frame, 9.0, -2.5, -math.pi / 2)
+        prot.clearance(far, 6.0, -2.5, -math.pi / 2)
+    assert prot.patches_built == built + 1
 
 
 # ----------------------------------------------------------------------------------------

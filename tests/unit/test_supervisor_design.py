@@ -20,8 +20,8 @@ def judge(settings, now_m: float, flows: dict[str, float], coast_m: float = 0.0,
     `std_h_m`: the pose's height uncertainty (1 sigma)."""
     sup = Supervisor(settings)
 
-    def predict(rates: dict[str, float]) -> float:
-        return now_m + coast_m + sum(GAIN.get(n, 0.0) * r for n, r in rates.items())
+    def predict(rates: list[dict[str, float]]) -> list[float]:
+        return [now_m + coast_m + sum(GAIN.get(n, 0.0) * r for n, r in one.items()) for one in rates]
 
     state = SimpleNamespace(clearance_m=now_m, pose=SimpleNamespace(std_h_m=std_h_m))
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
@@ -174,7 +174,7 @@ def test_a_zone_is_judged_on_the_motion_left_after_design_protection_stops_a_joi
         return p, parts
 
     def clearance(rates):  # the boom presses the bucket deeper, as in `judge`
-        return -tol - 0.01 + 0.05 * rates.get("boom", 0.0)
+        return [-tol - 0.01 + 0.05 * one.get("boom", 0.0) for one in rates]
 
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
     flows = {"swing": 0.0, "arm": 0.0, "boom": -60.0, "bucket": 40.0}

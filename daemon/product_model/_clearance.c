@@ -1,0 +1,263 @@
+/* Design protection's inner loop in C: the signed distance of bucket samples to a patch of
+ * the design TIN. daemon/product_model/protection.py holds the same arithmetic in numpy: the
+ * reference, tested against this, and the fallback where this module is not built.
+ *
+ * clearances(points, features, K, group_size, within, inside_eps): groups of local points.
+ * pose_clearances(poses, features, K, along, across, bottom_offset, origin_x, origin_y,
+ *                 within, inside_eps): the bucket's samples at body-frame poses.
+ *   points     C-contiguous float64 (M, 3): local X, Y (from the TIN's origin) and H
+ *   features   C-contiguous float64 (F, K): the patch's per-triangle rows, in the order of
+ *              protection._FEATURES
+ *   returns    a list, per group or pose, of (signed_m, vertical_m, sample, uncovered, x, y, h):
+ *              the smallest signed distance over the points with design under them, the
+ *              signed vertical distance of that point, its index in the group (-1 and NaNs
+ *              when none has design under it), how many have none, and the point (local).
+ *
+ * For each point: the design's height under it (the largest of the triangles that cover it
+ * in plan, so that a point on a shared edge reads the same in both versions), and the
+ * distance to the nearest face, edge or vertex of the triangles whose plan box comes within
+ * `within` of it, never more than the vertical distance. Built with -ffp-contract=off so that
+ * no multiply-add is fused and both versions round alike.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+enum {
+    AX, AY, AZ, UX, UY, UZ, VX, VY, VZ, WX, WY, WZ, NX, NY, NZ,
+    M00, M01, M10, M11, DHB, DHC, UU, VV, WW, X_LO, X_HI, Y_LO, Y_HI, N_FEATURES
+};
+
+static double edge2(double gx, double gy, double gz, double ex, double ey, double ez, double ee, double gg)
+{
+    double ge = gx * ex + gy * ey + gz * ez;
+    double t = ge / ee;
+    double d2;
+    if (t < 0.0) t = 0.0;
+    if (t > 1.0) t = 1.0;
+    d2 = gg - t * (2.0 * ge - t * ee);
+    return d2 > 0.0 ? d2 : 0.0;
+}
+
+typedef struct {
+    Py_ssize_t k;
+    const double *ax, *ay, *az, *ux, *uy, *uz, *vx, *vy, *vz, *wx, *wy, *wz, *nx, *ny, *nz;
+    const double *m00, *m01, *m10, *m11, *dhb, *dhc, *uu, *vv, *ww, *x_lo, *x_hi, *y_lo, *y_hi;
+    double within, eps;
+} Patch;
+
+static int patch_from(Patch *t, const Py_buffer *feat, Py_ssize_t k_tris, double within, double eps)
+{
+    const double *f = (const double *)feat->buf;
+    if (k_tris < 0 || feat->len != (Py_ssize_t)(N_FEATURES * k_tris * sizeof(double))) {
+        PyErr_SetString(PyExc_ValueError, "clearance: the patch's features must be (F, K) float64");
+        return -1;
+    }
+#define F(row) (f + (row) * k_tris)
+    t->k = k_tris;
+    t->ax = F(AX); t->ay = F(AY); t->az = F(AZ);
+    t->ux = F(UX); t->uy = F(UY); t->uz = F(UZ);
+    t->vx = F(VX); t->vy = F(VY); t->vz = F(VZ);
+    t->wx = F(WX); t->wy = F(WY); t->wz = F(WZ);
+    t->nx = F(NX); t->ny = F(NY); t->nz = F(NZ);
+    t->m00 = F(M00); t->m01 = F(M01); t->m10 = F(M10); t->m11 = F(M11);
+    t->dhb = F(DHB); t->dhc = F(DHC); t->uu = F(UU); t->vv = F(VV); t->ww = F(WW);
+    t->x_lo = F(X_LO); t->x_hi = F(X_HI); t->y_lo = F(Y_LO); t->y_hi = F(Y_HI);
+#undef F
+    t->within = within;
+    t->eps = eps;
+    return 0;
+}
+
+/* The signed distance of one local point to the patch; 0 when no triangle covers it. */
+static int point_clearance(const Patch *t, double qx, double qy, double qz, double *signed_m, double *dv_m)
+{
+    double height = -INFINITY, best2 = INFINITY, dist, dv;
+    double within = t->within, eps = t->eps;
+    Py_ssize_t k;
+    for (k = 0; k < t->k; k++) {
+        double rx, ry, rz, l1, l2, dp, fx, fy, gg, d2;
+        if (t->x_lo[k] > qx + within || t->x_hi[k] < qx - within || t->y_lo[k] > qy + within || t->y_hi[k] < qy - within)
+            continue;
+        rx = qx - t->ax[k];
+        ry = qy - t->ay[k];
+        rz = qz - t->az[k];
+        l1 = t->m00[k] * rx + t->m01[k] * ry;
+        l2 = t->m10[k] * rx + t->m11[k] * ry;
+        if (l1 >= -eps && l2 >= -eps && l1 + l2 <= 1.0 + eps) {
+            double h = t->az[k] + l1 * t->dhb[k] + l2 * t->dhc[k];
+            if (h > height)
+                height = h;
+        }
+        dp = rx * t->nx[k] + ry * t->ny[k] + rz * t->nz[k];
+        fx = rx - dp * t->nx[k];
+        fy = ry - dp * t->ny[k];
+        l1 = t->m00[k] * fx + t->m01[k] * fy;
+        l2 = t->m10[k] * fx + t->m11[k] * fy;
+        if (l1 >= 0.0 && l2 >= 0.0 && l1 + l2 <= 1.0 && dp * dp < best2)
+            best2 = dp * dp;
+        gg = rx * rx + ry * ry + rz * rz;
+        d2 = edge2(rx, ry, rz, t->ux[k], t->uy[k], t->uz[k], t->uu[k], gg);
+        if (d2 < best2) best2 = d2;
+        d2 = edge2(rx, ry, rz, t->vx[k], t->vy[k], t->vz[k], t->vv[k], gg);
+        if (d2 < best2) best2 = d2;
+        {
+            double sx = rx - t->ux[k], sy = ry - t->uy[k], sz = rz - t->uz[k];
+            d2 = edge2(sx, sy, sz, t->wx[k], t->wy[k], t->wz[k], t->ww[k], sx * sx + sy * sy + sz * sz);
+            if (d2 < best2) best2 = d2;
+        }
+    }
+    if (height == -INFINITY)
+        return 0;
+    dv = qz - height;
+    dist = sqrt(best2);
+    if (fabs(dv) < dist)
+        dist = fabs(dv);
+    *signed_m = dv < 0.0 ? -dist : dist;
+    *dv_m = dv;
+    return 1;
+}
+
+/* One group's result: (signed_m, vertical_m, sample, uncovered, x, y, h) of its lowest point. */
+typedef struct {
+    double signed_m, dv_m, x, y, h;
+    Py_ssize_t sample, uncovered;
+} Group;
+
+static void group_add(Group *g, Py_ssize_t i, const Patch *t, double qx, double qy, double qz)
+{
+    double signed_m, dv;
+    if (!point_clearance(t, qx, qy, qz, &signed_m, &dv)) {
+        g->uncovered++;
+        return;
+    }
+    if (g->sample < 0 || signed_m < g->signed_m) {
+        g->signed_m = signed_m;
+        g->dv_m = dv;
+        g->sample = i;
+        g->x = qx;
+        g->y = qy;
+        g->h = qz;
+    }
+}
+
+static void group_init(Group *g)
+{
+    g->signed_m = g->dv_m = g->x = g->y = g->h = NAN;
+    g->sample = -1;
+    g->uncovered = 0;
+}
+
+static PyObject *group_value(const Group *g)
+{
+    return Py_BuildValue("(ddnnddd)", g->signed_m, g->dv_m, g->sample, g->uncovered, g->x, g->y, g->h);
+}
+
+/* clearances(points, features, K, group_size, within, eps): groups of given local points. */
+static PyObject *clearances(PyObject *self, PyObject *args)
+{
+    Py_buffer pts, feat;
+    Py_ssize_t k_tris, group, m, groups, g, i;
+    double within, eps;
+    Patch t;
+    PyObject *out = NULL;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nndd", &pts, &feat, &k_tris, &group, &within, &eps))
+        return NULL;
+    m = pts.len / (Py_ssize_t)(3 * sizeof(double));
+    if (patch_from(&t, &feat, k_tris, within, eps) < 0)
+        goto done;
+    if (group <= 0 || pts.len != (Py_ssize_t)(3 * sizeof(double)) * m || m % group != 0) {
+        PyErr_SetString(PyExc_ValueError, "clearances: the points must be whole groups of (3,) float64");
+        goto done;
+    }
+    groups = m / group;
+    out = PyList_New(groups);
+    if (out == NULL)
+        goto done;
+    for (g = 0; g < groups; g++) {
+        const double *p = (const double *)pts.buf + 3 * g * group;
+        Group r;
+        PyObject *item;
+        group_init(&r);
+        for (i = 0; i < group; i++)
+            group_add(&r, i, &t, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
+        if ((item = group_value(&r)) == NULL) {
+            Py_CLEAR(out);
+            goto done;
+        }
+        PyList_SET_ITEM(out, g, item);
+    }
+done:
+    PyBuffer_Release(&pts);
+    PyBuffer_Release(&feat);
+    return out;
+}
+
+/* pose_clearances(poses, features, K, along, across, bottom_offset, origin_x, origin_y, within, eps):
+ * per pose 15 float64 (pin X, Y, H; ex; ey; ez; tip x, tip z, phi) in site coordinates; the
+ * bucket's samples (along the bottom from the tip, across the width) placed at each pose as
+ * `DesignProtection.samples_body` and `BodyFrame.to_site` place them, then shifted to the
+ * patch's local coordinates. The point of each result is in local coordinates. */
+static PyObject *pose_clearances(PyObject *self, PyObject *args)
+{
+    Py_buffer poses, feat, along, across;
+    Py_ssize_t k_tris, n_poses, n, j, i;
+    double bottom_offset, ox, oy, within, eps;
+    Patch t;
+    PyObject *out = NULL;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*ny*y*ddddd", &poses, &feat, &k_tris, &along, &across, &bottom_offset, &ox, &oy,
+                          &within, &eps))
+        return NULL;
+    if (patch_from(&t, &feat, k_tris, within, eps) < 0)
+        goto done;
+    n = along.len / (Py_ssize_t)sizeof(double);
+    n_poses = poses.len / (Py_ssize_t)(15 * sizeof(double));
+    if (across.len != along.len || poses.len != n_poses * (Py_ssize_t)(15 * sizeof(double))) {
+        PyErr_SetString(PyExc_ValueError, "pose_clearances: 15 float64 per pose, and as many across as along");
+        goto done;
+    }
+    out = PyList_New(n_poses);
+    if (out == NULL)
+        goto done;
+    for (j = 0; j < n_poses; j++) {
+        const double *q = (const double *)poses.buf + 15 * j;
+        const double *al = (const double *)along.buf, *ac = (const double *)across.buf;
+        double a = q[14] + Py_MATH_PI - bottom_offset, ca = cos(a), sa = sin(a);
+        Group r;
+        PyObject *item;
+        group_init(&r);
+        for (i = 0; i < n; i++) {
+            double bx = q[12] + al[i] * ca, by = ac[i], bz = q[13] + al[i] * sa;
+            double x = q[0] + bx * q[3] + by * q[6] + bz * q[9];
+            double y = q[1] + bx * q[4] + by * q[7] + bz * q[10];
+            double h = q[2] + bx * q[5] + by * q[8] + bz * q[11];
+            group_add(&r, i, &t, x - ox, y - oy, h);
+        }
+        if ((item = group_value(&r)) == NULL) {
+            Py_CLEAR(out);
+            goto done;
+        }
+        PyList_SET_ITEM(out, j, item);
+    }
+done:
+    PyBuffer_Release(&poses);
+    PyBuffer_Release(&feat);
+    PyBuffer_Release(&along);
+    PyBuffer_Release(&across);
+    return out;
+}
+
+static PyMethodDef methods[] = {
+    {"clearances", clearances, METH_VARARGS, "Signed distances of groups of local points to a patch of a TIN."},
+    {"pose_clearances", pose_clearances, METH_VARARGS, "Signed distances of the bucket at body-frame poses to a patch of a TIN."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_clearance", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit__clearance(void)
+{
+    return PyModule_Create(&module);
+}
