@@ -232,7 +232,7 @@ class ControlTick:
     def step(self, sensors: SensorCache, state: MachineState, commands: Commands, t_s: float,
              bus: BusHealth | None = None, filter_resets: dict[str, int] | None = None,
              predict_clearance: Callable[[list[dict[str, float]]], list[float | None]] | None = None,
-             predict_front: Callable[[dict[str, float] | None], Any] | None = None) -> TickResult:
+             predict_front: Callable[[list[dict[str, float] | None]], list[Any]] | None = None) -> TickResult:
         """One tick: `sensors` says what was heard when (staleness), `state` is the filtered
         estimate at `t_s` (body-frame joint angles). The supervisor's findings are applied
         before any valve command is encoded."""
@@ -408,7 +408,7 @@ class Controller:
                 out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)
                 commands = replace(commands, references=out.references, motion=out.motion)
                 self.tick_fn.supervisor.work_zones = self.cycle.exclusion_zones
-            result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.front_after)
+            result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.fronts_after)
             frames = [self.codec.encode_valve_command(cmd) for cmd in result.valve_commands]
         except Exception as exc:  # noqa: BLE001 - any failure must end in Block
             self.tick_fn.lifecycle = Lifecycle.FAULT

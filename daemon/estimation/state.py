@@ -19,7 +19,7 @@ from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.geometry import frames
 from daemon.geometry.frames import boom_plane_pitch_rad
-from daemon.geometry.kinematics import Pose, forward, front_points_body
+from daemon.geometry.kinematics import Pose, forward, front_points_body_many
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.codec import (
     EncoderReading,
@@ -53,7 +53,7 @@ class Estimator:
         self.lookahead_s, self.valve_response_s = stopping_times_s(settings)
         self.brake_rad_s2 = {name: joint.max_accel_rad_s2 for name, joint in settings.joints.items()}
         self._frame = None  # the body frame and joints of the last estimate, for clearances_after
-        self._machine = None  # the machine pose of the last estimate, for front_after
+        self._machine = None  # the machine pose of the last estimate, for fronts_after
         self._joints: dict[str, JointEstimate] = {}
         est = settings.estimation
         self.joint_of_node = {j.encoder_node: n for n, j in settings.joints.items()}
@@ -139,22 +139,29 @@ class Estimator:
         stop = rate * self.valve_response_s + rate * abs(rate) / (2.0 * self.brake_rad_s2[name])
         return joint.angle_rad + rates_rad_s.get(name, 0.0) * self.lookahead_s + stop
 
-    def front_after(self, rates_rad_s: dict[str, float] | None) -> tuple[np.ndarray, np.ndarray] | None:
+    def fronts_after(self, rates: list[dict[str, float] | None]) -> list[tuple[np.ndarray, np.ndarray] | None]:
         """Site X/Y/H of the front's points (`kinematics.front_points_body`: the boom, the arm,
-        the bucket's outline at both side plates) and their parts, where the joint rates
-        (swing included) take them in the lookahead time and the stopping distance, from the
-        last estimate; with None, where they are now (None without a pose). The points are the
-        same ones, in the same order, in both."""
+        the bucket's outline at both side plates) and their parts, for each set of joint rates
+        (swing included): where they take the front in the lookahead time and the stopping
+        distance, from the last estimate; for None, where it is now. All None without a pose.
+        The points are the same ones, in the same order, in every result."""
         if self._machine is None:
-            return None
-        if rates_rad_s is None:
-            angles = {n: self._joints[n].angle_rad for n in ("boom", "arm", "bucket", "swing")}
-        else:
-            angles = {n: self._ahead(n, rates_rad_s) for n in ("boom", "arm", "bucket", "swing")}
+            return [None] * len(rates)
+        names = ("boom", "arm", "bucket", "swing")
+        angles = np.array([[self._joints[n].angle_rad for n in names] if r is None else [self._ahead(n, r) for n in names]
+                           for r in rates])
+        x, y, z, parts = front_points_body_many(angles[:, 0], angles[:, 1], angles[:, 2], self.geometry)
         m = self._machine
-        machine = frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, angles["swing"], m.pitch_rad, m.roll_rad)
-        body, parts = front_points_body(angles["boom"], angles["arm"], angles["bucket"], self.geometry)
-        return frames.BodyFrame(machine, self.geometry).to_site_array(body), parts
+        out = []
+        for i, swing in enumerate(angles[:, 3]):
+            f = frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, float(swing), m.pitch_rad,
+                                                    m.roll_rad), self.geometry)
+            pin, ex, ey, ez = f.pin, f.ex, f.ey, f.ez
+            site = np.empty((len(y), 3))
+            for c, origin in enumerate((pin.x_m, pin.y_m, pin.h_m)):
+                site[:, c] = origin + x[i] * ex[c] + y * ey[c] + z[i] * ez[c]
+            out.append((site, parts))
+        return out
 
     def clearances_after(self, rates: list[dict[str, float]]) -> list[float | None]:
         """Clearance above the design where each set of joint rates (the swing's included)

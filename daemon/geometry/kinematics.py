@@ -414,29 +414,49 @@ def front_points_body(theta1: float, theta2: float, theta3: float, geometry,
     it), the arm's rear end beyond the arm pin, the cylinders and the bucket linkage are left
     out, and so is the boom's and the arm's own width; the margin the caller grows the zone by
     has to cover them."""
-    a12 = theta1 + theta2
-    phi = a12 + theta3
-    l1, l2 = geometry.boom_length_m, geometry.arm_length_m
-    arm_pin_x, arm_pin_z = l1 * math.cos(theta1), l1 * math.sin(theta1)
-    pin_x, pin_z = arm_pin_x + l2 * math.cos(a12), arm_pin_z + l2 * math.sin(a12)
-    n_boom = max(2, math.ceil(l1 / step_m) + 1)
-    n_arm = max(2, math.ceil(l2 / step_m) + 1)
-    f_boom = np.linspace(0.0, 1.0, n_boom)
-    f_arm = np.linspace(0.0, 1.0, n_arm)[1:]  # the arm pin is the boom's last point
-    tip = forward(theta1, theta2, theta3, geometry)
-    corners = np.array(bucket_outline(tip.x_m, tip.z_m, phi, geometry))
-    # the outline's corners, then the middle of each edge (rim -> tip is 0.85 L3 long)
-    outline = np.vstack([corners, 0.5 * (corners + np.roll(corners, -1, axis=0))])
-    k = len(outline)
-    a = n_boom + len(f_arm)
-    pts = np.zeros((a + 2 * k, 3))
-    pts[:n_boom, 0], pts[:n_boom, 2] = f_boom * arm_pin_x, f_boom * arm_pin_z
-    pts[n_boom:a, 0] = arm_pin_x + f_arm * (pin_x - arm_pin_x)
-    pts[n_boom:a, 2] = arm_pin_z + f_arm * (pin_z - arm_pin_z)
-    pts[a:] = at_side_plates(outline[:, 0], outline[:, 1], geometry.bucket_width_m)
-    parts = np.concatenate([np.zeros(n_boom, dtype=np.int8), np.ones(len(f_arm), dtype=np.int8),
+    x, y, z, parts = front_points_body_many(np.array([theta1]), np.array([theta2]), np.array([theta3]), geometry, step_m)
+    return np.column_stack([x[0], y, z[0]]), parts
+
+
+@functools.lru_cache(maxsize=16)
+def _front_layout(geometry, step_m: float):
+    """Where `front_points_body`'s points sit, pose-free: the boom's and the arm's points as
+    shares of their length, the outline's points as (a, c) profile coefficients times L3 (the
+    middle of an edge: the mean of its ends'), each point's y and part."""
+    l1, l2, l3 = geometry.boom_length_m, geometry.arm_length_m, geometry.bucket_length_m
+    f_boom = np.linspace(0.0, 1.0, max(2, math.ceil(l1 / step_m) + 1))
+    f_arm = np.linspace(0.0, 1.0, max(2, math.ceil(l2 / step_m) + 1))[1:]  # the arm pin is the boom's last point
+    corners = np.array(BUCKET_PROFILE)
+    profile = np.vstack([corners, 0.5 * (corners + np.roll(corners, -1, axis=0))])
+    a = l3 * np.tile(profile[:, 0] - 1.0, 2)  # both side plates, from the tip
+    c = l3 * np.tile(profile[:, 1], 2)
+    k = len(profile)
+    half = 0.5 * geometry.bucket_width_m
+    y = np.concatenate([np.zeros(len(f_boom) + len(f_arm)), np.full(k, half), np.full(k, -half)])
+    parts = np.concatenate([np.zeros(len(f_boom), dtype=np.int8), np.ones(len(f_arm), dtype=np.int8),
                             np.full(2 * k, 2, dtype=np.int8)])
-    return pts, parts
+    for arr in (f_boom, f_arm, a, c, y, parts):
+        arr.setflags(write=False)
+    return f_boom, f_arm, a, c, y, parts
+
+
+def front_points_body_many(theta1, theta2, theta3, geometry, step_m: float = FRONT_STEP_M):
+    """`front_points_body` for n poses at once (arrays of n joint angles): x and z, each
+    (n, N); y (N,) and the parts (N,), the same for every pose."""
+    f_boom, f_arm, a, c, y, parts = _front_layout(geometry, step_m)
+    t1 = np.asarray(theta1, dtype=float)[:, None]
+    a12 = t1 + np.asarray(theta2, dtype=float)[:, None]
+    phi = a12 + np.asarray(theta3, dtype=float)[:, None]
+    l1, l2 = geometry.boom_length_m, geometry.arm_length_m
+    arm_x, arm_z = l1 * np.cos(t1), l1 * np.sin(t1)
+    pin_x, pin_z = arm_x + l2 * np.cos(a12), arm_z + l2 * np.sin(a12)
+    ux, uz = np.cos(phi), np.sin(phi)
+    # the tip is pin + L3 u; an outline point is tip + L3 ((a - 1) u + c v), v = u turned +90 deg
+    tip_x = pin_x + geometry.bucket_length_m * ux
+    tip_z = pin_z + geometry.bucket_length_m * uz
+    x = np.concatenate([f_boom * arm_x, arm_x + f_arm * (pin_x - arm_x), tip_x + (a * ux - c * uz)], axis=1)
+    z = np.concatenate([f_boom * arm_z, arm_z + f_arm * (pin_z - arm_z), tip_z + (a * uz + c * ux)], axis=1)
+    return x, y, z, parts
 
 
 def at_side_plates(x_m, z_m, width_m: float) -> np.ndarray:

@@ -107,7 +107,7 @@ def zone_alarms(settings, now_pts, ahead_pts, parts):
     sup.exclusion_zones.append(ExclusionZone("cab", 0.0, 0.0, 1.0, 3.0))
 
     def predict(rates):
-        return (now_pts, parts) if rates is None else (ahead_pts, parts)
+        return [(now_pts, parts) if r is None else (ahead_pts, parts) for r in rates]
 
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
     alarms = sup.after_control(measured, measured, {}, {"swing": 50.0, "boom": 0.0, "arm": 0.0, "bucket": 0.0},
@@ -173,13 +173,16 @@ def test_a_zone_is_judged_on_the_motion_left_after_design_protection_stops_a_joi
         p[0, 0] += -0.5 * rates.get("bucket", 0.0) - 1.0 * rates.get("boom", 0.0)  # m per rad/s
         return p, parts
 
+    def fronts(rates):
+        return [front(r) for r in rates]
+
     def clearance(rates):  # the boom presses the bucket deeper, as in `judge`
         return [-tol - 0.01 + 0.05 * one.get("boom", 0.0) for one in rates]
 
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
     flows = {"swing": 0.0, "arm": 0.0, "boom": -60.0, "bucket": 40.0}
     alarms = sup.after_control(measured, measured, {}, flows, SimpleNamespace(valve_flows={}), True, 1.0,
-                               SimpleNamespace(clearance_m=-tol - 0.01, pose=SimpleNamespace(std_h_m=0.0)), clearance, front)
+                               SimpleNamespace(clearance_m=-tol - 0.01, pose=SimpleNamespace(std_h_m=0.0)), clearance, fronts)
     codes = [(a.code, a.joint) for a in alarms if a.code in ("DESIGN_SURFACE", "EXCLUSION_ZONE")]
     assert ("DESIGN_SURFACE", "boom") in codes, codes
     assert ("EXCLUSION_ZONE", None) in codes, "the curl alone takes the point into the post"
