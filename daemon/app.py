@@ -651,8 +651,8 @@ class JobTruth:
         plant = sim.plant
         x, y, h = plant.tip_site()
         design = self.cycle.site.design
-        d = design.heights_at(np.array([x]), np.array([y]))[0]
-        if not np.isfinite(d):
+        d = design.height_at(x, y)
+        if not math.isfinite(d):
             return
         if d - h > self.overdig_m:
             self.overdig_vertical_m = max(self.overdig_vertical_m, float(d - h))

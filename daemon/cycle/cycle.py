@@ -1006,8 +1006,7 @@ class WorkCycle:
         ways: dict[str, float] = {}
         plan = self.plan
         if plan is not None:
-            q = plan.joints_at(self.plan_t)
-            r = plan.rates_at(self.plan_t)
+            q, r = plan.joints_and_rates_at(self.plan_t)
             moving = speed * (self.unload_speed if self.phase is Phase.UNLOAD else 1.0)
             # at the plan's end, or held where the plan may not go on yet (the approach before
             # the swing has arrived, the bucket over the truck): the reference is not moving,

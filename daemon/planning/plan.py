@@ -84,6 +84,7 @@ class Plan:
         self.info = info
         self.geometry = geometry
         self.joints = joints
+        self._segments: list[tuple[str, float, float]] | None = None
 
     # -- the samples ------------------------------------------------------------------------
     @property
@@ -111,7 +112,13 @@ class Plan:
         return len(self.path)
 
     def segments(self) -> list[tuple[str, float, float]]:
-        """(name, t_start_s, t_end_s) of each segment in order."""
+        """(name, t_start_s, t_end_s) of each segment in order (worked out once: a plan is not
+        changed after it is made)."""
+        if self._segments is None:
+            self._segments = self._find_segments()
+        return list(self._segments)
+
+    def _find_segments(self) -> list[tuple[str, float, float]]:
         out: list[tuple[str, float, float]] = []
         seg, t = self.path.segment, self.timing.t_s
         start = 0
@@ -127,6 +134,11 @@ class Plan:
         """Joint targets (boom, arm, bucket) at time t_s from the plan's start."""
         angles, _ = timing.at_time(self.q, self.timing, t_s)
         return kin.JointAngles(*map(float, angles))
+
+    def joints_and_rates_at(self, t_s: float) -> tuple[kin.JointAngles, kin.JointAngles]:
+        """`joints_at` and `rates_at` in one reading of the plan (the tick wants both)."""
+        angles, rates = timing.at_time(self.q, self.timing, t_s)
+        return kin.JointAngles(*map(float, angles)), kin.JointAngles(*map(float, rates))
 
     def rates_at(self, t_s: float) -> kin.JointAngles:
         """Joint target rates (rad/s) at t_s, the feedforward: continuous, within the rate

@@ -65,6 +65,9 @@ class Tin:
         self.dhb = pts[i1, 2] - self.ha
         self.dhc = pts[i2, 2] - self.ha
         self._build_index(lx, ly, cell_m)
+        # the per-triangle figures as lists of floats, for `height_at`
+        self._scalars = tuple(a.tolist() for a in (self.ax, self.ay, self.m00, self.m01, self.m10, self.m11))
+        self._heights = tuple(a.tolist() for a in (self.ha, self.dhb, self.dhc))
 
     # ------------------------------------------------------------------------------------
     # Index
@@ -165,8 +168,26 @@ class Tin:
         return out
 
     def height_at(self, x_m: float, y_m: float) -> float:
-        """Height H [m] at one site point; NaN outside the TIN."""
-        return float(self.heights_at(x_m, y_m)[0])
+        """Height H [m] at one site point; NaN outside the TIN. The arithmetic of `heights_at`
+        on plain floats (a few triangles of one cell: numpy's set-up would cost more)."""
+        x, y = x_m - self.origin_xy[0], y_m - self.origin_xy[1]
+        c = self.cell_m
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return math.nan
+        ci, cj = math.floor(x / c), math.floor(y / c)
+        if not (0 <= ci < self.ni and 0 <= cj < self.nj):
+            return math.nan
+        cell = ci * self.nj + cj
+        out = math.nan
+        ax, ay, m00, m01, m10, m11 = self._scalars
+        ha, dhb, dhc = self._heights
+        for k in self.cell_tris[self.cell_start[cell]:self.cell_start[cell + 1]].tolist():
+            dx, dy = x - ax[k], y - ay[k]
+            l1 = m00[k] * dx + m01[k] * dy
+            l2 = m10[k] * dx + m11[k] * dy
+            if l1 >= -INSIDE_EPS and l2 >= -INSIDE_EPS and l1 + l2 <= 1.0 + INSIDE_EPS:
+                out = ha[k] + l1 * dhb[k] + l2 * dhc[k]  # the last that covers it, as heights_at
+        return out
 
     def section(self, x0_m: float, y0_m: float, azimuth_rad: float, s0_m: float, s1_m: float) -> list[tuple[np.ndarray, np.ndarray]]:
         """The vertical section along the line through (x0, y0) with grid azimuth

@@ -186,7 +186,7 @@ def test_a_plan_held_at_a_limit_gives_references_that_stand_still():
     segments = [("approach", 0.0, 1.0), ("cutting", 1.0, 3.0)]
     q, r = np.array([-0.2, -1.5, -1.0]), np.array([-0.1, -0.3, 0.2])
     plan = SimpleNamespace(duration_s=3.0, segments=lambda: segments, segment_at=lambda t: "approach" if t <= 1.0 else "cutting",
-                           joints_at=lambda t: q, rates_at=lambda t: r, mode="trench", request=None)
+                           joints_and_rates_at=lambda t: (q, r), mode="trench", request=None)
     cycle.plan, cycle.phase = plan, Phase.TRAVEL
     cycle.swing_target, cycle.swing_gate_z, cycle.truck_sector = 0.5, None, None  # still swinging back
     cycle.swing_ref.reset(0.0)
