@@ -24,7 +24,7 @@ import numpy as np
 
 from daemon.cycle.phases import MOVING_PHASES
 from daemon.cycle.site import depth_below
-from daemon.loop import CommandSource, Controller, TimingStats
+from daemon.loop import CommandSource, Controller, TickSchedule, TimingStats
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.gcwatch import GcPauses
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings, can_bus_kwargs, load_site_file
@@ -35,6 +35,9 @@ log = logging.getLogger("backhoe.run")
 
 SHUTDOWN_BLOCK_CYCLES = 5
 SOURCE_CHECK_S = 0.5  # how often source staleness is logged (edges only)
+# How often the service's slow loop looks around (watchdog, lifecycle, sources, status): the
+# ticks run on their own timer and on the sensor frames, never from here.
+HOUSEKEEPING_S = 0.02
 # A tick that computes this long is logged with what the work cycle was doing and whether a
 # garbage collection ran in it (a tick of 100 ms leaves the frames queued behind it old).
 SLOW_TICK_S = 0.03
@@ -79,11 +82,14 @@ class ServiceReport:
 class FieldService:
     """The controller as an asyncio service on a real bus: `run()` until stopped.
 
-    Ticks run as soon as a complete set of joint readings has arrived, once the frames waiting
-    with it are all taken in (`CanPort`'s batch); a deadline tick (1.5 periods after the last
-    one) keeps valve commands flowing as Block when the set does not complete. Around the ticks: systemd notification (READY, STATUS,
-    WATCHDOG only while the loop is healthy, STOPPING), the CAN recording, staleness logging,
-    and on the way out Block on every valve for several cycles before the bus closes.
+    Ticks run on the tick schedule (`daemon.loop.TickSchedule`): as soon as a complete set of
+    joint readings has arrived, once the frames waiting with it are all taken in (`CanPort`'s
+    batch), when that is near the tick's due time; else on a timer at the due time (a set came
+    early) or a little after it (no set: valve commands keep their period, Block when the
+    readings go stale). Around the ticks, on a slow loop of their own: systemd notification
+    (READY, STATUS, WATCHDOG only while the loop is healthy, STOPPING), the CAN recording,
+    staleness logging, and on the way out Block on every valve for several cycles before the
+    bus closes.
     """
 
     def __init__(self, settings: Settings, site: SiteSettings, operator: CommandSource,
@@ -108,6 +114,9 @@ class FieldService:
         self.asbuilt = asbuilt
         self.controller = Controller(settings, self.codec, operator, site, protection, cycle)
         self.stats = TimingStats(self.period)
+        self.schedule = TickSchedule(self.period)
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at: float | None = None
         self.report = ServiceReport()
         svc = service_settings(settings)
         self.notifier = ServiceNotifier.from_environ()
@@ -121,6 +130,8 @@ class FieldService:
         self.stale_sources: set[str] = set()
         self.gc_pauses = GcPauses()
         self.t_set_complete: float | None = None  # a set of joint frames completed in this batch, received then
+        self._t_set_waiting: float | None = None  # a set that came early for its tick, received then
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # -- the hot path --------------------------------------------------------------------
 
@@ -129,12 +140,12 @@ class FieldService:
         if self.recorder is not None:
             self.recorder.sent_all(frames, t_s)
 
-    def _tick(self, t_trigger_s: float, by_deadline: bool) -> None:
+    def _tick(self, t_set_s: float | None) -> None:
+        """One tick now; `t_set_s`: when the sensor set it runs on completed (None: none came)."""
         t0, c0 = time.perf_counter(), time.thread_time()
         t_start = self.clock()
-        if by_deadline:
-            lateness = t_start - self.t_last_tick - self.period
-            self.controller.tick_fn.supervisor.note_tick_lateness(lateness, self.period)
+        lateness = self.schedule.ticked(t_start)
+        self.controller.tick_fn.supervisor.note_tick_lateness(lateness, self.period)
         frames = self.controller.tick(t_start)  # never raises: a failing stage yields Block
         c_send = time.thread_time()
         try:
@@ -148,9 +159,32 @@ class FieldService:
         self.health.tick(t_start)
         self.t_last_tick = t_start
         compute, cpu = time.perf_counter() - t0, time.thread_time() - c0
-        self.stats.record(t_start, None if by_deadline else self.clock() - t_trigger_s, compute, cpu, by_deadline)
+        self.stats.record(t_start, None if t_set_s is None else self.clock() - t_set_s, compute, cpu, t_set_s is None,
+                          lateness)
         if compute > SLOW_TICK_S:
             self._slow_tick(t_start, t0, compute, cpu)
+        self.handler_cpu_s += time.thread_time() - c0
+        self._arm()
+
+    def _arm(self) -> None:
+        """The timer for the next tick the sensors do not trigger (set again when that moves)."""
+        if self._loop is None or self.stop.is_set():
+            return
+        when = self.schedule.wakeup_s()
+        if self._timer is not None:
+            if self._timer_at == when:
+                return
+            self._timer.cancel()
+        self._timer_at = when
+        self._timer = self._loop.call_at(when, self._on_timer)
+
+    def _on_timer(self) -> None:
+        self._timer = self._timer_at = None
+        if self.schedule.due(self.clock()):
+            self._tick(self._t_set_waiting)
+            self._t_set_waiting = None
+        else:
+            self._arm()  # woken a little early (the loop's clock resolution): again
 
     def _slow_tick(self, t_s: float, t0_perf: float, compute_s: float, cpu_s: float) -> None:
         gc_pause = self.gc_pauses.during(t0_perf)
@@ -174,12 +208,17 @@ class FieldService:
 
     def _on_batch(self) -> None:
         """The frames that were waiting are all in: a set completed among them ticks now, on
-        the freshest of every source (not on the first set, with the rest still queued)."""
-        t_trigger, self.t_set_complete = self.t_set_complete, None
-        if t_trigger is not None:
-            c0 = time.thread_time()
-            self._tick(t_trigger, by_deadline=False)
-            self.handler_cpu_s += time.thread_time() - c0
+        the freshest of every source (not on the first set, with the rest still queued), when
+        the schedule says it is its tick's time; else it waits for its due time."""
+        t_set, self.t_set_complete = self.t_set_complete, None
+        if t_set is None:
+            return
+        if self.schedule.on_set(t_set):
+            self._t_set_waiting = None
+            self._tick(t_set)
+        else:
+            self._t_set_waiting = t_set
+            self._arm()
 
     # -- the slow loop -------------------------------------------------------------------
 
@@ -224,25 +263,23 @@ class FieldService:
         gc.freeze()
         self.gc_pauses.install()
         t_begin, cpu_begin = clock(), time.process_time()
+        self._loop = loop
         self._send(controller.startup_frames(t_begin), t_begin)
+        self.schedule.start(clock())
         self.port.start(self._on_frame, self._on_batch)
         self.t_last_tick = clock()
+        self._arm()
         log.info("bus %s:%s open; INACTIVE, valves Block", settings.can.interface, settings.can.channel)
         self.notifier.ready(status="INACTIVE, valves Block")
         last_state = None
         t_sources = clock()
         try:
             while not self.stop.is_set():
-                deadline = self.t_last_tick + 1.5 * self.period
                 try:
-                    await asyncio.wait_for(self.stop.wait(), timeout=max(0.0, deadline - clock()))
+                    await asyncio.wait_for(self.stop.wait(), timeout=HOUSEKEEPING_S)
                     break
                 except asyncio.TimeoutError:
                     pass
-                if clock() >= self.t_last_tick + 1.5 * self.period:
-                    c0 = time.thread_time()
-                    self._tick(clock(), by_deadline=True)
-                    self.handler_cpu_s += time.thread_time() - c0
                 if self.port.reader_error is not None:
                     report.error = f"CAN receive failed: {self.port.reader_error}"
                     controller.bus.failed = report.error
@@ -267,6 +304,9 @@ class FieldService:
         finally:
             t_stop = clock()
             self.notifier.stopping("stopping: valves Block")
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
             self.port.stop()
             try:
                 for i in range(SHUTDOWN_BLOCK_CYCLES):
@@ -423,12 +463,14 @@ def run_lockstep(
     on_step: Callable[[float, Controller, Any], None] | None = None,
     cycle: Any = None,
     frame_delay_s: tuple[float, float] = (0.0, 0.0),
+    host_delay_s: Callable[[float], float] | None = None,
 ) -> LockstepResult:
     """Controller and plant on one simulated clock, stepped at the physics step.
 
     `transport` "direct" hands frames from one to the other; "virtual" sends them over a
     python-can virtual bus (plant on one end, controller on the other). The controller ticks
-    when its sensor set completes, or at its deadline, exactly as the service does.
+    on the tick schedule (`daemon.loop.TickSchedule`): when its sensor set completes near the
+    tick's due time, else at the due time, exactly as the service does.
     `frame_delay_s` (to the controller, to the machine) holds the frames back that long, in
     whole physics steps, as a slower bus, a gateway or a busy host would; the controller
     stamps them when they reach it (its clock, not the sample's), as the service does.
@@ -470,8 +512,10 @@ def run_lockstep(
         return trigger
 
     wall0 = time.perf_counter()
-    t_last_tick = 0.0
+    schedule = TickSchedule(period)
+    schedule.start(0.0)
     to_sim(controller.startup_frames(0.0), 0.0)
+    tick_at: float | None = None  # a tick called for, to run then (host_delay_s)
     try:
         for k in range(1, n_steps + 1):
             t = k * step_s
@@ -486,12 +530,17 @@ def run_lockstep(
                 while to_controller_late and to_controller_late[0][0] <= t + 1e-9:
                     frames.extend(to_controller_late.popleft()[1])
             trigger = to_controller(frames, t)
-            if trigger or t - t_last_tick >= 1.5 * period - 1e-9:
+            if tick_at is None and ((trigger and schedule.on_set(t)) or schedule.due(t)):
+                tick_at = t + (host_delay_s(t) if host_delay_s is not None else 0.0)
+            elif trigger and tick_at is not None:
+                schedule.on_set(t)  # a fresher set for the tick that waits for the host
+            if tick_at is not None and t >= tick_at - 1e-9:
+                tick_at = None
+                controller.tick_fn.supervisor.note_tick_lateness(schedule.ticked(t), period)
                 if delay_down > 0.0:
                     to_sim_late.append((t + delay_down, controller.tick(t)))
                 else:
                     to_sim(controller.tick(t), t)
-                t_last_tick = t
                 trace_t.append(t)
                 truth = sim.body_angles()
                 for name in JOINT_NAMES:

@@ -362,7 +362,7 @@ class Controller:
         self.tick_fn = ControlTick(settings)
         self.valves = [joint.valve for _, joint in settings.joints.items()]
         self.fresh: set[str] = set()
-        self.t_heartbeat_s: float | None = None
+        self.t_heartbeat_due_s: float | None = None  # when the next heartbeat is due (its own 100 ms schedule)
         self.heartbeat_sequence = HEARTBEAT_INITIAL
         self.nmt_sent_s: dict[int, float] = {}
         self.last: TickResult | None = None
@@ -441,10 +441,16 @@ class Controller:
         return [self.codec.encode_valve_command(ValveCommand.block(valve)) for valve in self.valves]
 
     def _heartbeat(self, t_s: float, force: bool = False) -> list[Frame]:
+        """The ISO 11783-7 heartbeat, on a schedule of its own: due every heartbeat period from
+        the first, it goes with the tick nearest its due time (within half a tick period), so
+        that its mean period is the heartbeat period whatever the ticks' phase; after a stall
+        the schedule starts again from the tick that sends it."""
         period = self.settings.valves.heartbeat_period_s
-        if not force and self.t_heartbeat_s is not None and t_s - self.t_heartbeat_s < period - 1e-6:
+        due = self.t_heartbeat_due_s
+        if not force and due is not None and t_s < due - 0.5 * self.tick_fn.period_s:
             return []
-        self.t_heartbeat_s = t_s
+        due = t_s + period if force or due is None else due + period
+        self.t_heartbeat_due_s = due if due > t_s else t_s + period
         frame = self.codec.encode_heartbeat(self.heartbeat_sequence)
         self.heartbeat_sequence = 0 if self.heartbeat_sequence >= 250 else self.heartbeat_sequence + 1
         return [frame]
@@ -463,42 +469,142 @@ class Controller:
 
 
 # ----------------------------------------------------------------------------------------
+# When the tick runs
+
+# The tick schedule's defaults, in periods: a set may trigger its tick this early, the tick runs
+# this late without one, and the schedule follows the sets' phase by at most this a tick.
+SET_EARLY_PERIODS = 0.5
+GRACE_PERIODS = 0.3
+PHASE_SLEW_PERIODS = 0.005
+# A tick that starts more than this after its due time has missed its own schedule (overrun).
+LATE_PERIODS = 0.5
+
+
+class TickSchedule:
+    """When the control tick runs: on its own schedule, a tick due every period.
+
+    A complete set of joint readings triggers its tick as soon as it is taken in, when it comes
+    no earlier than `early_s` before the tick's due time, so that the valve commands follow
+    the encoders by the frames' own latency; one that comes earlier waits for the due time. With
+    no set, the tick runs `grace_s` after its due time all the same (valve commands on their
+    period whatever the sensors do: the valve nodes Block after 3 silent periods). The schedule
+    follows the sets' phase, by at most `slew` of a period a tick, never their rate: encoders
+    whose frames come late (a busy bus, a sluggish simulator) do not slow the valve commands,
+    and a set a few milliseconds off its time moves the schedule toward it over many ticks.
+    After a stall the schedule goes on from the first due time ahead (no burst of catch-up
+    ticks), and `missed` counts the ticks skipped. Pure: times in, decisions out.
+
+    The service asks `on_set(t)` when a set completes and runs the tick at once when it says
+    so; else it wakes at `wakeup_s()` and asks `due(t)`. Either way it calls `ticked(t)` with
+    the tick's start, which says how late the tick was against its due time."""
+
+    def __init__(self, period_s: float, early_s: float | None = None, grace_s: float | None = None,
+                 slew: float = PHASE_SLEW_PERIODS):
+        if period_s <= 0.0:
+            raise ValueError(f"period_s must be > 0, got {period_s}")
+        self.period_s = period_s
+        self.early_s = SET_EARLY_PERIODS * period_s if early_s is None else early_s
+        self.grace_s = GRACE_PERIODS * period_s if grace_s is None else grace_s
+        self.slew_s = slew * period_s
+        self.due_s: float | None = None  # the next tick's due time
+        self.anchored = False  # a set has set the schedule's phase
+        self.missed = 0  # due times skipped after stalls
+        self._set_s: float | None = None  # a set taken in for the next tick, and when
+
+    def start(self, t_s: float) -> None:
+        """The schedule starts at `t_s`: a tick is due a period later (the first set to come
+        triggers its tick at once and sets the phase)."""
+        self.due_s = t_s + self.period_s
+        self.anchored = False
+        self._set_s = None
+
+    def on_set(self, t_s: float) -> bool:
+        """A complete set of joint readings at `t_s`: whether its tick runs now."""
+        if self.due_s is None or not self.anchored:
+            self.due_s, self.anchored = t_s, True
+        self._set_s = t_s
+        return t_s >= self.due_s - self.early_s
+
+    @property
+    def set_waiting(self) -> bool:
+        return self._set_s is not None
+
+    def wakeup_s(self) -> float:
+        """When the tick is due without a trigger: its due time with a set waiting for it, else
+        the due time and the grace."""
+        assert self.due_s is not None, "start() the schedule first"
+        return self.due_s if self._set_s is not None else self.due_s + self.grace_s
+
+    def due(self, t_s: float) -> bool:
+        """Whether the tick is due at `t_s` without a set triggering it."""
+        return self.due_s is not None and t_s >= self.wakeup_s() - 1e-9
+
+    def ticked(self, t_s: float) -> float:
+        """The tick ran at `t_s`; its lateness against its due time (0 when on time or early).
+        The schedule moves on a period, toward the phase of the set it ran on."""
+        assert self.due_s is not None, "start() the schedule first"
+        due = self.due_s
+        step = self.period_s
+        if self._set_s is not None:
+            step += min(self.slew_s, max(-self.slew_s, self._set_s - due))
+        self._set_s = None
+        nxt = due + step
+        if t_s > nxt + self.grace_s:
+            skipped = math.floor((t_s - nxt) / self.period_s) + 1
+            nxt += skipped * self.period_s
+            self.missed += skipped
+        self.due_s = nxt
+        return max(0.0, t_s - due)
+
+
+# ----------------------------------------------------------------------------------------
 # Timing statistics
 
 
 class TimingStats:
-    """Per-tick timing: sensor-frame-to-valve-frame latency, tick lateness (how much later
-    than one period after the previous tick it ran), compute time and CPU time per tick.
-    Values are given in seconds by the caller; nothing here reads a clock."""
+    """Per-tick timing: sensor-set-to-valve-frame latency, lateness (how long after its due
+    time on the tick schedule it started), compute time and CPU time per tick, the period
+    between valve commands. Values are given in seconds by the caller; nothing here reads a
+    clock. An overrun is a tick more than half a period late; a slow tick one whose compute
+    took more than `slow_s`, and of those a host stall one whose thread had the processor for
+    less than half of it (the host ran something else: the tick's own work was not slow)."""
 
-    def __init__(self, period_s: float, capacity: int = 1_000_000):
+    def __init__(self, period_s: float, capacity: int = 1_000_000, slow_s: float = 0.003):
         self.period_s = period_s
         self.capacity = capacity
+        self.slow_s = slow_s
         self.latency_s: list[float] = []
         self.lateness_s: list[float] = []
         self.compute_s: list[float] = []
         self.cpu_s: list[float] = []
+        self.interval_s: list[float] = []
         self.ticks = 0
-        self.deadline_ticks = 0  # ticks run by the deadline timer (sensor set incomplete)
-        self.overruns = 0  # ticks that started more than half a period late
+        self.deadline_ticks = 0  # ticks run on the schedule with no fresh sensor set
+        self.overruns = 0  # ticks that started more than half a period after their due time
+        self.slow_ticks = 0  # compute over slow_s
+        self.host_stalls = 0  # ... with the thread off the processor for more than half of it
         self._t_prev_s: float | None = None
 
-    def record(self, t_start_s: float, latency_s: float | None, compute_s: float, cpu_s: float, by_deadline: bool) -> None:
+    def record(self, t_start_s: float, latency_s: float | None, compute_s: float, cpu_s: float, by_deadline: bool,
+               lateness_s: float = 0.0) -> None:
         self.ticks += 1
         if by_deadline:
             self.deadline_ticks += 1
-        if self._t_prev_s is not None:
-            lateness = max(0.0, (t_start_s - self._t_prev_s) - self.period_s)
-            if lateness > 0.5 * self.period_s:
-                self.overruns += 1
-            if len(self.lateness_s) < self.capacity:
-                self.lateness_s.append(lateness)
-        self._t_prev_s = t_start_s
+        if lateness_s > LATE_PERIODS * self.period_s:
+            self.overruns += 1
+        if compute_s > self.slow_s:
+            self.slow_ticks += 1
+            if cpu_s < 0.5 * compute_s:
+                self.host_stalls += 1
         if len(self.compute_s) < self.capacity:
+            self.lateness_s.append(lateness_s)
             self.compute_s.append(compute_s)
             self.cpu_s.append(cpu_s)
             if latency_s is not None:
                 self.latency_s.append(latency_s)
+            if self._t_prev_s is not None:
+                self.interval_s.append(t_start_s - self._t_prev_s)
+        self._t_prev_s = t_start_s
 
     @staticmethod
     def _summary(values: list[float]) -> dict[str, float]:
@@ -507,6 +613,7 @@ class TimingStats:
         arr = np.asarray(values)
         return {
             "n": int(arr.size),
+            "mean_ms": float(arr.mean() * 1e3),
             "median_ms": float(np.median(arr) * 1e3),
             "p99_ms": float(np.percentile(arr, 99) * 1e3),
             "max_ms": float(arr.max() * 1e3),
@@ -517,8 +624,11 @@ class TimingStats:
             "ticks": self.ticks,
             "deadline_ticks": self.deadline_ticks,
             "overruns": self.overruns,
+            "slow_ticks": self.slow_ticks,
+            "host_stalls": self.host_stalls,
             "latency": self._summary(self.latency_s),
             "lateness": self._summary(self.lateness_s),
             "compute": self._summary(self.compute_s),
             "cpu": self._summary(self.cpu_s),
+            "interval": self._summary(self.interval_s),
         }

@@ -141,7 +141,9 @@ class Supervisor:
         self._sent = dict(flows)
 
     def note_tick_lateness(self, lateness_s: float, period_s: float) -> None:
-        """A tick that started more than half a period late extends the overrun streak."""
+        """Every tick's lateness against its own due time on the tick schedule
+        (`daemon.loop.TickSchedule`): one more than half a period late extends the overrun
+        streak, one on time ends it."""
         self.overrun_streak = self.overrun_streak + 1 if lateness_s > 0.5 * period_s else 0
 
     # -- before the control stage ----------------------------------------------------------
@@ -210,7 +212,8 @@ class Supervisor:
             elif not pose.design_ok:
                 add(Alarm("GNSS_FIX", Reaction.FAULT, pose.reason, t_s, {"fix": pose.fix}))
         if self.overrun_streak >= s.overrun_streak:
-            add(Alarm("TICK_OVERRUN", Reaction.FAULT, f"{self.overrun_streak} ticks in a row started more than half a period late", t_s))
+            add(Alarm("TICK_OVERRUN", Reaction.FAULT, f"{self.overrun_streak} ticks in a row started more than half a period "
+                                                       "after their due time", t_s, {"streak": self.overrun_streak}))
         return alarms
 
     # -- after the control stage -----------------------------------------------------------

@@ -5,8 +5,8 @@ first frame), so a replay runs as fast as the CPU allows and identically every t
 
 - ``controller``: the machine's frames (everything the controller did not send) go
   through the codec, the estimation and the control tick exactly as `daemon.app.serve`
-  drives them: a tick when a complete set of joint readings arrives, or at 1.5 periods
-  without one. The valve commands are computed and hashed, never sent: no bus is opened.
+  drives them, on the tick schedule (`daemon.loop.TickSchedule`): a tick when a complete
+  set of joint readings arrives near its due time, else at its due time. The valve commands are computed and hashed, never sent: no bus is opened.
   Operator commands are not on the bus; without a script the controller stays INACTIVE
   (Blocked) and the replay exercises decoding and estimation; with the run's `--moves`
   or `--setpoint` it also exercises the motion.
@@ -36,7 +36,6 @@ from typing import Any, Iterable, Iterator
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.frames import Frame
 
-DEADLINE_PERIODS = 1.5  # as daemon.app.serve: a tick at the latest 1.5 periods after the last
 
 
 @dataclass(frozen=True)
@@ -113,24 +112,22 @@ def replay_into_controller(
     records: Iterable[Record], settings: Settings, site: SiteSettings, operator: Any = None
 ) -> ReplayResult:
     """The controller's answer to the machine's recorded frames; nothing is sent."""
-    from daemon.loop import Controller
+    from daemon.loop import Controller, TickSchedule
     from drivers.machine import codec_for
 
     codec = codec_for(settings)
     controller = Controller(settings, codec, operator, site)
     own = settings.can.addresses.controller
-    deadline_s = DEADLINE_PERIODS * settings.control.period_s
+    schedule = TickSchedule(settings.control.period_s)  # as daemon.app.serve runs the ticks
     digest = _Digest()
     result = ReplayResult(into="controller", digest="")
     seen: list[str] = []
     t0: float | None = None
-    t_last_tick = 0.0
     t = 0.0
 
     def tick(t_tick: float) -> None:
-        nonlocal t_last_tick
+        controller.tick_fn.supervisor.note_tick_lateness(schedule.ticked(t_tick), settings.control.period_s)
         frames = controller.tick(t_tick)
-        t_last_tick = t_tick
         last = controller.last
         state = controller.tick_fn.lifecycle.value
         if not seen or seen[-1] != state:
@@ -144,13 +141,14 @@ def replay_into_controller(
         if t0 is None:
             t0 = record.t_s
             controller.startup_frames(0.0)
+            schedule.start(0.0)
         t = max(record.t_s - t0, t)  # a recording's clock never runs backwards here
         if is_controller_frame(record.frame, own):
             continue
-        while t >= t_last_tick + deadline_s:
-            tick(t_last_tick + deadline_s)
+        while schedule.due(t):
+            tick(schedule.wakeup_s())
         result.frames_fed += 1
-        if controller.on_frame(record.frame, t):
+        if controller.on_frame(record.frame, t) and schedule.on_set(t):
             tick(t)
     result.digest = digest.hexdigest()
     result.duration_s = t

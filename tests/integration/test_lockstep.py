@@ -159,3 +159,38 @@ def test_source_staleness_counts_a_never_heard_source_from_the_start(settings, s
     assert "gnss_position" in cache.stale(3.5, 3, t_start_s=0.0)
     result = run_lockstep(settings, sim_settings, ScriptedOperator([Move(boom_rad=0.3, hold_s=0.1)]), 3.5)
     assert result.controller.sensors.stale(3.5, 3, t_start_s=0.0) == []
+
+
+def test_valve_commands_keep_their_period_when_sensor_sets_do_not_complete(settings, sim_settings):
+    """A third of the simulator's frames lost for 2 s: many sets of joint readings never
+    complete, and the ticks that should have run on them run on the tick schedule instead, a
+    little after their due time, with the valve commands: their period stays 10 ms on average
+    (within 1 %), no gap is longer than the schedule's grace allows, no tick counts as late,
+    and the heartbeat keeps its own 100 ms schedule."""
+    import dataclasses
+
+    from daemon.loop import GRACE_PERIODS
+
+    faulty = dataclasses.replace(sim_settings, faults=dataclasses.replace(sim_settings.faults, inject="frames.lost=0.33@1.0+2.0"))
+    streaks, heartbeats = [], []
+
+    def on_step(t, ctl, sim):
+        streaks.append(ctl.tick_fn.supervisor.overrun_streak)
+        if not heartbeats or heartbeats[-1][1] != ctl.t_heartbeat_due_s:  # the tick just now sent one
+            heartbeats.append((t, ctl.t_heartbeat_due_s))
+
+    result = run_lockstep(settings, faulty, ScriptedOperator([]), 3.5, on_step=on_step)
+    sim = result.sim
+    assert sim.faults.frames_lost > 100
+    period = settings.control.period_s
+    t = np.asarray(result.t_s)
+    t = t[(t >= 1.0) & (t <= 3.0)]
+    gaps = np.diff(t)
+    assert abs(gaps.mean() - period) < 0.01 * period, gaps.mean()
+    assert gaps.max() <= period * (1.0 + GRACE_PERIODS) + sim.step_s + 1e-9, gaps.max()
+    assert len(set(np.round(gaps, 4))) > 1, "some ticks ran on the schedule, not on a set"
+    assert max(streaks) == 0
+    assert sim.valves.fail_safe_events == 0, "the valve node never timed out on the commands"
+    beats = np.diff([t for t, _ in heartbeats if 1.0 <= t <= 3.0])
+    hb = settings.valves.heartbeat_period_s
+    assert abs(beats.mean() - hb) < 0.01 * hb and beats.max() <= hb + 0.5 * period + 1e-9, beats

@@ -44,7 +44,8 @@ class Operator(ScriptedOperator):
         return dataclasses.replace(c, **self.extra) if c.enable else c
 
 
-def blocked_after(settings, sim_settings, inject, *, name, operator=None, duration_s=3.5, onset_s=ONSET_S, moves=(MOVE,)):
+def blocked_after(settings, sim_settings, inject, *, name, operator=None, duration_s=3.5, onset_s=ONSET_S, moves=(MOVE,),
+                  host_delay_s=None):
     """Run the moves, call inject(t, ctl, sim) every physics step from onset_s; return
     (reaction_s, result) where reaction_s is the time from onset_s until every valve output
     of the simulated valve node is 0 (Block)."""
@@ -61,7 +62,7 @@ def blocked_after(settings, sim_settings, inject, *, name, operator=None, durati
             if "blocked" not in seen and all(v == 0.0 for v in sim.valve_outputs().values()):
                 seen["blocked"] = t
 
-    result = run_lockstep(settings, sim_settings, op, duration_s, on_step=on_step)
+    result = run_lockstep(settings, sim_settings, op, duration_s, on_step=on_step, host_delay_s=host_delay_s)
     assert "blocked" in seen, f"valves never Blocked; lifecycle {result.controller.tick_fn.lifecycle}"
     reaction = seen["blocked"] - seen["onset"]
     REACTION_TIMES[name] = reaction
@@ -250,13 +251,35 @@ def test_gnss_float_during_design_relative_work(settings, sim_settings):
 
 
 def test_tick_overrun_streak(settings, sim_settings):
+    """A host too busy to run the tick on time: from the onset every tick starts 8 ms after its
+    due time (more than half a period), so the sixth is the fault's and Blocks the valves."""
     def inject(t, ctl, sim):
-        if round(t * 1000) % 10 == 0:
-            ctl.tick_fn.supervisor.note_tick_lateness(0.008, 0.01)
+        pass
 
-    reaction, result = blocked_after(settings, sim_settings, inject, name="tick overrun streak (5)")
-    assert reaction <= 0.06
+    reaction, result = blocked_after(settings, sim_settings, inject, name="tick overrun streak (5)",
+                                     host_delay_s=lambda t: 0.008 if t >= ONSET_S - 1e-9 else 0.0)
+    assert reaction <= 0.07
     assert "TICK_OVERRUN" in alarm_codes(result)
+
+
+def test_one_stalled_tick_is_counted_and_the_streak_clears_on_time(settings, sim_settings):
+    """One tick held up 80 ms (a host stall) is late against its own schedule and counted; the
+    schedule goes on from the next due time ahead, the next ticks are on time, and the streak is
+    over: no fault. Ticks that run without a sensor set (the encoders' frames held back 15 ms
+    for a second) keep to their schedule and are not late either."""
+    streaks: list[tuple[float, int]] = []
+
+    def on_step(t, ctl, sim):
+        streaks.append((t, ctl.tick_fn.supervisor.overrun_streak))
+
+    stall_at = 2.0
+    result = run_lockstep(settings, sim_settings, ScriptedOperator([MOVE]), 3.5, on_step=on_step,
+                          host_delay_s=lambda t: 0.08 if abs(t - stall_at) < 0.0005 else 0.0)
+    assert result.controller.tick_fn.lifecycle is Lifecycle.ACTIVE, result.controller.alarms
+    assert "TICK_OVERRUN" not in alarm_codes(result)
+    late = [(t, n) for t, n in streaks if n > 0]
+    assert late and late[0][0] == pytest.approx(stall_at + 0.08, abs=0.0015) and max(n for _, n in late) == 1
+    assert all(n == 0 for t, n in streaks if t > stall_at + 0.1), "the streak ends with the first tick on time"
 
 
 def test_exception_in_planning_or_control(settings, sim_settings):
