@@ -69,6 +69,8 @@ class ServiceReport:
     script: dict[str, Any] = field(default_factory=dict)
     job: dict[str, Any] = field(default_factory=dict)  # the work cycle's status, cycles and tracking (a job ran)
     asbuilt: dict[str, Any] = field(default_factory=dict)  # the as-built writer's report (a work cycle ran)
+    planner: dict[str, Any] = field(default_factory=dict)  # the planner thread's report (a work cycle ran)
+    realtime: dict[str, Any] = field(default_factory=dict)  # the control thread's scheduling (daemon.service.realtime)
     shutdown_s: float = 0.0
     duration_s: float = 0.0
     process_cpu_s: float = 0.0  # CPU of the whole process over the run
@@ -110,6 +112,14 @@ class FieldService:
         self.period = settings.control.period_s
         self.codec = codec_for(settings)
         self.cycle = cycle
+        self.planner = None
+        if cycle is not None:
+            # the work cycle's plans are made beside the tick, never in it
+            from daemon.service.planner import ThreadPlanner
+            from daemon.service.realtime import normal_thread
+
+            self.planner = ThreadPlanner(on_thread_start=normal_thread)
+            cycle.plan_runner = self.planner
         self.view_dir = Path(view_dir) if view_dir is not None else None
         self.asbuilt = asbuilt
         self.controller = Controller(settings, self.codec, operator, site, protection, cycle)
@@ -237,6 +247,7 @@ class FieldService:
         self.stale_sources = stale
 
     async def run(self) -> ServiceReport:
+        from daemon.service import service_settings
         from daemon.service.recording import CanRecorder
         from drivers.bus import CanPort, open_bus
 
@@ -257,6 +268,15 @@ class FieldService:
                 installed.append(sig)
             except (NotImplementedError, RuntimeError, ValueError):
                 pass  # not the main thread (tests): the caller sets `stop`
+        # Threads at the host's normal priority are started before the control thread gets its
+        # real-time policy (those it starts later inherit it): the planner and the log writer.
+        from daemon.service.realtime import QueuedLogging, apply as apply_realtime
+
+        if self.planner is not None:
+            self.planner.start()
+        queued_logging = QueuedLogging().start()
+        rt = apply_realtime(service_settings(settings))
+        report.realtime = rt.report()
         # Everything allocated so far lives for the whole run: keep it out of the collector's
         # generations so that a full collection never walks it inside a tick.
         gc.collect()
@@ -324,12 +344,16 @@ class FieldService:
                 self.recorder.close()
             self.notifier.close()
             report.shutdown_s = clock() - t_stop
+            if self.planner is not None:
+                report.planner = self.planner.close()
             if self.cycle is not None:
                 self.cycle.flush_pass(t_stop)  # a pass under way: recorded as far as it went
             if self.asbuilt is not None:
                 # after the Block frames and outside shutdown_s: the last pass's commit may
                 # wait for the disk, and the valves must not wait for it
                 report.asbuilt = self.asbuilt.close()
+            rt.restore()
+            queued_logging.stop()
             report.duration_s = t_stop - t_begin
             report.process_cpu_s = time.process_time() - cpu_begin
             report.handler_cpu_s = self.handler_cpu_s
@@ -607,7 +631,7 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
                      wrap_operator: Callable[[Any], CommandSource] | None = None,
                      view_dir: Path | str | None = None, asbuilt: Path | str | None = None,
                      frame_delay_s: tuple[float, float] = (0.0, 0.0),
-                     on_step: Callable[[float, Any, Any], None] | None = None) -> JobRun:
+                     on_step: Callable[[float, Any, Any], None] | None = None, planner: Any = None) -> JobRun:
     """The job of a job file, dug in lockstep against the simulator: the work cycle with the
     scripted job operator (`daemon.cycle.operator.JobScript`), design protection on (unless
     `protect` is false), until the job is done or fails or `duration_s` of simulated time.
@@ -621,11 +645,15 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     from (the simulated ground starts as it always does). Its report is the summary's
     `asbuilt`. `frame_delay_s`: as `run_lockstep`'s (the frames to the controller and to the
     machine held back that long). `on_step(t_s, controller, sim)`: called every physics step
-    after the job's own bookkeeping (tests read the simulator's truth with it)."""
+    after the job's own bookkeeping (tests read the simulator's truth with it). `planner`: who
+    makes the cycle's plans (`daemon.cycle.planner`; default the inline one, at once, as
+    deterministic as the rest of the run)."""
     from daemon.cycle.job import load_job_file
 
     site = site or load_site_file()
     cycle, script = job_cycle(settings, site, load_job_file(job_path), depth_changes)
+    if planner is not None:
+        cycle.plan_runner = planner
     writer = None
     if asbuilt is not None:
         from daemon.service.asbuilt_writer import AsBuiltWriter

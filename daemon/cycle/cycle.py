@@ -29,7 +29,19 @@ supervisor's tracking-error fault. The reference rate (feedforward) slows with i
 
 Anything but ACTIVE or READY (HOLD keeps the plan; FAULT, ESTOP or INACTIVE drop the pass back
 to SELECT, to be started again by the operator) freezes the clock: the cycle never moves a
-machine the lifecycle has stopped. Pure: no clock, no bus; times come in as arguments.
+machine the lifecycle has stopped.
+
+Planning is never done in `step` (`daemon.cycle.planner`): a pass plan takes milliseconds, a
+search along the design several of them. The cycle hands the work (a function of what it knew
+when it asked) to its planner and, while the plan is being made, holds the joints where their
+references stand (the plan's clock and the swing's ramp wait, their rates fed forward as 0)
+and waits in its phase; it takes the plan in the first tick after it is made. A plan not made
+within `cycle.plan_late_s` is late: the cycle says so (event ``plan_late``) and goes on waiting.
+The operator's verbs that plan (`select_pattern`, `set_depth` under way, `end_pass`) return
+`PLANNING` when the plan is not made at once and give their reply, or their refusal, to their
+`on_reply` when it is; with the inline planner of the lockstep runs they return at once, and
+the cycle does exactly what it did when it planned in the tick. Pure: no clock, no bus, no
+thread; times come in as arguments.
 """
 
 from __future__ import annotations
@@ -44,6 +56,7 @@ import numpy as np
 from daemon.control.reference import RampReference
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
 from daemon.cycle.phases import MOVING_PHASES, Phase
+from daemon.cycle.planner import InlinePlanner, Planner, PlanTicket
 from daemon.cycle.site import REACH_M, SiteModel
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
@@ -93,6 +106,32 @@ PLANNED_POINTS = 200
 # it is out of the ground (rad; 20 deg, the heap's slope [E]): a pass the operator ends in the
 # scooping with the bucket still that open curls it on the way up first (`end_pass`).
 HOLDING_MOUTH_RAD = 0.35
+
+
+class _Planning:
+    """What an operator verb returns while its plan is being made: the reply goes to its
+    `on_reply(result, error)` once the plan is taken in the tick."""
+
+    def __repr__(self) -> str:
+        return "PLANNING"
+
+
+PLANNING = _Planning()
+Reply = Callable[[dict | None, "JobError | None"], None]
+
+
+@dataclass
+class _Asked:
+    """A plan asked for and not yet taken in: the ticket, when it was asked (the tick's
+    clock), what to do with it on the tick (`take(ticket)`: the reply dict, PLANNING when it
+    asked for the next plan in turn, or JobError), who waits for the reply."""
+
+    kind: str
+    ticket: PlanTicket
+    t_asked_s: float
+    take: Callable[[PlanTicket], Any]
+    on_reply: Reply | None = None
+    late: bool = False
 
 
 @dataclass(frozen=True)
@@ -196,7 +235,9 @@ def rotate_tilt(pitch_rad: float, roll_rad: float, d_swing_rad: float) -> tuple[
 
 
 class WorkCycle:
-    def __init__(self, settings: Settings, site: SiteModel):
+    def __init__(self, settings: Settings, site: SiteModel, planner: Planner | None = None):
+        """`planner`: who makes the plans (`daemon.cycle.planner`); by default the inline one,
+        which makes them at once."""
         self.settings = settings
         self.cfg = settings.cycle
         self.geometry = settings.geometry
@@ -275,15 +316,101 @@ class WorkCycle:
         self.exclusion_zones: list = []
         self.pass_t_start_s: float | None = None
         self.pass_min_clearance_m: float | None = None
+        self.plan_runner: Planner = planner if planner is not None else InlinePlanner()
+        self._asked: _Asked | None = None  # a plan being made beside the tick
+        self.plans_asked = 0
+        self.plans_late = 0  # plans not made within cycle.plan_late_s
+        self.plan_wait_max_s = 0.0  # the longest the cycle waited for one (tick clock)
+
+    # -- planning beside the tick ----------------------------------------------------------
+    @property
+    def planning(self) -> str | None:
+        """What plan the cycle waits for (its kind), or None."""
+        return self._asked.kind if self._asked is not None else None
+
+    def _ask(self, kind: str, work: Callable[[], Any], take: Callable[[PlanTicket], Any], on_reply: Reply | None = None):
+        """Have the planner do `work`; `take(ticket)` on the tick once it is done. Made at once
+        (the inline planner): what `take` returns, or its JobError raised. Else PLANNING, and
+        the reply goes to `on_reply` when the plan is taken."""
+        if self._asked is not None:  # pragma: no cover - the callers refuse or wait first
+            raise JobError("BUSY", f"a plan ({self._asked.kind}) is being made")
+        self.plans_asked += 1
+        ticket = self.plan_runner.submit(kind, work)
+        asked = _Asked(kind, ticket, self.t_last_s or 0.0, take, on_reply)
+        if self.plan_runner.poll(ticket):
+            return take(ticket)
+        self._asked = asked
+        return PLANNING
+
+    def _take_asked(self, t_s: float) -> bool:
+        """The plan asked for, taken in when it is made (True); False while it is not."""
+        asked = self._asked
+        waited = t_s - asked.t_asked_s
+        self.plan_wait_max_s = max(self.plan_wait_max_s, waited)
+        if not self.plan_runner.poll(asked.ticket):
+            if waited >= self.cfg.plan_late_s and not asked.late:
+                asked.late = True
+                self.plans_late += 1
+                self.message = f"waiting for the planner: {asked.kind} asked {waited:.2f} s ago; the joints hold where they are"
+                self._event("plan_late", plan=asked.kind, waited_s=round(waited, 3), phase=self.phase.value)
+            return False
+        self._asked = None
+        try:
+            out = asked.take(asked.ticket)
+        except JobError as exc:
+            if asked.on_reply is not None:
+                asked.on_reply(None, exc)
+            return True
+        if asked.late:
+            self._event("plan_made", plan=asked.kind, waited_s=round(waited, 3))
+        if out is PLANNING:
+            if self._asked is not None and self._asked.on_reply is None:
+                self._asked.on_reply = asked.on_reply  # the next plan in turn gives the reply
+            return self._asked is None
+        if asked.on_reply is not None:
+            asked.on_reply(out, None)
+        return True
+
+    def _drop_asked(self, why: str) -> None:
+        """The plan asked for is no longer wanted (the work stopped): its result is dropped
+        and whoever waits for a reply is told why."""
+        asked, self._asked = self._asked, None
+        if asked is None:
+            return
+        self.plan_runner.cancel(asked.ticket)
+        self._event("plan_dropped", plan=asked.kind, reason=why)
+        if asked.on_reply is not None:
+            asked.on_reply(None, JobError("CANCELLED", f"{asked.kind}: not made, {why}"))
+
+    def _waiting_output(self, measured: dict[str, float]) -> CycleOutput:
+        """While a plan is being made: the references stand where they are, their rates 0 (the
+        joints brake to them, never a jump), the phase unchanged."""
+        if not self.refs:
+            self._hold_at(measured)
+            return CycleOutput({}, None, self.phase)
+        self.refs = {name: (angle, 0.0) for name, (angle, _) in self.refs.items()}
+        self.ref_ways = {}
+        return CycleOutput(dict(self.refs), self._motion(), self.phase)
+
+    def _refuse_while_planning(self, verb: str) -> None:
+        if self._asked is not None:
+            raise JobError("BUSY", f"{verb}: a plan ({self._asked.kind}) is being made; ask again when it is (status: planning)")
 
     # -- the operator's decisions (Table 1, man) -------------------------------------------
-    def select_pattern(self, job: JobRequest) -> dict:
-        """Phase 1: the pattern and start point. Planned at once so that an unreachable start
-        is refused now, with the reason; refused outside SELECT and DONE."""
+    def select_pattern(self, job: JobRequest, on_reply: Reply | None = None):
+        """Phase 1: the pattern and start point. Planned before the reply so that an
+        unreachable start is refused with the reason; refused outside SELECT and DONE. The
+        reply dict, or PLANNING (the reply to `on_reply`)."""
         if self.phase not in (Phase.SELECT, Phase.DONE):
             raise JobError("BUSY", f"a pattern is chosen in phase {Phase.SELECT.value}; the cycle is in {self.phase.value}")
+        self._refuse_while_planning("select_pattern")
         state = self._need_state()
-        plan, dig_swing, start_x = self._plan_dig(state, job, job.depth_m)
+        return self._ask("select_pattern", lambda: self._plan_dig(state, job, job.depth_m),
+                         lambda ticket: self._selected(state, job, *ticket.result()), on_reply)
+
+    def _selected(self, state, job: JobRequest, plan: Plan, dig_swing: float, start_x: float) -> dict:
+        if self.phase not in (Phase.SELECT, Phase.DONE):  # pragma: no cover - nothing moves the phase meanwhile
+            raise JobError("BUSY", f"the cycle went on to {self.phase.value} while the pattern was planned")
         self.job, self.depth_m = job, job.depth_m
         self.plan, self.plan_t, self.dig_swing = plan, 0.0, dig_swing
         self.plan_start_x_m = start_x
@@ -301,6 +428,7 @@ class WorkCycle:
                 "remaining_m3": self.remaining_m3}
 
     def set_truck(self, truck: TruckSpec) -> dict:
+        self._refuse_while_planning("set_truck")  # the plan being made may be the way to this truck
         state = self._need_state()
         point = truck.unloading_point(0, self.cfg.unload_positions)
         d = math.hypot(point[0] - state.pose.x_m, point[1] - state.pose.y_m)
@@ -314,12 +442,13 @@ class WorkCycle:
         self._event("truck_set", x_m=truck.x_m, y_m=truck.y_m, heading_rad=truck.heading_rad)
         return {"distance_m": d}
 
-    def set_depth(self, depth_m: float) -> dict:
+    def set_depth(self, depth_m: float, on_reply: Reply | None = None):
         """Phase 3: the operator's fine-tuning of the depth; the pass is regenerated from where
-        the bucket is (seed 3.3(3)) when it is under way, else kept for the next passes."""
+        the bucket is (seed 3.3(3)) when it is under way, else kept for the next passes. The
+        reply dict, or PLANNING while the regenerated pass is made (the reply to `on_reply`)."""
         if isinstance(depth_m, bool) or not isinstance(depth_m, (int, float)) or not 0.01 <= depth_m <= 3.0:
             raise JobError("OUT_OF_RANGE", f"depth {depth_m!r} m: must be a number in [0.01, 3]")
-        regenerated = False
+        self._refuse_while_planning("set_depth")
         if self.plan is not None and self.phase in (Phase.TRAVEL, Phase.EXCAVATE) and not self.parking:
             segment = self.plan.segment_at(self.plan_t)
             if segment in ("scooping", "lift"):
@@ -328,18 +457,28 @@ class WorkCycle:
             state = self._need_state()
             tip = state.tip_body
             rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in ARM_JOINTS))
-            try:
-                new = regenerate(self.plan, self.plan_t, float(depth_m), pose=tip, rates=rates)
-            except (PlanningError, kin.KinematicsError) as exc:
-                raise JobError("UNREACHABLE", f"depth {depth_m:g} m refused: {exc}") from exc
-            self.plan, self.plan_t = new, 0.0
-            self.stalled, self.stopped_s, self.message = False, 0.0, ""
-            regenerated = True
-        self.depth_m = float(depth_m)
+            plan, plan_t, depth = self.plan, self.plan_t, float(depth_m)
+
+            def work() -> Plan:
+                try:
+                    return regenerate(plan, plan_t, depth, pose=tip, rates=rates)
+                except (PlanningError, kin.KinematicsError) as exc:
+                    raise JobError("UNREACHABLE", f"depth {depth:g} m refused: {exc}") from exc
+
+            def take(ticket: PlanTicket) -> dict:
+                self.plan, self.plan_t = ticket.result(), 0.0
+                self.stalled, self.stopped_s, self.message = False, 0.0, ""
+                return self._depth_set(depth, True)
+
+            return self._ask("set_depth", work, take, on_reply)
+        return self._depth_set(float(depth_m), False)
+
+    def _depth_set(self, depth_m: float, regenerated: bool) -> dict:
+        self.depth_m = depth_m
         self._event("depth_set", depth_m=self.depth_m, regenerated=regenerated)
         return {"depth_m": self.depth_m, "regenerated": regenerated}
 
-    def end_pass(self) -> dict:
+    def end_pass(self, on_reply: Reply | None = None):
         """Phase 3: the operator ends the pass where the bucket is (a stalled cut the depth
         cannot free). In the cutting or pull, the bucket curls from here to hold what it has
         cut and lifts clear (`planning.finish_here`), and the cycle goes on to the truck; so
@@ -349,24 +488,39 @@ class WorkCycle:
         truck with what it holds."""
         if self.phase is not Phase.EXCAVATE or self.plan is None:
             raise JobError("BAD_PHASE", f"a pass is ended in phase {Phase.EXCAVATE.value}; the cycle is in {self.phase.value}")
+        self._refuse_while_planning("end_pass")
         state = self._need_state()
-        t_s = self.t_last_s or 0.0
         segment = self.plan.segment_at(self.plan_t)
         open_ = segment == "scooping" and kin.mouth_angle_rad(state.tip_body.phi_rad) > HOLDING_MOUTH_RAD
         if (segment not in ("scooping", "lift") or open_) and "ended_at_s" not in self.plan.info:
             rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in ARM_JOINTS))
-            try:
-                self.plan, self.plan_t = finish_here(self.plan, self.plan_t, pose=state.tip_body, rates=rates), 0.0
-            except (PlanningError, kin.KinematicsError):
-                pass  # no curl from here (the design, a joint's range): straight to the truck
-            else:
+            plan, plan_t = self.plan, self.plan_t
+
+            def work() -> Plan | None:
+                try:
+                    return finish_here(plan, plan_t, pose=state.tip_body, rates=rates)
+                except (PlanningError, kin.KinematicsError):
+                    return None  # no curl from here (the design, a joint's range): straight to the truck
+
+            def take(ticket: PlanTicket):
+                curl = ticket.result()
+                if curl is None:
+                    return self._end_pass_here(state, on_reply)
+                self.plan, self.plan_t = curl, 0.0
                 self.stalled, self.stopped_s, self.message = False, 0.0, "pass ended by the operator: curling and lifting out"
                 self._event("pass_ended", by="operator", curl=True)
                 return {"phase": self.phase.value}
+
+            return self._ask("end_pass", work, take, on_reply)
+        return self._end_pass_here(state, on_reply)
+
+    def _end_pass_here(self, state, on_reply: Reply | None):
+        """The pass ends where the bucket is: on to the truck with what it holds."""
+        t_s = self.t_last_s or 0.0
         self._finish_pass(t_s)
-        self._begin_loading(state, {n: e.angle_rad for n, e in state.joints.items()}, t_s)
         self._event("pass_ended", by="operator", curl=False)
-        return {"phase": self.phase.value}
+        return self._begin_loading(state, {n: e.angle_rad for n, e in state.joints.items()}, t_s,
+                                   then=lambda: {"phase": self.phase.value}, on_reply=on_reply)
 
     def set_unload_speed(self, share: float) -> dict:
         if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.05 <= share <= 1.0:
@@ -375,6 +529,8 @@ class WorkCycle:
         return {"unload_speed": self.unload_speed}
 
     def start(self) -> dict:
+        if self._asked is not None and self._asked.kind == "select_pattern":
+            raise JobError("BUSY", "start: the pattern is still being planned (select_pattern's reply says when it is)")
         if self.job is None:
             raise JobError("NO_PATTERN", "no excavation pattern selected (select_pattern)")
         if self.truck is None:
@@ -386,7 +542,8 @@ class WorkCycle:
         return {"phase": self.phase.value}
 
     def stop(self) -> dict:
-        """End the job: the machine holds where it is, the plan is dropped."""
+        """End the job: the machine holds where it is, the plan is dropped (and one being made)."""
+        self._drop_asked("the job was stopped")
         self.started = False
         self._record_cut(self.t_last_s or 0.0)
         self.plan = None
@@ -403,7 +560,7 @@ class WorkCycle:
 
     @property
     def finished(self) -> bool:
-        return self.phase is Phase.DONE and self.plan is None and self.swing_target is None
+        return self.phase is Phase.DONE and self.plan is None and self.swing_target is None and self._asked is None
 
     # -- the tick --------------------------------------------------------------------------
     def step(self, state, lifecycle: Lifecycle, t_s: float) -> CycleOutput:
@@ -412,10 +569,20 @@ class WorkCycle:
         self.last_state = state
         measured = {n: e.angle_rad for n, e in state.joints.items()}
         if lifecycle in (Lifecycle.FAULT, Lifecycle.ESTOP, Lifecycle.INACTIVE):
+            if self._asked is not None:
+                if self.started or self._asked.kind != "select_pattern":
+                    self._drop_asked(f"the lifecycle went to {lifecycle.value}")
+                else:
+                    self._take_asked(t_s)  # a pattern chosen while nothing runs: it moves nothing
             if self.started and self.phase not in (Phase.SELECT, Phase.DONE):
                 self._abort(t_s, f"stopped in {self.phase.value}: lifecycle {lifecycle.value}")
             self._hold_at(measured)
             return CycleOutput({}, None, self.phase)
+        if self._asked is not None and not self._take_asked(t_s):
+            if lifecycle is Lifecycle.HOLD or not (self.started or self.parking) or state.pose is None:
+                self._hold_at(measured)
+                return CycleOutput({}, None, self.phase)
+            return self._waiting_output(measured)
         if lifecycle is Lifecycle.HOLD or not (self.started or self.parking) or state.pose is None:
             self._hold_at(measured)
             return CycleOutput({}, None, self.phase)
@@ -457,6 +624,8 @@ class WorkCycle:
                 return CycleOutput({}, None, self.phase)
             elif self.phase is Phase.TRAVEL:
                 self._start_here(state, t_s)
+                if self._asked is not None:
+                    return self._waiting_output(measured)
                 if self.plan is None:
                     return CycleOutput({}, None, self.phase)
             elif self.phase is Phase.SWING_TO_TRUCK and not self.backing_off and self.swing_gate_z is not None:
@@ -475,6 +644,8 @@ class WorkCycle:
                 self._hold_at(measured)
                 return CycleOutput({}, None, self.phase)
         self._advance(state, measured, dt, speed, t_s)
+        if self._asked is not None:  # a plan asked for on the way (the next pass, the way to the truck)
+            return self._waiting_output(measured)
         if self.plan is not self._recorded_plan:
             self._recorded_plan = self.plan
             if self.plan is not None and self.plan.mode != "loading" and self.dig_swing is not None:
@@ -640,33 +811,52 @@ class WorkCycle:
         self._event("pass_done", passes=self.passes, cut_m3=self.pass_cut_m3, remaining_m3=self.remaining_m3,
                     mode=self.plan.mode if self.plan else None)
 
-    def _begin_loading(self, state, measured, t_s: float) -> None:
+    def _begin_loading(self, state, measured, t_s: float, then: Callable[[], Any] | None = None,
+                       on_reply: Reply | None = None):
+        """Phase 4 begins: the way to the truck and the dump, planned beside the tick; `then()`
+        once it is taken in (the reply of the verb that ended the pass)."""
         truck = self.truck
         assert truck is not None
         u0, _ = truck.to_bed(*truck.unloading_point(self.loads, self.cfg.unload_positions))
         position = self.loads % max(1, self.cfg.unload_positions)
         # where this position's dump was found clear before (the truck has not moved): each
-        # try is a plan of a few milliseconds inside the tick
-        u, zone = self._unload_moved.get(position, (u0, ""))
+        # try is a plan of a few milliseconds
+        start = self._unload_moved.get(position, (u0, ""))
+
+        def take(ticket: PlanTicket):
+            self._loading_found(state, u0, position, *ticket.result())
+            return then() if then is not None else None
+
+        return self._ask("loading", lambda: self._find_unloading(state, measured, start), take, on_reply)
+
+    def _find_unloading(self, state, measured, start: tuple[float, str]):
+        """The loading plan and where along the bed (u, m) it dumps, moved clear of the
+        exclusion zones: (plan, swing, frame, top, u, zone, None), or Nones and why not."""
+        truck = self.truck
+        u, zone = start
         for _ in range(ZONE_TRIES):
             try:
                 plan, swing, frame, top = self._loading_plan(state, measured, truck.to_site(u, 0.0))
             except (PlanningError, kin.KinematicsError) as exc:
-                self._abort(t_s, f"no way to the truck: {exc}")
-                return
+                return None, None, None, None, u, zone, f"no way to the truck: {exc}"
             found = self._zone_shift(plan, frame, top, u)
             if found is None:
-                break
+                return plan, swing, frame, top, u, zone, None
             shift, zone = found
             moved = u + shift
             if abs(moved) > UNLOAD_SPAN * truck.length_m + 1e-9:
-                self._abort(t_s, f"no unloading point over the bed keeps the bucket out of the exclusion zone "
-                                 f"{zone!r}: move the truck")
-                return
+                return None, None, None, None, u, zone, (f"no unloading point over the bed keeps the bucket out of the "
+                                                         f"exclusion zone {zone!r}: move the truck")
             u = moved
-        else:
-            self._abort(t_s, f"no unloading point over the bed keeps the bucket out of the exclusion zones "
-                             f"within {ZONE_TRIES} tries: move the truck")
+        return None, None, None, None, u, zone, (f"no unloading point over the bed keeps the bucket out of the exclusion "
+                                                 f"zones within {ZONE_TRIES} tries: move the truck")
+
+    def _loading_found(self, state, u0: float, position: int, plan, swing, frame, top, u: float, zone: str,
+                       failed: str | None) -> None:
+        t_s = self.t_last_s or 0.0
+        truck = self.truck
+        if failed is not None:
+            self._abort(t_s, failed)
             return
         if u != u0:
             self._unload_moved[position] = (u, zone)
@@ -689,7 +879,7 @@ class WorkCycle:
         truck = self.truck
         pose = state.pose
         azimuth = math.atan2(point[1] - pose.y_m, point[0] - pose.x_m) % (2 * math.pi)
-        swing = self._swing_for(azimuth, measured["swing"])
+        swing = self._swing_for(azimuth, measured["swing"], pose)
         frame = self._frame(state, swing)
         top = frame.to_body(frames.SitePoint(point[0], point[1], truck.top_h_m))
         ground = frame.to_body(frames.SitePoint(point[0], point[1], truck.ground_h_m))
@@ -739,22 +929,29 @@ class WorkCycle:
         self.cycles.append(record)
         self._event("cycle_done", **record.to_dict(), remaining_m3=self.remaining_m3)
         job = self.job
-        left_at: list[dict] = []
         if job is not None and job.advance and self.passes < self.cfg.max_passes:
-            nxt = self._next_pass(state)
-            if nxt is not None:
-                self.plan, self.plan_t, self.plan_start_x_m = nxt
-                self.cycle_start_s = t_s
-                self.cycle_index += 1
-                self._aim_swing(self.dig_swing)
-                self._set_phase(Phase.TRAVEL, t_s)
-                return
-            done_why = self._why_no_pass()
-            left_at = self.left_at
-        elif job is not None and job.advance:
-            done_why = f"the pass limit of {self.cfg.max_passes} was reached"
-        else:
-            done_why = ""
+            self._ask("next_pass", lambda: self._search_next_pass(state), lambda ticket: self._next_found(*ticket.result()))
+            return
+        self._end_cycles(job, t_s)
+
+    def _next_found(self, found, refused: list[str], left_at: list[dict]) -> None:
+        """The search for the next start point is done: its pass, or the job's end."""
+        t_s = self.t_last_s or 0.0
+        self.refused, self.left_at = refused, left_at
+        if found is not None:
+            self.plan, self.plan_t, self.plan_start_x_m = found
+            self.cycle_start_s = t_s
+            self.cycle_index += 1
+            self._aim_swing(self.dig_swing)
+            self._set_phase(Phase.TRAVEL, t_s)
+            return
+        self._end_cycles(self.job, t_s, self._why_no_pass(), left_at)
+
+    def _end_cycles(self, job: JobRequest | None, t_s: float, done_why: str | None = None, left_at: list[dict] | None = None) -> None:
+        """No next pass: park over the dig area and end the job (or wait for the operator)."""
+        left_at = left_at or []
+        if done_why is None:
+            done_why = f"the pass limit of {self.cfg.max_passes} was reached" if job is not None and job.advance else ""
         # back over the dig area: up, swing clear of the truck, then the rest of the loading plan
         self._park()
         if job is not None and job.advance:
@@ -810,32 +1007,31 @@ class WorkCycle:
         layer = self.depth_m or self.last_dig_depth_m or 0.0  # one pass's depth
         return frame, self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer)
 
-    def _next_pass(self, state):
+    def _search_next_pass(self, state):
         """The next pass along the design (the operator asked for ``advance``): the start
-        candidates of the region, best first; the first that can be planned. None when none
-        can, with why in `refused` and where the soil left lies in `left_at`."""
-        job = self.job
+        candidates of the region, best first; the first that can be planned, as (plan, 0.0,
+        x), or None when none can; with why each was refused, and where the soil left lies
+        when none can. Reads the cycle, changes nothing: the planner runs it."""
+        job, depth, dig_swing = self.job, self.depth_m, self.dig_swing
         frame, candidates = self._start_candidates(state)
-        self.refused, self.left_at = [], []
+        refused: list[str] = []
         for x, excess in candidates:
-            depth = self.depth_m
             try:
-                plan = self._plan_at(state, job, x, None, depth, self.dig_swing)
+                plan = self._plan_at(state, job, x, None, depth, dig_swing)
             except (PlanningError, kin.KinematicsError) as exc:
-                self.refused.append(f"x={x:.2f} m: {exc}")
+                refused.append(f"x={x:.2f} m: {exc}")
                 continue
             if plan.area_m2 < 0.02:
-                self.refused.append(f"x={x:.2f} m: the pass would sweep only {plan.area_m2:.3f} m2")
+                refused.append(f"x={x:.2f} m: the pass would sweep only {plan.area_m2:.3f} m2")
                 continue
-            return plan, 0.0, x
-        self.left_at = self._left_at(frame, candidates)
-        return None
+            return (plan, 0.0, x), refused, []
+        return None, refused, self._left_at(frame, candidates)
 
     # -- planning --------------------------------------------------------------------------
     def _plan_dig(self, state, job: JobRequest, depth):
         pose = state.pose
         azimuth = math.atan2(job.y_m - pose.y_m, job.x_m - pose.x_m) % (2 * math.pi)
-        swing = self._swing_for(azimuth, state.joints["swing"].angle_rad)
+        swing = self._swing_for(azimuth, state.joints["swing"].angle_rad, pose)
         frame = self._frame(state, swing)
         h = job.h_m if job.h_m is not None else self.site.terrain.height_at(job.x_m, job.y_m)
         if not math.isfinite(h):
@@ -862,10 +1058,10 @@ class WorkCycle:
         pitch, roll = rotate_tilt(state.pitch_rad, state.roll_rad, swing - state.joints["swing"].angle_rad)
         return frames.BodyFrame(frames.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, swing, pitch, roll), self.geometry)
 
-    def _swing_for(self, azimuth_rad: float, swing_now: float) -> float:
+    def _swing_for(self, azimuth_rad: float, swing_now: float, pose) -> float:
         """The swing angle that points the boom plane at a grid azimuth, the nearest to the
-        present swing inside the swing's range (azimuth = heading - swing)."""
-        pose = self.last_state.pose
+        present swing inside the swing's range (azimuth = heading - swing), for the machine's
+        `pose` (the state the plan is made for)."""
         target = math.remainder(pose.heading_rad - azimuth_rad, 2 * math.pi)
         best = None
         for k in (-1, 0, 1):
@@ -1072,15 +1268,26 @@ class WorkCycle:
     def _start_here(self, state, t_s: float) -> None:
         """The approach is held in soil the terrain model does not have (soil spilled or
         pushed there): the pass starts where the bucket is, its depth counted from there."""
-        tip, job = state.tip_body, self.job
-        try:
-            plan = self._plan_at(state, job, tip.x_m, tip.z_m, self.depth_m, self.dig_swing)
-        except (PlanningError, kin.KinematicsError) as exc:
+        tip, job, depth, dig_swing = state.tip_body, self.job, self.depth_m, self.dig_swing
+
+        def work():
+            try:
+                return self._plan_at(state, job, tip.x_m, tip.z_m, depth, dig_swing), None
+            except (PlanningError, kin.KinematicsError) as exc:
+                # where the soil is left, for the operator, when none can be dug from here
+                return None, (exc, self._left_at(*self._start_candidates(state)) if job.advance else [])
+
+        self._ask("start_here", work, lambda ticket: self._started_here(tip, job, *ticket.result()))
+
+    def _started_here(self, tip, job: JobRequest, plan: Plan | None, failed) -> None:
+        t_s = self.t_last_s or 0.0
+        if plan is None:
+            exc, left_at = failed
             why = f"the approach is held in soil the terrain model does not have, and no pass starts there: {exc}"
             if job.advance:
                 # what is left is where the machine cannot dig it from here: lift out and end
                 self.refused = [why]
-                self.left_at = self._left_at(*self._start_candidates(state))
+                self.left_at = left_at
                 self.plan = None
                 self._park()
                 self.swing_target, self.parking = None, False
@@ -1142,5 +1349,7 @@ class WorkCycle:
             "stalls": self.stalls,
             "depth_m": self.depth_m,
             "unload_speed": self.unload_speed,
+            "planning": self.planning,
+            "plans_late": self.plans_late,
             "message": self.message,
         }

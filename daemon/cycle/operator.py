@@ -6,7 +6,8 @@ selects the excavation pattern and start point with ``advance`` on (so that the 
 on along the design by itself, Table 1), starts the job and keeps the deadman held until the
 work cycle reports the job done; on a stalled pass it eases the depth (`eased_depth`) or ends
 the pass. A refused request or a latched fault ends the script with the reason; the machine
-is then disabled. `backhoe run --job` and `backhoe demo --lockstep` use it; the processes
+is then disabled. A pattern planned beside the tick (the service's planner) is waited for
+before `start`; while the cycle waits for a plan the script asks nothing more of it. `backhoe run --job` and `backhoe demo --lockstep` use it; the processes
 demo runs the same decisions as a real Zenoh client (`daemon.operator.job_client`).
 """
 
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from daemon.cycle.cycle import WorkCycle
+from daemon.cycle.cycle import PLANNING, WorkCycle
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
 from daemon.loop import Commands, TickResult
 from daemon.safety.lifecycle import Lifecycle
@@ -35,7 +36,7 @@ def eased_depth(depth_m: float | None) -> float | None:
 
 @dataclass
 class JobProgress:
-    state: str = "waiting"  # waiting | working | done | failed
+    state: str = "waiting"  # waiting | selecting (the pattern being planned) | working | done | failed
     reason: str = ""
     t_started_s: float | None = None
     t_done_s: float | None = None
@@ -54,6 +55,10 @@ class JobScript:
         self._t_first_s: float | None = None
         self.depth_eased = 0  # times the script eased the depth of a stalled pass
         self.passes_ended = 0  # stalled passes it ended where they stood
+        self._selected: tuple | None = None  # select_pattern's reply, when it was planned beside the tick
+
+    def _on_selected(self, result, error) -> None:
+        self._selected = (result, error)
 
     @property
     def finished(self) -> bool:
@@ -79,12 +84,28 @@ class JobScript:
                 return Commands(enable=result is not None and not result.faults, design_relative=True)
             try:
                 cycle.set_truck(self.truck)
-                cycle.select_pattern(self.job)
+                if cycle.select_pattern(self.job, on_reply=self._on_selected) is PLANNING:
+                    p.state = "selecting"
+                    return Commands(enable=True, design_relative=True)
                 cycle.start()
             except JobError as exc:
                 p.state, p.reason = "failed", f"{exc.code}: {exc}"
                 return Commands()
             p.state, p.t_started_s = "working", t_s
+        if p.state == "selecting":
+            if self._selected is None:
+                return Commands(enable=True, design_relative=True)
+            _, error = self._selected
+            try:
+                if error is not None:
+                    raise error
+                cycle.start()
+            except JobError as exc:
+                p.state, p.reason = "failed", f"{exc.code}: {exc}"
+                return Commands()
+            p.state, p.t_started_s = "working", t_s
+        if p.state == "working" and cycle.planning is not None:
+            return Commands(enable=True, design_relative=True)  # the cycle waits for a plan: so does the script
         if p.state == "working":
             if cycle.stalled and cycle.phase.value == "excavate":
                 # what the operator of seed 2.3(3) does when the cut slows: a shallower depth

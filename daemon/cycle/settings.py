@@ -25,6 +25,9 @@ class CycleSettings:
     slow_error_m: float = setting(0.02, unit="m", doc="the bucket tip this far from the plan's tip slows the plan's clock ...", gt=0.0, le=1.0)
     stop_error_m: float = setting(0.05, unit="m", doc="... and this far stops it", gt=0.0, le=2.0)
     stall_s: float = setting(1.5, unit="s", doc="a pass whose clock has stood this long is stalled: the operator is told (to change the depth)", gt=0.0, le=60.0)
+    plan_late_s: float = setting(
+        0.5, unit="s", doc="a plan the planner (beside the tick) has not made this long after it was asked for is late: the "
+                           "cycle says so (event plan_late) and goes on waiting, the joints held where they are", gt=0.0, le=60.0)
     arrive_tolerance_rad: float = setting(0.02, unit="rad", doc="a swing or a pose is reached within this", gt=0.0, le=0.5)
     clearance_m: float = setting(0.3, unit="m", doc="the bucket keeps this far above the truck's sides and the terrain when it travels", ge=0.05, le=3.0)
     unload_positions: int = setting(3, doc="dump points spread front to rear over the truck bed", ge=1, le=9)

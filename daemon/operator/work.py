@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from daemon.cycle.cycle import PLANNING
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
@@ -35,6 +36,7 @@ CYCLE_ERROR_CODES = {
     "BAD_VALUE": schema.E_INVALID,
     "BAD_MODE": schema.E_INVALID,  # e.g. "loading": not an excavation pattern
     "BAD_SOIL": schema.E_INVALID,
+    "CANCELLED": schema.E_STATE,  # the plan being made was dropped (stop, a fault): nothing changed
 }
 
 
@@ -75,20 +77,22 @@ def cycle_input(verb: str, args: dict[str, Any]) -> Any:
     return None
 
 
-def apply(cycle, verb: str, value: Any) -> dict[str, Any]:
+def apply(cycle, verb: str, value: Any, on_reply=None) -> dict[str, Any] | Any:
     """Call the work cycle's method for `verb` (on the control tick); its result dict, or
-    CommandError with the cycle's refusal."""
+    CommandError with the cycle's refusal; or `PLANNING` when the verb's plan is being made
+    beside the tick, the cycle then calling `on_reply(result, job_error)` on the tick once it
+    is (see `daemon.cycle.cycle`)."""
     try:
         if verb == "select_pattern":
-            return cycle.select_pattern(value)
+            return cycle.select_pattern(value, on_reply=on_reply)
         if verb == "set_truck":
             return cycle.set_truck(value)
         if verb == "set_depth":
-            return cycle.set_depth(value)
+            return cycle.set_depth(value, on_reply=on_reply)
         if verb == "set_unload_speed":
             return cycle.set_unload_speed(value)
         if verb == "end_pass":
-            return cycle.end_pass()
+            return cycle.end_pass(on_reply=on_reply)
         if verb == "start":
             return cycle.start()
         if verb == "stop":

@@ -23,6 +23,7 @@ tick reads an immutable snapshot, so neither waits on the other.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import json
 import logging
@@ -58,6 +59,7 @@ STORED = ("select_pattern", "set_depth", "set_truck", "set_unload_speed")
 # Job verbs wait for the control tick to apply them: this long for a tick to take one (the
 # tick runs every 10 ms), then (taken) this long for the cycle's method to return.
 APPLY_TIMEOUT_S = 2.0
+JOB_VERB_THREADS = 4  # job verbs waiting for the tick at once (a stop must get past a pattern being planned)
 TICK_APPLY_LIMIT_S = 30.0
 FAST_CYCLE_VERBS = ("start", "stop", "set_unload_speed")  # flags only, applied under the lock
 VIEW_PERIOD_S = 0.05  # the cycle's state for telemetry is taken this often (tick clock)
@@ -302,14 +304,17 @@ class OperatorInbox:
                 p.taken = True
         for p in batch:
             try:
-                p.reply = self._apply_job_verb(p, t_s)
+                reply = self._apply_job_verb(p, t_s)
             except Exception as exc:  # a bug must still give a reply
                 log.exception("cmd/%s failed in the tick", p.request.verb)
-                p.reply = schema.error_reply(schema.E_INTERNAL, f"cmd/{p.request.verb}: {type(exc).__name__}: {exc}")
-            finally:
+                reply = schema.error_reply(schema.E_INTERNAL, f"cmd/{p.request.verb}: {type(exc).__name__}: {exc}")
+            if reply is not None:  # None: the cycle replies once the verb's plan is made
+                p.reply = reply
                 p.done.set()
 
-    def _apply_job_verb(self, p: _Pending, t_s: float) -> dict[str, Any]:
+    def _apply_job_verb(self, p: _Pending, t_s: float) -> dict[str, Any] | None:
+        """Apply a job verb to the cycle; its reply, or None when the cycle plans for it
+        beside the tick and replies (through `_planned`) in the tick that takes the plan."""
         req = p.request
         try:
             if req.verb in FAST_CYCLE_VERBS:
@@ -319,16 +324,35 @@ class OperatorInbox:
                     self._check_job_verb(req)
                     result = work.apply(self.cycle, req.verb, p.value)
                     note = self._record(req, result)
-            else:
-                # planning takes milliseconds: not under the lock (an e-stop never waits
-                # for it); what it changes moves nothing until `start`
-                with self._lock:
-                    self._check_job_verb(req)  # again: an e-stop or takeover may have come in between
-                result = work.apply(self.cycle, req.verb, p.value)
-                with self._lock:
-                    note = self._record(req, result)
+                return self._acted(req, result, note, t_s)
+            # what a planning verb changes moves nothing until `start`: not under the lock
+            with self._lock:
+                self._check_job_verb(req)  # again: an e-stop or takeover may have come in between
+            result = work.apply(self.cycle, req.verb, p.value, on_reply=lambda r, e: self._planned(p, r, e))
         except CommandError as exc:
             return exc.reply()
+        if result is work.PLANNING:
+            return None
+        return self._record_acted(req, result, t_s)
+
+    def _planned(self, p: _Pending, result: dict[str, Any] | None, error) -> None:
+        """The cycle made (or refused) the plan of a verb that waited for it: its reply."""
+        req = p.request
+        try:
+            p.reply = work.refusal(req.verb, error).reply() if error is not None else self._record_acted(
+                req, result, self.cycle.t_last_s)
+        except Exception as exc:  # a bug must still give a reply
+            log.exception("cmd/%s failed in the tick", req.verb)
+            p.reply = schema.error_reply(schema.E_INTERNAL, f"cmd/{req.verb}: {type(exc).__name__}: {exc}")
+        p.done.set()
+
+    def _record_acted(self, req: schema.Request, result: dict[str, Any], t_s: float | None) -> dict[str, Any]:
+        with self._lock:
+            note = self._record(req, result)
+        return self._acted(req, result, note, t_s)
+
+    def _acted(self, req: schema.Request, result: dict[str, Any], note: str, t_s: float | None) -> dict[str, Any]:
+        """The ok reply of a job verb the cycle acted on, with the state after it."""
         self._publish_cycle(t_s, force=True)
         with self._lock:
             self._seq += 1
@@ -837,6 +861,10 @@ class ZenohOperator(OperatorInbox):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.published = 0
+        # Job verbs wait for the control tick (and a verb that plans, for its plan): they are
+        # served on threads of their own, so that no Zenoh callback thread waits and every
+        # other command (an e-stop above all) is handled the moment it comes.
+        self._waiters: concurrent.futures.ThreadPoolExecutor | None = None
 
     def __enter__(self) -> "ZenohOperator":
         self.start()
@@ -846,6 +874,8 @@ class ZenohOperator(OperatorInbox):
         self.close()
 
     def start(self) -> None:
+        self._waiters = concurrent.futures.ThreadPoolExecutor(max_workers=JOB_VERB_THREADS,
+                                                              thread_name_prefix=f"backhoe-op-cmd-{self.machine_id}")
         self.session = open_session(self.conf)
         try:
             s = self.session
@@ -865,6 +895,9 @@ class ZenohOperator(OperatorInbox):
     def close(self) -> None:
         self.cancel_pending("the daemon is stopping")
         self._stop.set()
+        if self._waiters is not None:
+            self._waiters.shutdown(wait=True, cancel_futures=False)  # each waits at most for its reply's limit
+            self._waiters = None
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
@@ -881,15 +914,33 @@ class ZenohOperator(OperatorInbox):
     # Zenoh threads ------------------------------------------------------------------
 
     def _on_cmd(self, query: zenoh.Query) -> None:
+        handed = False
         try:
             key = str(query.key_expr)
             verb = key.rsplit("/", 1)[-1]
             payload = query.payload.to_bytes() if query.payload is not None else None
             if "*" in key or "$" in key:
                 reply = schema.error_reply(schema.E_UNKNOWN_VERB, f"{key}: commands take one concrete verb, not a wildcard")
+            elif self.cycle is not None and verb in work.CYCLE_VERBS and self._waiters is not None:
+                try:
+                    self._waiters.submit(self._serve_waiting, query, key, verb, payload)
+                    handed = True
+                    return
+                except RuntimeError:  # shutting down
+                    reply = schema.error_reply(schema.E_NO_TICK, f"cmd/{verb}: the daemon is stopping; nothing changed")
             else:
                 reply = self.handle_command(verb, payload)
             self._reply(query, key, reply)
+        finally:
+            if not handed:
+                query.drop()
+
+    def _serve_waiting(self, query: zenoh.Query, key: str, verb: str, payload: bytes | None) -> None:
+        """A job verb, on a waiter thread: handled (waiting for the tick), replied, released."""
+        try:
+            self._reply(query, key, self.handle_command(verb, payload))
+        except Exception:  # the reply could not be sent (the session closed): nothing else to do
+            log.exception("cmd/%s: the reply was not sent", verb)
         finally:
             query.drop()
 

@@ -28,7 +28,8 @@ RECORDING_FORMATS = ("log", "blf")
 
 @dataclass(frozen=True, kw_only=True)
 class ServiceSettings:
-    """The `[service]` table: recordings, state directory and the watchdog's stall limit."""
+    """The `[service]` table: recordings, state directory, the watchdog's stall limit and the
+    control thread's scheduling (`daemon.service.realtime`)."""
 
     recording: bool = setting(True, doc="record every CAN frame received and sent (rotating files)")
     recording_dir: str = setting(
@@ -45,6 +46,25 @@ class ServiceSettings:
     watchdog_stall_periods: int = setting(
         10, doc="no control tick for this many periods: the loop is stalled and WATCHDOG=1 stops", ge=2, le=1000
     )
+    realtime: str = setting(
+        "fifo", doc="the control thread's scheduling: fifo or rr (a real-time policy, when the process may have it: root, "
+                    "CAP_SYS_NICE or LimitRTPRIO; refused, it says so and runs at normal priority), or off",
+        choices=("fifo", "rr", "off"))
+    realtime_priority: int = setting(
+        40, doc="its real-time priority: below the kernel's threaded interrupt handlers (50), which deliver the CAN frames",
+        ge=1, le=98)
+    cpus: str = setting(
+        "", doc="the processors the control thread may run on, CPU numbers separated by commas (\"1\", \"2,3\"); "
+                "empty: any", pattern=r"(\d+(,\d+)*)?")
+    switch_interval_s: float = setting(
+        0.001, unit="s", doc="the interpreter's thread switch interval: how long another Python thread (a plan, a Zenoh "
+                             "callback) may hold the interpreter when the tick wants it; 0: Python's default (5 ms)",
+        ge=0.0, le=0.1)
+
+
+def cpu_list(svc: ServiceSettings) -> list[int]:
+    """`[service] cpus` as CPU numbers (empty: any)."""
+    return [int(c) for c in svc.cpus.split(",")] if svc.cpus else []
 
 
 def service_settings(settings: Any) -> ServiceSettings:

@@ -349,3 +349,39 @@ def test_a_pass_ended_early_in_the_scooping_curls_the_bucket_before_it_goes_to_t
     led = run.lockstep.sim.plant.ledger
     assert led.truck_m3 - seen["truck_at_end"] > 0.8 * seen["bucket_at_end"], (led.truck_m3, seen)
     assert run.summary["alarms"] == []
+
+
+def test_a_plan_that_comes_late_holds_the_joints_and_is_not_a_fault():
+    """Every plan made 70 ticks (0.7 s) after it was asked for, more than cycle.plan_late_s:
+    the pattern, the depth change in the middle of the first pass, the way to the truck, the
+    next pass. While the cycle waits it stays in its phase and the joints stand (a depth change
+    asked with the bucket moving in the cut: the references stop where they are and the joints
+    brake to them), each wait is a plan_late event, then plan_made; nothing faults, and the job
+    goes on cycle after cycle."""
+    from daemon.cycle.planner import InlinePlanner
+
+    waits: list[tuple[float, str, str, dict]] = []
+
+    def on_step(t_s, controller, sim):
+        cycle = controller.cycle
+        if cycle.planning is not None and abs(t_s * 100 - round(t_s * 100)) < 1e-6:
+            waits.append((t_s, cycle.planning, cycle.phase.value, {n: j.rate_rad_s for n, j in sim.joints.items()}))
+
+    run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=45.0, depth_changes=[(1, 0.3)],
+                           planner=InlinePlanner(latency_polls=70), on_step=on_step)
+    s, cycle = run.summary, run.cycle
+    assert s["alarms"] == [] and s["cycles"] >= 1, (s["alarms"], s["state"], s["reason"])
+    late = [e for e in cycle.events if e["event"] == "plan_late"]
+    kinds = {e["plan"] for e in late}
+    assert {"select_pattern", "set_depth", "loading", "next_pass"} <= kinds, kinds
+    assert len([e for e in cycle.events if e["event"] == "plan_made"]) == len(late) == cycle.plans_late
+    assert all(e["waited_s"] >= cycle.cfg.plan_late_s for e in late)
+    # the depth change: asked in the cut, with the front moving; the phase stays, the front stops
+    depth_wait = [w for w in waits if w[1] == "set_depth"]
+    assert depth_wait and {w[2] for w in depth_wait} == {"excavate"}
+    t0 = depth_wait[0][0]
+    moving = max(abs(depth_wait[0][3][n]) for n in ("boom", "arm", "bucket"))
+    settled = [w for w in depth_wait if w[0] >= t0 + 0.4]
+    assert settled and max(abs(w[3][n]) for w in settled for n in ("boom", "arm", "bucket")) < 0.02, (moving, settled[-1])
+    assert moving > 0.05, "the front was moving when the depth change was asked"
+    assert s["state"] == "working" and run.lockstep.controller.tick_fn.lifecycle is Lifecycle.ACTIVE

@@ -71,9 +71,9 @@ class Machine:
     """The controller with a work cycle and the plant in lockstep on a thread, serving the
     operator interface from an embedded router on a free loopback port."""
 
-    def __init__(self, settings, ground, sim_overrides: tuple[str, ...] = (), asbuilt=None):
+    def __init__(self, settings, ground, sim_overrides: tuple[str, ...] = (), asbuilt=None, planner=None):
         site, self.job_file, design, terrain = ground
-        self.cycle = WorkCycle(settings, SiteModel(design, terrain.copy(), settings.cycle.region_half_width_m))
+        self.cycle = WorkCycle(settings, SiteModel(design, terrain.copy(), settings.cycle.region_half_width_m), planner)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         # as `backhoe run` does: the passes to an as-built store (its writer's own thread)
         self.asbuilt = (AsBuiltWriter.for_cycle(self.cycle, asbuilt, settings.machine.id, site.site.zone, created_s=0.0)
@@ -186,6 +186,52 @@ def phases(op: Operator) -> list[str]:
 
 # ----------------------------------------------------------------------------------------
 # End to end
+
+
+def test_a_verb_that_plans_replies_once_its_plan_is_made_beside_the_tick(settings, ground):
+    """As the service does it: the plans made on a planner thread, here held until the test
+    lets them go. select_pattern's handler waits for its plan; meanwhile `start` is refused at
+    once (nothing selected yet), the ticks go on (READY, nothing faults), the late plan is told
+    on events, and an e-stop is handled and latched while the pattern still waits (no command
+    waits behind a plan). Once the plan is made, select_pattern replies with it."""
+    from daemon.service.planner import ThreadPlanner
+
+    release = threading.Event()
+
+    class Held(ThreadPlanner):
+        def submit(self, kind, work):
+            return super().submit(kind, lambda: release.wait(30.0) and work())
+
+    planner = Held().start()
+    m = Machine(settings, ground, planner=planner)
+    m.start()
+    op = Operator(m.endpoint, "alice")
+    try:
+        op.connect()
+        op.enabled_and_placed()
+        assert op.command("set_truck", **set_truck_args(m.job_file.truck))["ok"]
+        replies: list = []
+        asker = threading.Thread(target=lambda: replies.append(op.command("select_pattern", timeout_s=30.0,
+                                                                           **select_pattern_args(m.job_file.job))))
+        asker.start()
+        wait_for(lambda: m.cycle.planning == "select_pattern", 5.0, "the pattern being planned")
+        ticks = m.controller.ticks
+        err = op.refused("start")
+        assert err.code == schema.E_STATE and "select_pattern" in str(err), err
+        wait_for(lambda: any(e["kind"] == "plan_late" and e["plan"] == "select_pattern" for e in list(op.events)), 10.0,
+                 "plan_late on events")
+        assert m.controller.ticks > ticks + 10, "the tick goes on while the plan is made"
+        assert m.controller.tick_fn.lifecycle is Lifecycle.READY
+        assert op.command("estop")["ok"] and m.cycle.planning == "select_pattern" and not replies
+        wait_for(lambda: m.controller.tick_fn.lifecycle is Lifecycle.ESTOP, 5.0, "ESTOP latched")
+        release.set()
+        asker.join(30.0)
+        assert replies and replies[0]["effect"] == "acted_on" and replies[0]["result"]["plan_duration_s"] > 0.0
+    finally:
+        release.set()
+        op.close()
+        m.close()
+        planner.close()
 
 
 def test_a_zenoh_operator_digs_and_stops_the_work_cycle(machine, alice):

@@ -398,7 +398,8 @@ def test_a_job_that_can_plan_no_further_pass_says_where_the_soil_left_lies():
 
     cycle._plan_at = refuse
     cycle.job, cycle.depth_m, cycle.dig_swing = SimpleNamespace(), 0.3, 0.0
-    assert cycle._next_pass(SimpleNamespace(pose=pose)) is None
+    found, cycle.refused, cycle.left_at = cycle._search_next_pass(SimpleNamespace(pose=pose))
+    assert found is None
     assert cycle.left_at, cycle.refused
     deepest = max(cycle.left_at, key=lambda c: c["excess_m"])
     assert deepest["excess_m"] == pytest.approx(0.5, abs=0.005)

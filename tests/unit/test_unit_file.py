@@ -6,9 +6,8 @@ only the ExecStart binary /opt/backhoe/venv/bin/backhoe by an executable that ex
 (this venv's `backhoe` script, else the Python interpreter), because verify insists that
 the binary exists; every other line is verified as shipped. It runs
 ``systemd-analyze verify --man=no <copy>`` and fails on a non-zero exit status or on any line
-of output at all (verify prints only warnings and errors). A second run does the same with
-the documented real-time option switched on. Skipped only when systemd-analyze is not
-installed (Debian package: systemd).
+of output at all (verify prints only warnings and errors). Skipped only when systemd-analyze
+is not installed (Debian package: systemd).
 """
 
 from __future__ import annotations
@@ -63,17 +62,20 @@ def test_systemd_analyze_verify_prints_nothing(tmp_path):
     _verify(tmp_path, UNIT.read_text(encoding="utf-8"))
 
 
-def test_the_documented_realtime_option_verifies_too(tmp_path):
-    lines = []
-    for line in UNIT.read_text(encoding="utf-8").splitlines():
-        if line.startswith(("#CPUScheduling", "#CapabilityBoundingSet=CAP", "#AmbientCapabilities=CAP", "#LimitRTPRIO")):
-            line = line[1:]
-        elif line == "RestrictRealtime=yes":
-            line = "#" + line
-        lines.append(line)
-    text = "\n".join(lines) + "\n"
-    assert _directives(text)["CPUSchedulingPolicy"] == ["fifo"]
-    _verify(tmp_path, text)
+def test_the_unit_lets_the_daemon_give_its_control_thread_the_machine_file_s_priority():
+    """The daemon asks for SCHED_FIFO for its control thread itself (daemon.service.realtime):
+    the unit's RLIMIT_RTPRIO covers the shipped priority, nothing refuses real-time
+    scheduling, and the system call filter lets the scheduling calls through."""
+    from daemon.settings import load_file
+
+    d = _directives(UNIT.read_text(encoding="utf-8"))
+    svc = load_file().service
+    assert svc.realtime == "fifo" and int(d["LimitRTPRIO"][0]) >= svc.realtime_priority
+    assert d.get("RestrictRealtime", ["no"]) == ["no"]
+    assert "CPUSchedulingPolicy" not in d, "the daemon sets its control thread's policy; the rest of it stays normal"
+    filters = d["SystemCallFilter"]
+    assert filters[0] == "@system-service" and "@resources" in filters[1] and filters[1].startswith("~")
+    assert {"sched_setscheduler", "sched_setaffinity"} <= set(filters[2].split()), "allowed again after ~@resources"
 
 
 def test_the_unit_asks_for_what_the_issue_lists():
