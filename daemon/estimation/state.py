@@ -139,29 +139,62 @@ class Estimator:
         stop = rate * self.valve_response_s + rate * abs(rate) / (2.0 * self.brake_rad_s2[name])
         return joint.angle_rad + rates_rad_s.get(name, 0.0) * self.lookahead_s + stop
 
-    def fronts_after(self, rates: list[dict[str, float] | None]) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    def fronts_after(self, rates: list[dict[str, float] | None], zones=(), margin_m: float = 0.0
+                     ) -> list[tuple[np.ndarray, np.ndarray] | None]:
         """Site X/Y/H of the front's points (`kinematics.front_points_body`: the boom, the arm,
         the bucket's outline at both side plates) and their parts, for each set of joint rates
         (swing included): where they take the front in the lookahead time and the stopping
         distance, from the last estimate; for None, where it is now. All None without a pose.
-        The points are the same ones, in the same order, in every result."""
+        The points are the same ones, in the same order, in every result.
+
+        With `zones` (anything with x_m, y_m, radius_m): all None too when no point of the
+        front can come within `margin_m` of any zone in plan at any of these poses: a bound
+        from the boom plane's strip (reach and width, the tilt counted), worked out in a few
+        dozen operations, so that the points are computed only when a zone is near."""
         if self._machine is None:
             return [None] * len(rates)
         names = ("boom", "arm", "bucket", "swing")
-        angles = np.array([[self._joints[n].angle_rad for n in names] if r is None else [self._ahead(n, r) for n in names]
-                           for r in rates])
-        x, y, z, parts = front_points_body_many(angles[:, 0], angles[:, 1], angles[:, 2], self.geometry)
+        angles = [[self._joints[n].angle_rad for n in names] if r is None else [self._ahead(n, r) for n in names]
+                  for r in rates]
         m = self._machine
+        bodies = [frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, a[3], m.pitch_rad, m.roll_rad),
+                                   self.geometry) for a in angles]
+        if zones and all(self._strip_clear(f, zones, margin_m) for f in bodies):
+            return [None] * len(rates)
+        a = np.array(angles)
+        x, y, z, parts = front_points_body_many(a[:, 0], a[:, 1], a[:, 2], self.geometry)
         out = []
-        for i, swing in enumerate(angles[:, 3]):
-            f = frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, float(swing), m.pitch_rad,
-                                                    m.roll_rad), self.geometry)
+        for i, f in enumerate(bodies):
             pin, ex, ey, ez = f.pin, f.ex, f.ey, f.ez
             site = np.empty((len(y), 3))
             for c, origin in enumerate((pin.x_m, pin.y_m, pin.h_m)):
                 site[:, c] = origin + x[i] * ex[c] + y * ey[c] + z[i] * ez[c]
             out.append((site, parts))
         return out
+
+    def _strip_clear(self, frame, zones, margin_m: float) -> bool:
+        """Whether every zone is farther in plan than its radius and `margin_m` from the
+        front at this frame, whatever its joints: every front point is within R = L1 + L2 + L3
+        of the boom foot in the boom plane and within half the bucket's width of it, so in
+        plan it lies in a rectangle along the plane's horizontal line, widened by the plane's
+        tilt (its z and y axes' plan components)."""
+        g = self.geometry
+        reach = g.boom_length_m + g.arm_length_m + g.bucket_length_m
+        half_w = 0.5 * g.bucket_width_m
+        ex, ey, ez, pin = frame.ex, frame.ey, frame.ez, frame.pin
+        # ex is horizontal and of unit length: (ex0, ex1) along, (-ex1, ex0) across
+        ux, uy = ex[0], ex[1]
+        along_extra = reach * abs(ez[0] * ux + ez[1] * uy) + half_w * abs(ey[0] * ux + ey[1] * uy)
+        across = reach * abs(-ez[0] * uy + ez[1] * ux) + half_w * abs(-ey[0] * uy + ey[1] * ux)
+        length = reach + along_extra
+        for zone in zones:
+            dx, dy = zone.x_m - pin.x_m, zone.y_m - pin.y_m
+            u, v = dx * ux + dy * uy, -dx * uy + dy * ux
+            du = max(0.0, abs(u) - length)
+            dv = max(0.0, abs(v) - across)
+            if math.hypot(du, dv) <= zone.radius_m + margin_m:
+                return False
+        return True
 
     def clearances_after(self, rates: list[dict[str, float]]) -> list[float | None]:
         """Clearance above the design where each set of joint rates (the swing's included)

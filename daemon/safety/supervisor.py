@@ -282,9 +282,10 @@ class Supervisor:
                       sensors: Any, moving: bool, t_s: float, state: Any = None,
                       predict_clearance: Any = None, predict_front: Any = None) -> list[Alarm]:
         """`measured` and `references` in the body frame (tracking); `joint_angles` in each
-        joint's own frame (its range in the machine file). `predict_front(rates)`: for a list
-        of joint-rate sets, the front's site points and their parts where each takes them
-        (None: now), as `Estimator.fronts_after`. `predict_clearance(rates)`: for a list of joint-rate sets,
+        joint's own frame (its range in the machine file). `predict_front(rates, zones,
+        margin)`: for a list of joint-rate sets, the front's site points and their parts where
+        each takes them (None: now), or Nones when the front cannot come near any of the zones,
+        as `Estimator.fronts_after`. `predict_clearance(rates)`: for a list of joint-rate sets,
         the bucket's clearance above the design where each takes it, as
         `Estimator.clearances_after`."""
         alarms: list[Alarm] = []
@@ -351,7 +352,8 @@ class Supervisor:
             commanded = {n: (0.0 if None in held or n in held else r) for n, r in commanded.items()}
         zones = self.zones
         if zones and predict_front is not None:
-            alarm = self._zone_alarm(zones, *predict_front([None, commanded]), t_s)
+            margin = self.safety.exclusion_margin_m
+            alarm = self._zone_alarm(zones, *predict_front([None, commanded], zones, margin), t_s)
             if alarm is not None:
                 alarms.append(alarm)
         return alarms

@@ -113,3 +113,37 @@ def test_a_sudden_stop_resets_the_filter_but_is_not_implausible():
     for k in range(50):
         g.update(0.2 + (0.4 if k >= 30 else 0.0), 0.0, 0.01 * k)  # the encoder slips by 0.4 rad
     assert g.resets == 1 and g.implausible_resets == 1
+
+
+def test_the_front_s_plan_bound_never_calls_a_zone_clear_that_a_front_point_comes_near():
+    """`Estimator.fronts_after` skips the front's points when the boom plane's strip is clear
+    of every zone: for random tilted poses, joint angles anywhere in their ranges and zones
+    around the machine, a zone the bound calls clear has no front point within its radius and
+    margin in plan; and the bound does call most far zones clear (it is worth having)."""
+    import numpy as np
+
+    from daemon.estimation.state import Estimator
+    from daemon.geometry import frames
+    from daemon.geometry.kinematics import front_points_body
+    from daemon.safety.supervisor import ExclusionZone
+    from daemon.settings import SiteSettings, load_file
+
+    settings = load_file()
+    est = Estimator(settings, SiteSettings())
+    j = settings.joints
+    rng = np.random.default_rng(11)
+    cleared = 0
+    for _ in range(400):
+        pose = frames.MachinePose(100.0, 200.0, 25.0, rng.uniform(0, 6.3), rng.uniform(-3, 3), rng.normal(0, 0.08),
+                                  rng.normal(0, 0.08))
+        frame = frames.BodyFrame(pose, settings.geometry)
+        zone = ExclusionZone("z", 100.0 + rng.uniform(-14, 14), 200.0 + rng.uniform(-14, 14), rng.uniform(0.3, 2.0), 30.0)
+        clear = est._strip_clear(frame, [zone], 0.5)
+        cleared += clear
+        for _ in range(20):
+            t = [rng.uniform(getattr(j, n).min_rad, getattr(j, n).max_rad) for n in ("boom", "arm", "bucket")]
+            body, _ = front_points_body(*t, settings.geometry)
+            site = frame.to_site_array(body)
+            near = np.hypot(site[:, 0] - zone.x_m, site[:, 1] - zone.y_m).min() <= zone.radius_m + 0.5
+            assert not (clear and near), (pose, zone, t)
+    assert cleared > 150

@@ -106,7 +106,7 @@ def zone_alarms(settings, now_pts, ahead_pts, parts):
     sup = Supervisor(settings)
     sup.exclusion_zones.append(ExclusionZone("cab", 0.0, 0.0, 1.0, 3.0))
 
-    def predict(rates):
+    def predict(rates, zones=(), margin=0.0):
         return [(now_pts, parts) if r is None else (ahead_pts, parts) for r in rates]
 
     measured = {"boom": 0.0, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
@@ -173,7 +173,7 @@ def test_a_zone_is_judged_on_the_motion_left_after_design_protection_stops_a_joi
         p[0, 0] += -0.5 * rates.get("bucket", 0.0) - 1.0 * rates.get("boom", 0.0)  # m per rad/s
         return p, parts
 
-    def fronts(rates):
+    def fronts(rates, zones=(), margin=0.0):
         return [front(r) for r in rates]
 
     def clearance(rates):  # the boom presses the bucket deeper, as in `judge`
