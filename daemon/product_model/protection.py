@@ -38,7 +38,7 @@ import numpy as np
 from daemon.product_model.tin import INSIDE_EPS
 
 try:  # the C build of `_clearances_numpy`'s arithmetic (pyproject.toml: optional)
-    from daemon.product_model import _clearance as _native
+    from daemon.product_model import _native
 except ImportError:  # pragma: no cover - a machine without a C compiler at install
     _native = None
 
@@ -263,7 +263,7 @@ def _clearance(found: tuple, ox: float, oy: float) -> Clearance:
 def _clearances_numpy(local: np.ndarray, groups: int, f: np.ndarray, within: float) -> list[tuple]:
     """The C build's `clearances` in numpy, the reference it is tested against: for
     `groups` equal groups of local points (M, 3) and a patch's features, per group (signed_m,
-    vertical_m, sample, uncovered, x, y, h) of its lowest point (see _clearance.c).
+    vertical_m, sample, uncovered, x, y, h) of its lowest point (see _native.c).
 
     For each point: the design's height under it (the largest of the patch's triangles that
     cover it in plan), the signed vertical distance dv, and the Euclidean distance to the

@@ -27,6 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
+try:  # the C build of EdgeSweep's rasters (pyproject.toml: optional)
+    from daemon.product_model import _native
+except ImportError:  # pragma: no cover - a machine without a C compiler at install
+    _native = None
+
 from daemon.product_model import DesignFileError, ProductModelError
 
 GRID_FORMAT = "backhoe-terrain-grid-1"
@@ -154,12 +159,13 @@ class TerrainGrid:
             sweep.add(a, b)
         return sweep.cut()
 
-    def _lower_to(self, lowest: dict[int, float]) -> Cut:
-        """Cells (flat index -> height) lowered to those heights where they are higher."""
-        if not lowest:
+    def _lower_to(self, lowest: np.ndarray) -> Cut:
+        """Cells lowered to `lowest` (flat, a height per cell, +inf where none) where they are
+        higher."""
+        cells = np.flatnonzero(lowest < np.inf)
+        if not len(cells):
             return Cut(np.empty(0, np.int64), np.empty(0), np.empty(0), self.cell_area_m2)
-        cells = np.fromiter(lowest.keys(), dtype=np.int64, count=len(lowest))
-        h_edge = np.fromiter(lowest.values(), dtype=float, count=len(lowest))
+        h_edge = lowest[cells]
         flat = self.h_m.reshape(-1)
         before = flat[cells].copy()
         lower = ~(before <= h_edge)  # NaN cells: the edge's height becomes the first datum
@@ -169,9 +175,9 @@ class TerrainGrid:
         flat[cells] = after
         return Cut(cells, before, after, self.cell_area_m2)
 
-    def _raster_edge(self, a, b, lowest: dict[int, float], ni: int, nj: int, c: float) -> None:
+    def _raster_edge(self, a, b, lowest: np.ndarray, ni: int, nj: int, c: float) -> None:
         """The cells whose centres lie less than half a cell from the edge a-b (and within its
-        length), at its height there."""
+        length), at its height there, into `lowest` (flat, the lowest height per cell)."""
         ex, ey = b[0] - a[0], b[1] - a[1]
         length2 = ex * ex + ey * ey
         if length2 < 1e-18:
@@ -190,13 +196,10 @@ class TerrainGrid:
         inside = (t >= 0.0) & (t <= 1.0) & (dist < 0.5 * c - 1e-9)
         if not inside.any():
             return
-        h = a[2] + t * (b[2] - a[2])
-        for cell, height in zip((ii[inside] * nj + jj[inside]).tolist(), h[inside].tolist()):
-            old = lowest.get(cell)
-            if old is None or height < old:
-                lowest[cell] = height
+        cells = ii[inside] * nj + jj[inside]
+        lowest[cells] = np.minimum(lowest[cells], (a[2] + t * (b[2] - a[2]))[inside])
 
-    def _raster_triangle(self, a, b, d, lowest: dict[int, float], ni: int, nj: int, c: float) -> None:
+    def _raster_triangle(self, a, b, d, lowest: np.ndarray, ni: int, nj: int, c: float) -> None:
         det = (b[0] - a[0]) * (d[1] - a[1]) - (d[0] - a[0]) * (b[1] - a[1])
         if abs(det) < 1e-12:
             return
@@ -215,11 +218,8 @@ class TerrainGrid:
         inside = (l1 >= -1e-12) & (l2 >= -1e-12) & (l1 + l2 <= 1 + 1e-12)
         if not inside.any():
             return
-        h = a[2] + l1 * (b[2] - a[2]) + l2 * (d[2] - a[2])
-        for cell, height in zip((ii[inside] * nj + jj[inside]).tolist(), h[inside].tolist()):
-            old = lowest.get(cell)
-            if old is None or height < old:
-                lowest[cell] = height
+        cells = ii[inside] * nj + jj[inside]
+        lowest[cells] = np.minimum(lowest[cells], (a[2] + l1 * (b[2] - a[2]) + l2 * (d[2] - a[2]))[inside])
 
     def apply(self, cells: np.ndarray, h_m: np.ndarray) -> None:
         """Set cells (flat indices) to heights: replaying stored as-built points."""
@@ -336,31 +336,37 @@ class EdgeSweep:
     """The cells a cutting edge sweeps over a terrain grid, gathered a sample at a time.
 
     `add` takes the edge's two ends (site X, Y, H) at the next sample of the executed path
-    and rasters what it swept since the last one (two triangles) and the cells under it (a
-    few hundred microseconds); `cut` lowers the terrain to the lowest edge height per cell
-    and returns the `Cut`, as `TerrainGrid.cut_swept_edge` does for the whole path at once.
-    The work cycle adds a sample every control tick, so that the end of a pass is not one
-    long tick rastering the whole pass (a 40-60 ms tick delays the sensor frames queued
-    behind it past their staleness bound). The terrain is not touched until `cut`."""
+    and rasters what it swept since the last one (two triangles) and the cells under it into
+    `lowest`, the lowest edge height per cell (flat, +inf where nothing was swept); `cut`
+    lowers the terrain to it and returns the `Cut`, as `TerrainGrid.cut_swept_edge` does for
+    the whole path at once. The work cycle adds a sample every control tick, so that the end
+    of a pass is not one long tick rastering the whole pass. A sample takes a few microseconds
+    in the C build (`_native.sweep_sample`), a hundred or more in numpy (the same arithmetic,
+    the reference). The terrain is not touched until `cut`."""
 
-    def __init__(self, terrain: TerrainGrid):
+    def __init__(self, terrain: TerrainGrid, use_native: bool = True):
         self.terrain = terrain
-        self.lowest: dict[int, float] = {}
+        self.use_native = use_native and _native is not None
+        self.lowest = np.full(terrain.h_m.size, np.inf)
         self.samples = 0
-        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self._last: np.ndarray | None = None  # the previous sample: left and right end, (2, 3)
 
     def add(self, left_xyh, right_xyh) -> None:
         t = self.terrain
-        left = np.asarray(left_xyh, dtype=float).reshape(3)
-        right = np.asarray(right_xyh, dtype=float).reshape(3)
+        sample = np.empty((2, 3))
+        sample[0], sample[1] = left_xyh, right_xyh
         ni, nj = t.shape
         c = t.cell_m
-        if self._last is not None:
-            pl, pr = self._last
-            for a, b, d in ((pl, pr, right), (pl, right, left)):
-                t._raster_triangle(a, b, d, self.lowest, ni, nj, c)
-        t._raster_edge(left, right, self.lowest, ni, nj, c)
-        self._last = (left, right)
+        if self.use_native:
+            _native.sweep_sample(self.lowest, ni, nj, t.x0_m, t.y0_m, c, self._last, sample)
+        else:
+            left, right = sample
+            if self._last is not None:
+                pl, pr = self._last
+                for a, b, d in ((pl, pr, right), (pl, right, left)):
+                    t._raster_triangle(a, b, d, self.lowest, ni, nj, c)
+            t._raster_edge(left, right, self.lowest, ni, nj, c)
+        self._last = sample
         self.samples += 1
 
     def cut(self) -> Cut:
@@ -370,7 +376,7 @@ class EdgeSweep:
         return cut
 
     def clear(self) -> None:
-        self.lowest = {}
+        self.lowest.fill(np.inf)
         self.samples = 0
         self._last = None
 

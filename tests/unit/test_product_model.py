@@ -301,6 +301,32 @@ def test_the_patch_of_the_design_is_kept_while_the_bucket_stays_in_it():
     assert prot.patches_built == built + 1
 
 
+def test_the_c_build_and_numpy_sweep_the_same_cells_to_the_same_heights():
+    """The cutting edge's sweep (`EdgeSweep.add`, every tick of a pass) runs in C where it was
+    built and in numpy otherwise: a winding, tilted edge path over a grid sweeps the same
+    cells to the same heights, bit for bit, and cuts the terrain alike."""
+    from daemon.product_model import terrain as terrain_mod
+
+    if terrain_mod._native is None:
+        pytest.skip("the C build is absent (no C compiler at install): the sweep runs in numpy")
+    grids = [TerrainGrid(1000.0, 2000.0, 0.1, np.full((120, 120), 25.0)) for _ in range(2)]
+    sweeps = [EdgeSweep(grids[0]), EdgeSweep(grids[1], use_native=False)]
+    assert sweeps[0].use_native and not sweeps[1].use_native
+    rng = np.random.default_rng(3)
+    x, y, h = 1002.0, 2002.0, 24.7
+    for k in range(900):
+        az = 0.6 + 0.5 * math.sin(k / 150.0)
+        x, y, h = x + 0.008 * math.cos(az), y + 0.008 * math.sin(az), h + rng.normal(0.0, 0.002)
+        left = (x - 0.5 * math.sin(az), y + 0.5 * math.cos(az), h)
+        right = (x + 0.5 * math.sin(az), y - 0.5 * math.cos(az), h - 0.02)
+        for sweep in sweeps:
+            sweep.add(left, right)
+    assert np.array_equal(sweeps[0].lowest, sweeps[1].lowest) and np.isfinite(sweeps[0].lowest).sum() > 500
+    cuts = [sweep.cut() for sweep in sweeps]
+    assert np.array_equal(cuts[0].cells, cuts[1].cells) and cuts[0].volume_m3 == cuts[1].volume_m3 > 0.0
+    assert np.array_equal(grids[0].h_m, grids[1].h_m)
+
+
 # ----------------------------------------------------------------------------------------
 # Boom plane section
 

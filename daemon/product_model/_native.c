@@ -1,6 +1,9 @@
-/* Design protection's inner loop in C: the signed distance of bucket samples to a patch of
- * the design TIN. daemon/product_model/protection.py holds the same arithmetic in numpy: the
- * reference, tested against this, and the fallback where this module is not built.
+/* The control tick's inner loops in C. Each has its numpy twin, the reference it is tested
+ * against and the fallback where this module is not built: the same arithmetic, in the same
+ * order, built with -ffp-contract=off so that no multiply-add is fused and both round alike.
+ *
+ * Design protection (daemon/product_model/protection.py): the signed distance of bucket
+ * samples to a patch of the design TIN.
  *
  * clearances(points, features, K, group_size, within, inside_eps): groups of local points.
  * pose_clearances(poses, features, K, along, across, bottom_offset, origin_x, origin_y,
@@ -12,6 +15,13 @@
  *              the smallest signed distance over the points with design under them, the
  *              signed vertical distance of that point, its index in the group (-1 and NaNs
  *              when none has design under it), how many have none, and the point (local).
+ *
+ * sweep_sample(lowest, ni, nj, x0, y0, cell, previous, sample): the terrain's sweep
+ * (daemon/product_model/terrain.py, EdgeSweep.add): one sample of the cutting edge, two
+ * float64 (left and right end, site X, Y, H) each, rastered into `lowest` (a writable float64
+ * buffer, one per cell of the ni x nj grid, +inf where nothing swept yet): the two triangles
+ * from the previous sample (None for the first) and the cells under the edge itself, each
+ * cell keeping the lowest edge height over it.
  *
  * For each point: the design's height under it (the largest of the triangles that cover it
  * in plan, so that a point on a shared edge reads the same in both versions), and the
@@ -249,15 +259,132 @@ done:
     return out;
 }
 
+
+/* The terrain sweep's rasters (terrain.py: TerrainGrid._raster_triangle, _raster_edge). */
+typedef struct {
+    double *lowest;
+    Py_ssize_t ni, nj;
+    double x0, y0, c;
+} Grid;
+
+static void keep_lowest(const Grid *g, Py_ssize_t i, Py_ssize_t j, double h)
+{
+    double *cell = g->lowest + i * g->nj + j;
+    if (h < *cell)
+        *cell = h;
+}
+
+static void raster_triangle(const Grid *g, const double *a, const double *b, const double *d)
+{
+    double det = (b[0] - a[0]) * (d[1] - a[1]) - (d[0] - a[0]) * (b[1] - a[1]);
+    double xmin, xmax, ymin, ymax;
+    Py_ssize_t i0, i1, j0, j1, i, j;
+    if (fabs(det) < 1e-12)
+        return;
+    xmin = fmin(a[0], fmin(b[0], d[0]));
+    xmax = fmax(a[0], fmax(b[0], d[0]));
+    ymin = fmin(a[1], fmin(b[1], d[1]));
+    ymax = fmax(a[1], fmax(b[1], d[1]));
+    i0 = (Py_ssize_t)ceil((xmin - g->x0) / g->c - 0.5);
+    i1 = (Py_ssize_t)floor((xmax - g->x0) / g->c - 0.5);
+    j0 = (Py_ssize_t)ceil((ymin - g->y0) / g->c - 0.5);
+    j1 = (Py_ssize_t)floor((ymax - g->y0) / g->c - 0.5);
+    if (i0 < 0) i0 = 0;
+    if (j0 < 0) j0 = 0;
+    if (i1 > g->ni - 1) i1 = g->ni - 1;
+    if (j1 > g->nj - 1) j1 = g->nj - 1;
+    for (i = i0; i <= i1; i++) {
+        double px = g->x0 + ((double)i + 0.5) * g->c - a[0];
+        for (j = j0; j <= j1; j++) {
+            double py = g->y0 + ((double)j + 0.5) * g->c - a[1];
+            double l1 = ((d[1] - a[1]) * px - (d[0] - a[0]) * py) / det;
+            double l2 = (-(b[1] - a[1]) * px + (b[0] - a[0]) * py) / det;
+            if (l1 >= -1e-12 && l2 >= -1e-12 && l1 + l2 <= 1 + 1e-12)
+                keep_lowest(g, i, j, a[2] + l1 * (b[2] - a[2]) + l2 * (d[2] - a[2]));
+        }
+    }
+}
+
+static void raster_edge(const Grid *g, const double *a, const double *b)
+{
+    double ex = b[0] - a[0], ey = b[1] - a[1];
+    double length2 = ex * ex + ey * ey, length;
+    Py_ssize_t i0, i1, j0, j1, i, j;
+    if (length2 < 1e-18)
+        return;
+    length = sqrt(length2);
+    i0 = (Py_ssize_t)floor((fmin(a[0], b[0]) - g->x0) / g->c - 1.0);
+    i1 = (Py_ssize_t)ceil((fmax(a[0], b[0]) - g->x0) / g->c);
+    j0 = (Py_ssize_t)floor((fmin(a[1], b[1]) - g->y0) / g->c - 1.0);
+    j1 = (Py_ssize_t)ceil((fmax(a[1], b[1]) - g->y0) / g->c);
+    if (i0 < 0) i0 = 0;
+    if (j0 < 0) j0 = 0;
+    if (i1 > g->ni - 1) i1 = g->ni - 1;
+    if (j1 > g->nj - 1) j1 = g->nj - 1;
+    for (i = i0; i <= i1; i++) {
+        double px = g->x0 + ((double)i + 0.5) * g->c - a[0];
+        for (j = j0; j <= j1; j++) {
+            double py = g->y0 + ((double)j + 0.5) * g->c - a[1];
+            double t = (px * ex + py * ey) / length2;
+            double dist = fabs(px * ey - py * ex) / length;
+            if (t >= 0.0 && t <= 1.0 && dist < 0.5 * g->c - 1e-9)
+                keep_lowest(g, i, j, a[2] + t * (b[2] - a[2]));
+        }
+    }
+}
+
+static PyObject *sweep_sample(PyObject *self, PyObject *args)
+{
+    Py_buffer low, cur, prev = {0};
+    PyObject *prev_obj;
+    Grid g;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "w*nndddOy*", &low, &g.ni, &g.nj, &g.x0, &g.y0, &g.c, &prev_obj, &cur))
+        return NULL;
+    if (low.len != (Py_ssize_t)(g.ni * g.nj * sizeof(double)) || cur.len != (Py_ssize_t)(6 * sizeof(double))
+        || g.ni <= 0 || g.nj <= 0 || !(g.c > 0.0)) {
+        PyErr_SetString(PyExc_ValueError, "sweep_sample: lowest must be ni * nj float64, a sample two (3,) float64");
+        goto fail;
+    }
+    if (prev_obj != Py_None) {
+        if (PyObject_GetBuffer(prev_obj, &prev, PyBUF_SIMPLE) < 0)
+            goto fail;
+        if (prev.len != (Py_ssize_t)(6 * sizeof(double))) {
+            PyErr_SetString(PyExc_ValueError, "sweep_sample: the previous sample must be two (3,) float64");
+            PyBuffer_Release(&prev);
+            goto fail;
+        }
+    }
+    g.lowest = (double *)low.buf;
+    {
+        const double *left = (const double *)cur.buf, *right = left + 3;
+        if (prev.buf != NULL) {
+            const double *pl = (const double *)prev.buf, *pr = pl + 3;
+            raster_triangle(&g, pl, pr, right);
+            raster_triangle(&g, pl, right, left);
+            PyBuffer_Release(&prev);
+        }
+        raster_edge(&g, left, right);
+    }
+    PyBuffer_Release(&low);
+    PyBuffer_Release(&cur);
+    Py_RETURN_NONE;
+fail:
+    PyBuffer_Release(&low);
+    PyBuffer_Release(&cur);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"clearances", clearances, METH_VARARGS, "Signed distances of groups of local points to a patch of a TIN."},
     {"pose_clearances", pose_clearances, METH_VARARGS, "Signed distances of the bucket at body-frame poses to a patch of a TIN."},
+    {"sweep_sample", sweep_sample, METH_VARARGS, "One sample of the cutting edge rastered into the lowest heights per cell."},
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_clearance", NULL, -1, methods};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native", NULL, -1, methods};
 
-PyMODINIT_FUNC PyInit__clearance(void)
+PyMODINIT_FUNC PyInit__native(void)
 {
     return PyModule_Create(&module);
 }
