@@ -102,6 +102,7 @@ class Figures:
 LINK_MASS_KG = {"boom": 1800.0, "arm": 950.0, "bucket": 650.0}
 LINK_COM_FRACTION = {"boom": 0.45, "arm": 0.40, "bucket": 0.50}
 PAYLOAD_COM_FRACTION = 0.60
+_M_BOOM, _M_ARM, _M_BUCKET = LINK_MASS_KG["boom"], LINK_MASS_KG["arm"], LINK_MASS_KG["bucket"]
 
 
 class Spool:
@@ -120,14 +121,16 @@ class Spool:
     def step(self, command: float, dt_s: float) -> float:
         """Advance by `dt_s` with `command` (-1..1); return the signed flow share."""
         command = -1.0 if command < -1.0 else 1.0 if command > 1.0 else command
-        if self.delay is not None:
-            delayed = self.delay[0]
-            self.delay.append(command)
+        delay = self.delay
+        if delay is not None:
+            delayed = delay[0]
+            delay.append(command)
             command = delayed
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._alpha = 1.0 - math.exp(-dt_s / self.lag_s) if self.lag_s > 0.0 else 1.0
-        position = self.position + (command - self.position) * self._alpha
+        position = self.position
+        position = position + (command - position) * self._alpha
         self.position = position
         magnitude = position if position >= 0.0 else -position
         deadband = self.deadband
@@ -192,40 +195,62 @@ def demand(function: CylinderFunction, share: float, theta: float, torque_nm: fl
     lever = function.linkage.lever_m(theta)
     extend = (d * lever) > 0.0  # moving the joint this way extends the cylinder
     a_in, a_out = (function.a_bore, function.a_rod) if extend else (function.a_rod, function.a_bore)
+    abs_lever = abs(lever)
     # force the cylinder must push with in its direction of motion (> 0: resisting load)
-    resisting_n = -d * torque_nm / abs(lever)
+    resisting_n = -d * torque_nm / abs_lever
     if resisting_n >= 0.0:
         p_in, p_out, overrun = resisting_n / a_in, 0.0, 1.0
     else:
         p_out = -resisting_n / a_out
         p_in = 0.0
-        overrun = min(math.sqrt(1.0 + p_out / figures.overrun_ref_pa), figures.overrun_max)
+        overrun = math.sqrt(1.0 + p_out / figures.overrun_ref_pa)
+        if figures.overrun_max < overrun:
+            overrun = figures.overrun_max
     # the relief valve opens at its setting: no pressure beyond it
-    function.state.inlet_pa = p_in if p_in < figures.relief_pa else figures.relief_pa
-    function.state.outlet_pa = p_out if p_out < figures.relief_pa else figures.relief_pa
+    relief = figures.relief_pa
+    state = function.state
+    state.inlet_pa = p_in if p_in < relief else relief
+    state.outlet_pa = p_out if p_out < relief else relief
     # pressure compensation holds the flow until the load nears relief; nothing at relief
-    margin = (figures.relief_pa - p_in) / figures.ls_margin_pa
+    margin = (relief - p_in) / figures.ls_margin_pa
     comp = 1.0 if margin >= 1.0 else (margin if margin > 0.0 else 0.0)
-    q = abs(share) * function.max_rate_rad_s * abs(lever) * a_in * comp
+    q = abs(share) * function.max_rate_rad_s * abs_lever * a_in * comp
     return d, q, p_in, overrun, lever, a_in
 
 
 def gravity_torques(t1: float, t2: float, t3: float, geometry, payload_kg: float) -> tuple[float, float, float]:
     """External torques (N m, positive raising the angle) of the links' and payload's weight
     about the boom foot, arm and bucket pins (body frame, z up)."""
-    l1, l2, l3 = geometry.boom_length_m, geometry.arm_length_m, geometry.bucket_length_m
-    c1, c12, c123 = math.cos(t1), math.cos(t1 + t2), math.cos(t1 + t2 + t3)
-    x1 = l1 * c1
-    x2 = x1 + l2 * c12
-    m1, m2, m3 = LINK_MASS_KG["boom"], LINK_MASS_KG["arm"], LINK_MASS_KG["bucket"]
-    xb = LINK_COM_FRACTION["boom"] * l1 * c1
-    xa = x1 + LINK_COM_FRACTION["arm"] * l2 * c12
-    xk = x2 + LINK_COM_FRACTION["bucket"] * l3 * c123
-    xp = x2 + PAYLOAD_COM_FRACTION * l3 * c123
-    tau3 = -G_M_S2 * (m3 * (xk - x2) + payload_kg * (xp - x2))
-    tau2 = -G_M_S2 * (m2 * (xa - x1) + m3 * (xk - x1) + payload_kg * (xp - x1))
-    tau1 = -G_M_S2 * (m1 * xb + m2 * xa + m3 * xk + payload_kg * xp)
-    return tau1, tau2, tau3
+    return FrontWeights(geometry).torques(math.cos(t1), math.cos(t1 + t2), math.cos(t1 + t2 + t3), payload_kg)
+
+
+class FrontWeights:
+    """The front's weights on one machine's link lengths: `torques` is `gravity_torques` from
+    the cosines of the three absolute link angles, which the plant's step has at hand (the
+    lever products are formed once here, in the order gravity_torques multiplies them)."""
+
+    __slots__ = ("l1", "l2", "boom_com_m", "arm_com_m", "bucket_com_m", "payload_com_m")
+
+    def __init__(self, geometry):
+        l1, l2, l3 = geometry.boom_length_m, geometry.arm_length_m, geometry.bucket_length_m
+        self.l1, self.l2 = l1, l2
+        self.boom_com_m = LINK_COM_FRACTION["boom"] * l1
+        self.arm_com_m = LINK_COM_FRACTION["arm"] * l2
+        self.bucket_com_m = LINK_COM_FRACTION["bucket"] * l3
+        self.payload_com_m = PAYLOAD_COM_FRACTION * l3
+
+    def torques(self, c1: float, c12: float, c123: float, payload_kg: float) -> tuple[float, float, float]:
+        """(boom, arm, bucket) torques (N m) at cos(t1), cos(t1 + t2), cos(t1 + t2 + t3)."""
+        x1 = self.l1 * c1
+        x2 = x1 + self.l2 * c12
+        xb = self.boom_com_m * c1
+        xa = x1 + self.arm_com_m * c12
+        xk = x2 + self.bucket_com_m * c123
+        xp = x2 + self.payload_com_m * c123
+        tau3 = -G_M_S2 * (_M_BUCKET * (xk - x2) + payload_kg * (xp - x2))
+        tau2 = -G_M_S2 * (_M_ARM * (xa - x1) + _M_BUCKET * (xk - x1) + payload_kg * (xp - x1))
+        tau1 = -G_M_S2 * (_M_BOOM * xb + _M_ARM * xa + _M_BUCKET * xk + payload_kg * xp)
+        return tau1, tau2, tau3
 
 
 def tip_force_torques(t1: float, t2: float, t3: float, geometry, fx_n: float, fz_n: float) -> tuple[float, float, float]:
@@ -235,6 +260,13 @@ def tip_force_torques(t1: float, t2: float, t3: float, geometry, fx_n: float, fz
     x1, z1 = l1 * math.cos(a1), l1 * math.sin(a1)
     x2, z2 = x1 + l2 * math.cos(a12), z1 + l2 * math.sin(a12)
     x3, z3 = x2 + l3 * math.cos(a123), z2 + l3 * math.sin(a123)
+    return tip_force_torques_at(x1, z1, x2, z2, x3, z3, fx_n, fz_n)
+
+
+def tip_force_torques_at(x1: float, z1: float, x2: float, z2: float, x3: float, z3: float, fx_n: float,
+                         fz_n: float) -> tuple[float, float, float]:
+    """`tip_force_torques` from the arm pin (x1, z1), bucket pin (x2, z2) and tip (x3, z3)
+    in the body frame (m)."""
     return (-fx_n * z3 + fz_n * x3, -fx_n * (z3 - z1) + fz_n * (x3 - x1), -fx_n * (z3 - z2) + fz_n * (x3 - x2))
 
 
@@ -256,7 +288,8 @@ class SwingDrive:
 
     def step_rate(self, share: float, pump_factor: float, extra_inertia_kg_m2: float, dt_s: float) -> float:
         target = share * pump_factor * self.max_rate_rad_s
-        a_max = self.accel_limit(extra_inertia_kg_m2)
+        fig = self.figures
+        a_max = fig.swing_torque_nm / (fig.swing_inertia_kg_m2 + extra_inertia_kg_m2)  # accel_limit
         dv = target - self.rate_rad_s
         limit = a_max * dt_s
         if dv > limit:
@@ -265,6 +298,6 @@ class SwingDrive:
             dv, used = -limit, 1.0
         else:
             used = abs(dv) / limit if limit > 0.0 else 0.0
-        self.pressure_pa = used * self.figures.swing_relief_pa
+        self.pressure_pa = used * fig.swing_relief_pa
         self.rate_rad_s += dv
         return self.rate_rad_s

@@ -149,7 +149,11 @@ class CylinderLinkage:
         """dL/dtheta (m/rad), signed: > 0 when extending the cylinder raises the angle."""
         # slopes sit at the midpoints of the samples; interpolate between midpoints
         u = (theta - self.min_rad) / self.step_rad - 0.5
-        k = min(max(int(math.floor(u)), 0), self.n - 3)
+        k = math.floor(u)
+        if k < 0:
+            k = 0
+        elif k > self.n - 3:
+            k = self.n - 3
         s = self._slopes
         return s[k] + (u - k) * (s[k + 1] - s[k])
 

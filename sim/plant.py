@@ -29,12 +29,12 @@ from sim.hydraulics import (
     CYLINDERS,
     CylinderFunction,
     Figures,
+    FrontWeights,
     Spool,
     SwingDrive,
     demand,
-    gravity_torques,
     pump_limit_m3_s,
-    tip_force_torques,
+    tip_force_torques_at,
 )
 from sim.linkage import front_linkages
 from sim.soil import Ledger, SoilModel, retained_share
@@ -133,6 +133,7 @@ class ExcavatorPlant:
         self._front_joints = [self.joints[n] for n in FRONT]
         self._swing_joint = self.joints["swing"]
         self._available_w = self.figures.engine_power_w * self.figures.pump_efficiency
+        self._weights = FrontWeights(self.geometry)
         self.soil = soil
         self.terrain = terrain
         self.truck = truck
@@ -154,45 +155,52 @@ class ExcavatorPlant:
 
     def step(self, commands: dict[str, float]) -> None:
         """Advance one physics step with the valve outputs `commands` (-1..1 per joint)."""
+        # The step runs 1,000 times per simulated second: the three front functions are
+        # written out rather than looped over, and the pose's sines and cosines are taken
+        # once and shared by gravity, the soil test, the soil force and its torques.
         dt = self.step_s
         fig = self.figures
-        fns = self._fns
+        fb, fa, fk = self._fns
         jb, ja, jk = self._front_joints
         sw = self._swing_joint
         swing = self.swing
         get = commands.get
-        shares = [
-            fn.spool.step(get(fn.name, 0.0) if fn.stuck is None else fn.stuck, dt) for fn in fns
-        ]
+        share_b = fb.spool.step(get("boom", 0.0) if fb.stuck is None else fb.stuck, dt)
+        share_a = fa.spool.step(get("arm", 0.0) if fa.stuck is None else fa.stuck, dt)
+        share_k = fk.spool.step(get("bucket", 0.0) if fk.stuck is None else fk.stuck, dt)
         swing_share = swing.spool.step(get("swing", 0.0) if swing.stuck is None else swing.stuck, dt)
         t1, t2, t3 = jb.angle_rad, ja.angle_rad, jk.angle_rad
-        torques = list(gravity_torques(t1, t2, t3, self.geometry, self._payload_kg))
+        a12 = t1 + t2
+        phi = a12 + t3
+        c1, c12, c3 = math.cos(t1), math.cos(a12), math.cos(phi)
+        tau_b, tau_a, tau_k = self._weights.torques(c1, c12, c3, self._payload_kg)
         self.soil_force_n = 0.0
         if self.soil is not None and self.placement is not None and self.terrain is not None:
             # cheap test first: a tip above the highest ground within a block of it cannot cut
             g = self.geometry
-            a12, phi = t1 + t2, t1 + t2 + t3
-            x = g.boom_length_m * math.cos(t1) + g.arm_length_m * math.cos(a12) + g.bucket_length_m * math.cos(phi)
-            z = g.boom_length_m * math.sin(t1) + g.arm_length_m * math.sin(a12) + g.bucket_length_m * math.sin(phi)
-            X, Y, H = self.body_to_site(x, z)
+            s1, s12, s3 = math.sin(t1), math.sin(a12), math.sin(phi)
+            x1, z1 = g.boom_length_m * c1, g.boom_length_m * s1
+            x2, z2 = x1 + g.arm_length_m * c12, z1 + g.arm_length_m * s12
+            x, z = x2 + g.bucket_length_m * c3, z2 + g.bucket_length_m * s3
+            p = self.placement
+            azimuth = p.heading_rad - sw.angle_rad
+            cos_az, sin_az = math.cos(azimuth), math.sin(azimuth)
+            X, Y, H = self._to_site(x, z, cos_az, sin_az)
             if H < self.terrain.ceiling(X, Y) + 0.05:
-                fx, fz = self._soil_force(t1, t2, t3, shares)
+                fx, fz = self._soil_force(x, z, X, Y, H, phi, c1, s1, c3, s3, cos_az, sin_az, share_b, share_a, share_k)
                 if fx or fz:
-                    s1, s2, s3 = tip_force_torques(t1, t2, t3, self.geometry, fx, fz)
-                    torques[0] += s1
-                    torques[1] += s2
-                    torques[2] += s3
+                    s_b, s_a, s_k = tip_force_torques_at(x1, z1, x2, z2, x, z, fx, fz)
+                    tau_b += s_b
+                    tau_a += s_a
+                    tau_k += s_k
             else:
                 self.cut_depth_m = 0.0
-        plans = []
-        total_q = 0.0
-        power_w = 0.0
+        plan_b = demand(fb, share_b, t1, tau_b, fig)
+        plan_a = demand(fa, share_a, t2, tau_a, fig)
+        plan_k = demand(fk, share_k, t3, tau_k, fig)
         margin = fig.ls_margin_pa
-        for k in range(3):
-            plan = demand(fns[k], shares[k], self._front_joints[k].angle_rad, torques[k], fig)
-            plans.append(plan)
-            total_q += plan[1]
-            power_w += plan[1] * (plan[2] + margin)
+        total_q = plan_b[1] + plan_a[1] + plan_k[1]
+        power_w = plan_b[1] * (plan_b[2] + margin) + plan_a[1] * (plan_a[2] + margin) + plan_k[1] * (plan_k[2] + margin)
         swing_q = abs(swing_share) * fig.swing_flow_m3_s
         if swing_q > 0.0:
             total_q += swing_q
@@ -208,9 +216,7 @@ class ExcavatorPlant:
             factor = available_w / power_w
         self.pump_factor = factor
         self.pump_power_w = power_w * factor
-        for k in range(3):
-            d, q, p_in, overrun, lever, a_in = plans[k]
-            fn, joint = fns[k], self._front_joints[k]
+        for fn, joint, (d, q, p_in, overrun, lever, a_in) in ((fb, jb, plan_b), (fa, ja, plan_a), (fk, jk, plan_k)):
             state = fn.state
             if d == 0:
                 rate = 0.0
@@ -259,10 +265,14 @@ class ExcavatorPlant:
     def body_to_site(self, x_m: float, z_m: float) -> tuple[float, float, float]:
         """A boom-plane point to the site frame (X, Y, H); the machine's tilt is neglected
         here (under 1 cm over the reach for the few tenths of a degree of a levelled machine)."""
+        azimuth = self.placement.heading_rad - self.joints["swing"].angle_rad
+        return self._to_site(x_m, z_m, math.cos(azimuth), math.sin(azimuth))
+
+    def _to_site(self, x_m: float, z_m: float, cos_az: float, sin_az: float) -> tuple[float, float, float]:
+        """`body_to_site` with the cosine and sine of the boom plane's azimuth already taken."""
         p = self.placement
-        azimuth = p.heading_rad - self.joints["swing"].angle_rad
         r = p.foot_forward_m + x_m
-        return p.x_m + r * math.cos(azimuth), p.y_m + r * math.sin(azimuth), p.h_m + p.foot_height_m + z_m
+        return p.x_m + r * cos_az, p.y_m + r * sin_az, p.h_m + p.foot_height_m + z_m
 
     def tip_site(self) -> tuple[float, float, float]:
         x, z, _ = self.tip_body()
@@ -270,19 +280,18 @@ class ExcavatorPlant:
 
     # -- soil --------------------------------------------------------------------------------
 
-    def _soil_force(self, t1: float, t2: float, t3: float, shares: list[float]) -> tuple[float, float]:
+    def _soil_force(self, x: float, z: float, X: float, Y: float, H: float, phi: float, c1: float, s1: float,
+                    c3: float, s3: float, cos_az: float, sin_az: float, share_b: float, share_a: float,
+                    share_k: float) -> tuple[float, float]:
+        """(fx, fz) (N) of the soil on the tip at body (x, z), site (X, Y, H), bucket angle
+        `phi`, with the step's spool shares; sets `cut_depth_m` and `soil_force_n`."""
         g = self.geometry
-        a12, phi = t1 + t2, t1 + t2 + t3
-        c1, s1, c12, s12, c3, s3 = math.cos(t1), math.sin(t1), math.cos(a12), math.sin(a12), math.cos(phi), math.sin(phi)
-        x = g.boom_length_m * c1 + g.arm_length_m * c12 + g.bucket_length_m * c3
-        z = g.boom_length_m * s1 + g.arm_length_m * s12 + g.bucket_length_m * s3
-        X, Y, H = self.body_to_site(x, z)
         ground = self.terrain.height(X, Y)
         # free tip velocity from the spools (unloaded rates) for the direction of the cut
-        j = self.machine.joints
-        w1 = shares[0] * j.boom.max_rate_rad_s
-        w2 = shares[1] * j.arm.max_rate_rad_s
-        w3 = shares[2] * j.bucket.max_rate_rad_s
+        fb, fa, fk = self._fns
+        w1 = share_b * fb.max_rate_rad_s
+        w2 = share_a * fa.max_rate_rad_s
+        w3 = share_k * fk.max_rate_rad_s
         vx = -z * w1 - (z - g.boom_length_m * s1) * w2 - g.bucket_length_m * s3 * w3
         vz = x * w1 + (x - g.boom_length_m * c1) * w2 + g.bucket_length_m * c3 * w3
         speed = math.hypot(vx, vz)
@@ -291,7 +300,7 @@ class ExcavatorPlant:
             return 0.0, 0.0
         ux, uz = vx / speed, vz / speed
         # depth of the uncut soil in front of the edge (10 cm ahead along the motion)
-        ahead = self.body_to_site(x + 0.10 * ux, z)
+        ahead = self._to_site(x + 0.10 * ux, z, cos_az, sin_az)
         depth = max(ground, self.terrain.height(ahead[0], ahead[1])) - H
         self.cut_depth_m = depth if depth > 0.0 else 0.0
         if depth <= 0.0:
