@@ -243,12 +243,12 @@ class ExcavatorPlant:
         if self.steps % self.carve_every == 0 and self.terrain is not None and self.placement is not None:
             self._earthwork()
 
-    def _swing_extra_inertia(self) -> float:
+    def _swing_extra_inertia(self, x_m: float) -> float:
+        """Payload (kg m^2) about the swing axis with the tip at body `x_m`."""
         # payload at the bucket's horizontal distance from the swing axis
         if self._payload_kg <= 0.0:
             return 0.0
-        x, _, _ = self.tip_body()
-        r = x + self.placement.foot_forward_m if self.placement else x
+        r = x_m + self.placement.foot_forward_m if self.placement else x_m
         return self._payload_kg * r * r
 
     # -- geometry --------------------------------------------------------------------------
@@ -317,10 +317,11 @@ class ExcavatorPlant:
         """Carve along the edge's path, fill the bucket, spill, dump."""
         g = self.geometry
         x, z, phi = self.tip_body()
-        X, Y, H = self.body_to_site(x, z)
         azimuth = self.placement.heading_rad - self.joints["swing"].angle_rad
+        cos_az, sin_az = math.cos(azimuth), math.sin(azimuth)
+        X, Y, H = self._to_site(x, z, cos_az, sin_az)
         hw = 0.5 * g.bucket_width_m
-        lx, ly = -math.sin(azimuth) * hw, math.cos(azimuth) * hw  # along the edge (to the left)
+        lx, ly = -sin_az * hw, cos_az * hw  # along the edge (to the left)
         cut = 0.0
         if self.soil is not None and H < self.terrain.max_height_m:
             cut = self.terrain.carve_edge(X - lx, Y - ly, X + lx, Y + ly, H)
@@ -334,14 +335,14 @@ class ExcavatorPlant:
         if led.bucket_m3 <= 0.0:
             self._payload_kg = self._extra_inertia = 0.0
             return
-        in_soil = self.cut_depth_m > 0.0 or H < self._enclosing_ground(x, z, X, Y) + 0.05
+        in_soil = self.cut_depth_m > 0.0 or H < self._enclosing_ground(x, z, X, Y, cos_az, sin_az) + 0.05
         mouth = math.remainder(phi + math.pi + BUCKET_MOUTH_OFFSET_RAD, TWO_PI)
         hold = capacity_loose if in_soil else capacity_loose * retained_share(mouth)
         excess_bank = led.bucket_m3 - hold / swell
         if excess_bank > 1e-12:
             # falls from under the bucket's centre (between pin and tip)
             cx, cz = x - 0.5 * g.bucket_length_m * math.cos(phi), z - 0.5 * g.bucket_length_m * math.sin(phi)
-            fx, fy, _ = self.body_to_site(cx, cz)
+            fx, fy, _ = self._to_site(cx, cz, cos_az, sin_az)
             led.bucket_m3 -= excess_bank
             if self.truck is not None and not in_soil and self.truck.receive(fx, fy, excess_bank):
                 led.truck_m3 += excess_bank
@@ -350,16 +351,16 @@ class ExcavatorPlant:
                 self.terrain.deposit(fx, fy, excess_bank)
                 self.spill_site = (fx, fy)
         self._payload_kg = led.bucket_m3 * (self.soil.soil.density_kg_m3 if self.soil is not None else 1800.0)
-        self._extra_inertia = self._swing_extra_inertia()  # payload about the swing axis, per 10 ms
+        self._extra_inertia = self._swing_extra_inertia(x)  # payload about the swing axis, per 10 ms
 
-    def _enclosing_ground(self, x: float, z: float, X: float, Y: float) -> float:
+    def _enclosing_ground(self, x: float, z: float, X: float, Y: float, cos_az: float, sin_az: float) -> float:
         """The ground the bucket is still inside of: the highest of the ground under the tip
         and `ENCLOSURE_M` to either side of it along the boom plane. A bucket curling up out
         of its cut keeps its load while the uncut face beside it stands higher than its tip;
         only a bucket above the ground around it spills what its mouth angle cannot hold."""
         ground = self.terrain.height(X, Y)
         for dx in ENCLOSURE_OFFSETS_M:
-            a = self.body_to_site(x + dx, z)
+            a = self._to_site(x + dx, z, cos_az, sin_az)
             h = self.terrain.height(a[0], a[1])
             if h > ground:
                 ground = h

@@ -134,22 +134,29 @@ class Terrain:
             ax_m, ay_m, bx_m, by_m = ax_m + k * (bx_m - ax_m), ay_m + k * (by_m - ay_m), bx_m - k * (bx_m - ax_m), by_m - k * (by_m - ay_m)
             length -= self.cell_m
         n = max(2, int(length / (0.5 * self.cell_m)) + 2)
+        # the cells of `index` at the n points, inline (this runs every 10 ms of a dig)
+        x0, y0, cell = self.x0_m, self.y0_m, self.cell_m
+        nx, ny = self.heights_m.shape
+        dx, dy = bx_m - ax_m, by_m - ay_m
         cells = set()
         for k in range(n):
             f = k / (n - 1)
-            ij = self.index(ax_m + f * (bx_m - ax_m), ay_m + f * (by_m - ay_m))
-            if ij is not None:
-                cells.add(ij)
-        if not cells:
+            x, y = ax_m + f * dx, ay_m + f * dy
+            i, j = int((x - x0) / cell), int((y - y0) / cell)
+            if 0 <= i < nx and 0 <= j < ny and x >= x0 and y >= y0:
+                cells.add((i, j))
+        heights = self.heights_m
+        # most calls find nothing above the edge; the volume is summed by numpy, in the set's
+        # order, as it always was
+        if all(heights[c] <= h_m for c in cells):
             return 0.0
-        ii = np.fromiter((c[0] for c in cells), dtype=np.intp, count=len(cells))
-        jj = np.fromiter((c[1] for c in cells), dtype=np.intp, count=len(cells))
-        old = self.heights_m[ii, jj]
+        old = np.array([heights[c] for c in cells])
         cut = np.maximum(old - h_m, 0.0)
         total = float(cut.sum())
         if total <= 0.0:
             return 0.0
-        self.heights_m[ii, jj] = old - cut
+        for c, h in zip(cells, (old - cut).tolist()):
+            heights[c] = h
         return total * self.cell_area_m2
 
     def deposit(self, x_m: float, y_m: float, volume_m3: float, radius_m: float = 0.4) -> float:
