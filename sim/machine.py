@@ -124,6 +124,8 @@ class SimMachine:
         )
         self.estop = EstopNode()
         self.period_steps = {name: max(1, round(period / self.step_s)) for name, period in PERIODS_S.items()}
+        # no source is due on a step that is not a multiple of all their periods' divisor
+        self._emit_every = math.gcd(*self.period_steps.values())
         self.outbox: list[Frame] = []
         self.gnss_sequence = 0
         self.gnss_sid = 0
@@ -173,17 +175,21 @@ class SimMachine:
 
     def advance_to(self, t_s: float) -> None:
         """Integrate in physics steps while the next step's time is not after `t_s`."""
-        while self.next_step_time_s() <= t_s + 1e-12:
+        limit_s = t_s + 1e-12
+        # next_step_time_s, inline: most calls (every received frame makes one) take no step
+        while self.t0_s + (self.steps + 1) * self.step_s <= limit_s:
             self.steps += 1
             self.t_s = self.t0_s + self.steps * self.step_s
-            self.valves.update(self.t_s)
+            valves = self.valves
+            valves.update(self.t_s)
             commands = self._commands
             for valve, name in self.valve_of.items():
-                commands[name] = self.valves.output(valve)
+                commands[name] = valves.output(valve)
             if self.faults.faults:
                 self._apply_faults()
             self.plant.step(commands)
-            self._emit(self.steps)
+            if self.steps % self._emit_every == 0:
+                self._emit(self.steps)
 
     def _apply_faults(self) -> None:
         """Put the faults active now into effect (and lift those that ended)."""
@@ -219,18 +225,19 @@ class SimMachine:
             self.estop.state = EstopState.RELEASED
         self._estop_by_fault = pressed
 
-    def _due(self, name: str, step: int) -> bool:
-        return step % self.period_steps[name] == 0
-
     def _emit(self, step: int) -> None:
-        codec, out = self.codec, self.outbox
-        if self._due("encoder", step):
+        """Put on the outbox what the nodes send at physics step `step` (advance_to calls it
+        only on steps that are a multiple of `_emit_every`)."""
+        codec, out, periods = self.codec, self.outbox, self.period_steps
+        if step % periods["encoder"] == 0:
             sent = False
             faults = self.faults if self.faults.faults else None
+            gauss = self.noise.gauss
+            encoder_counts = self.sim.noise.encoder_counts
             for node_id, (name, node) in self.encoders.items():
                 joint = self.joints[name]
                 counts_rad = 2.0 * math.pi / getattr(self.machine.joints, name).encoder_counts_per_rev
-                angle = joint.angle_rad + self.noise.gauss(self.sim.noise.encoder_counts * counts_rad)
+                angle = joint.angle_rad + gauss(encoder_counts * counts_rad)
                 rate = joint.rate_rad_s
                 if faults is not None:
                     stuck = faults.find(self.t_s - self.t0_s, "encoder", "stuck", name)
@@ -247,29 +254,33 @@ class SimMachine:
                 out.extend(frames)
             if sent:
                 self.latency.burst(self.t_s)
-        if self._due("encoder_heartbeat", step):
+        if step % periods["encoder_heartbeat"] == 0:
             for _, node in self.encoders.values():
                 out.extend(node.heartbeat(codec))
-        if self._due("slope", step) and "slope" not in self.silenced:
+        silenced = self.silenced
+        if step % periods["slope"] == 0 and "slope" not in silenced:
             out.append(self._slope_frame())
-        if self._due("valve_flow", step) and "valve_flow" not in self.silenced:
+        if step % periods["valve_flow"] == 0 and "valve_flow" not in silenced:
             for valve, name in self.valve_of.items():
                 joint = self.joints[name]
                 extend, retract, state, fail_safe, limit = self.valves.status(valve, joint.spool, joint.at_end_stop)
                 out.append(codec.encode_valve_flow(valve, extend, retract, state, fail_safe, limit))
-        if self._due("estop", step) and "estop" not in self.silenced:
+        if step % periods["estop"] == 0 and "estop" not in silenced:
             out.append(self.estop.frame(codec))
-        if "gnss" in self.silenced:
+        if "gnss" in silenced:
             return
-        if self._due("gnss_rapid", step) or self._due("gnss_heading", step) or self._due("gnss_position", step):
+        rapid = step % periods["gnss_rapid"] == 0
+        heading_due = step % periods["gnss_heading"] == 0
+        position = step % periods["gnss_position"] == 0
+        if rapid or heading_due or position:
             lat, lon, h, azimuth = self._antenna()
             no_fix = self.fix() == "none"
-            if self._due("gnss_rapid", step) and not no_fix:
+            if rapid and not no_fix:
                 out.append(codec.encode_gnss_rapid(lat, lon))
-            if self._due("gnss_heading", step) and not no_fix:
+            if heading_due and not no_fix:
                 heading = (azimuth + self.noise.gauss(self.sim.noise.heading_rad)) % (2.0 * math.pi)
                 out.append(codec.encode_gnss_heading(heading, self.gnss_sid))
-            if self._due("gnss_position", step):
+            if position:
                 out.extend(self._position_frames(lat, lon, h))
                 self.gnss_sid = (self.gnss_sid + 1) % 250
 

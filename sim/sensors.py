@@ -99,13 +99,31 @@ class EstopNode:
 
 
 class Noise:
-    """Seeded Gaussian noise, one generator for the whole simulator."""
+    """Seeded Gaussian noise, one generator for the whole simulator.
+
+    The generator's standard normals are drawn a block at a time and scaled one by one:
+    numpy's ``normal(0, sigma)`` is ``0 + sigma * standard_normal()`` and a block is the
+    same draws in the same order, so every value is what a draw per call gives, without
+    numpy's cost per call. The generator runs up to a block ahead of `gauss`: draw from it
+    only through `gauss`."""
+
+    BLOCK = 1024
 
     def __init__(self, seed: int):
         self.rng = np.random.default_rng(seed)
+        self._normals: list[float] = []
+        self._next = 0
 
     def gauss(self, sigma: float) -> float:
-        return float(self.rng.normal(0.0, sigma)) if sigma > 0.0 else 0.0
+        """One draw (1 sigma = `sigma`); 0.0, drawing nothing, when `sigma` is not positive."""
+        if not sigma > 0.0:
+            return 0.0
+        k = self._next
+        if k == len(self._normals):
+            self._normals = self.rng.standard_normal(self.BLOCK).tolist()
+            k = 0
+        self._next = k + 1
+        return 0.0 + sigma * self._normals[k]
 
 
 def gnss_method(fix: str) -> GnssMethod:
