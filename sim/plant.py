@@ -175,18 +175,27 @@ class ExcavatorPlant:
         c1, c12, c3 = math.cos(t1), math.cos(a12), math.cos(phi)
         tau_b, tau_a, tau_k = self._weights.torques(c1, c12, c3, self._payload_kg)
         self.soil_force_n = 0.0
-        if self.soil is not None and self.placement is not None and self.terrain is not None:
-            # cheap test first: a tip above the highest ground within a block of it cannot cut
+        terrain = self.terrain
+        if self.soil is not None and self.placement is not None and terrain is not None:
+            # cheap tests first: a tip above the highest ground within a block of it cannot
+            # cut, and the tip's height alone tells when it is above what any block holds
             g = self.geometry
-            s1, s12, s3 = math.sin(t1), math.sin(a12), math.sin(phi)
-            x1, z1 = g.boom_length_m * c1, g.boom_length_m * s1
-            x2, z2 = x1 + g.arm_length_m * c12, z1 + g.arm_length_m * s12
-            x, z = x2 + g.bucket_length_m * c3, z2 + g.bucket_length_m * s3
             p = self.placement
-            azimuth = p.heading_rad - sw.angle_rad
-            cos_az, sin_az = math.cos(azimuth), math.sin(azimuth)
-            X, Y, H = self._to_site(x, z, cos_az, sin_az)
-            if H < self.terrain.ceiling(X, Y) + 0.05:
+            s1, s12, s3 = math.sin(t1), math.sin(a12), math.sin(phi)
+            z1 = g.boom_length_m * s1
+            z2 = z1 + g.arm_length_m * s12
+            z = z2 + g.bucket_length_m * s3
+            H = p.h_m + p.foot_height_m + z  # as _to_site
+            below = False
+            if H < terrain.ceiling_bound_m + 0.05:
+                x1 = g.boom_length_m * c1
+                x2 = x1 + g.arm_length_m * c12
+                x = x2 + g.bucket_length_m * c3
+                azimuth = p.heading_rad - sw.angle_rad
+                cos_az, sin_az = math.cos(azimuth), math.sin(azimuth)
+                X, Y, H = self._to_site(x, z, cos_az, sin_az)
+                below = H < terrain.ceiling(X, Y) + 0.05
+            if below:
                 fx, fz = self._soil_force(x, z, X, Y, H, phi, c1, s1, c3, s3, cos_az, sin_az, share_b, share_a, share_k)
                 if fx or fz:
                     s_b, s_a, s_k = tip_force_torques_at(x1, z1, x2, z2, x, z, fx, fz)

@@ -136,7 +136,10 @@ class SoilModel:
         self.unit_weight = soil.density_kg_m3 * G_M_S2
 
     def factors(self, rake_rad: float) -> Factors:
-        deg = min(max(math.degrees(rake_rad), RAKE_MIN_DEG), RAKE_MAX_DEG)
+        deg = math.degrees(rake_rad)
+        # min(max(deg, RAKE_MIN_DEG), RAKE_MAX_DEG), without the calls
+        deg = RAKE_MIN_DEG if RAKE_MIN_DEG > deg else deg
+        deg = RAKE_MAX_DEG if RAKE_MAX_DEG < deg else deg
         return self.table[int(round((deg - RAKE_MIN_DEG) / RAKE_STEP_DEG))]
 
     def resistance_n(self, depth_m: float, rake_rad: float = math.radians(45.0), surcharge_pa: float = 0.0) -> float:

@@ -49,16 +49,19 @@ class Terrain:
                 np.maximum(ceiling, grown[di:di + nbx, dj:dj + nby], out=ceiling)
         self._ceiling = ceiling
         self._ceiling_list = ceiling.tolist()  # plain floats for the per-step lookup
+        self._ceiling_shape = (nbx, nby)
         self._block_m = b * self.cell_m
+        # what `ceiling` can answer at most (inside the blocks or outside)
+        self.ceiling_bound_m = max(float(ceiling.max()), self.max_height_m)
 
     def ceiling(self, x_m: float, y_m: float) -> float:
         """An upper bound of the ground height within `CEILING_BLOCK` cells of (x, y) (the
         highest ground anywhere outside the grid's blocks)."""
         bi = int((x_m - self.x0_m) // self._block_m)
         bj = int((y_m - self.y0_m) // self._block_m)
-        rows = self._ceiling_list
-        if 0 <= bi < len(rows) and 0 <= bj < len(rows[0]):
-            return rows[bi][bj]
+        nbx, nby = self._ceiling_shape
+        if 0 <= bi < nbx and 0 <= bj < nby:
+            return self._ceiling_list[bi][bj]
         return self.max_height_m
 
     @classmethod
@@ -106,8 +109,13 @@ class Terrain:
 
     def height(self, x_m: float, y_m: float) -> float:
         """Ground height at (x, y); -inf outside the grid (nothing to cut there)."""
-        ij = self.index(x_m, y_m)
-        return float(self.heights_m[ij]) if ij is not None else -math.inf
+        # `index`, inline: the plant asks several times a step
+        i = int((x_m - self.x0_m) / self.cell_m)
+        j = int((y_m - self.y0_m) / self.cell_m)
+        nx, ny = self.heights_m.shape
+        if 0 <= i < nx and 0 <= j < ny and x_m >= self.x0_m and y_m >= self.y0_m:
+            return self.heights_m.item(i, j)
+        return -math.inf
 
     def heights_at(self, x_m, y_m) -> np.ndarray:
         """Heights of the cells holding the points (vectorised); NaN outside the grid."""
@@ -196,6 +204,7 @@ class Terrain:
                 if row[bj] < top_m:
                     row[bj] = top_m
                     self._ceiling[bi, bj] = top_m
+        self.ceiling_bound_m = max(self.ceiling_bound_m, top_m, self.max_height_m)
 
     def axes(self) -> tuple[np.ndarray, np.ndarray]:
         """Cell-centre coordinates along X and Y."""
