@@ -21,8 +21,14 @@ HEARTBEAT_MAX = 250
 HEARTBEAT_ERROR = 254
 HEARTBEAT_SHUTDOWN = 255
 
+# The members the node compares with on every command and status, looked up once (an enum
+# member's lookup through its class costs more than the rest of the comparison).
+_BLOCK, _EXTEND, _RETRACT, _FLOAT = ValveState.BLOCK, ValveState.EXTEND, ValveState.RETRACT, ValveState.FLOAT
+_ACTED_ON = (_BLOCK, _EXTEND, _RETRACT, _FLOAT)
+_LIMITED_HIGH, _LIMITED_LOW, _NOT_LIMITED = LimitStatus.LIMITED_HIGH, LimitStatus.LIMITED_LOW, LimitStatus.NOT_LIMITED
 
-@dataclass
+
+@dataclass(slots=True)
 class ValveChannel:
     valve: int
     command: float = 0.0  # -1..1 as last commanded
@@ -53,22 +59,23 @@ class ValveNode:
         if channel is None:
             return
         share = max(0.0, min(flow_pct, 100.0)) / 100.0
-        if state == ValveState.EXTEND:
+        if state == _EXTEND:
             channel.command = share
-        elif state == ValveState.RETRACT:
+        elif state == _RETRACT:
             channel.command = -share
         else:  # Block, Float (no load-driven motion in this plant) and error/not-available
             channel.command = 0.0
-        channel.state = state if state in (ValveState.BLOCK, ValveState.EXTEND, ValveState.RETRACT, ValveState.FLOAT) else ValveState.BLOCK
+        channel.state = state if state in _ACTED_ON else _BLOCK
         channel.fail_safe = fail_safe
         channel.t_command_s = t_s
 
     def update(self, t_s: float) -> None:
         """Apply the timeouts at time `t_s`."""
         heartbeat_ok = self.t_heartbeat_s is not None and t_s - self.t_heartbeat_s <= self.heartbeat_timeout_s
+        timeout_s = self.command_timeout_s
         for channel in self.channels.values():
-            command_ok = channel.t_command_s is not None and t_s - channel.t_command_s <= self.command_timeout_s
-            blocked = not (heartbeat_ok and command_ok)
+            # runs every physics step: the command's age is looked at only with a live heartbeat
+            blocked = not (heartbeat_ok and channel.t_command_s is not None and t_s - channel.t_command_s <= timeout_s)
             if blocked and not channel.forced_block:
                 self.fail_safe_events += 1
             channel.forced_block = blocked
@@ -84,17 +91,17 @@ class ValveNode:
         extend = max(spool, 0.0) * 100.0
         retract = max(-spool, 0.0) * 100.0
         if channel.forced_block:
-            state = ValveState.BLOCK
+            state = _BLOCK
         elif spool > 0.0:
-            state = ValveState.EXTEND if channel.command > 0.0 else channel.state
+            state = _EXTEND if channel.command > 0.0 else channel.state
         elif spool < 0.0:
-            state = ValveState.RETRACT if channel.command < 0.0 else channel.state
+            state = _RETRACT if channel.command < 0.0 else channel.state
         else:
             state = channel.state
         if end_stop > 0:
-            limit = LimitStatus.LIMITED_HIGH
+            limit = _LIMITED_HIGH
         elif end_stop < 0:
-            limit = LimitStatus.LIMITED_LOW
+            limit = _LIMITED_LOW
         else:
-            limit = LimitStatus.NOT_LIMITED
+            limit = _NOT_LIMITED
         return extend, retract, state, channel.fail_safe, limit

@@ -310,15 +310,18 @@ class ExcavatorPlant:
         ux, uz = vx / speed, vz / speed
         # depth of the uncut soil in front of the edge (10 cm ahead along the motion)
         ahead = self._to_site(x + 0.10 * ux, z, cos_az, sin_az)
-        depth = max(ground, self.terrain.height(ahead[0], ahead[1])) - H
+        ground_ahead = self.terrain.height(ahead[0], ahead[1])
+        depth = (ground_ahead if ground_ahead > ground else ground) - H  # max(ground, ground_ahead)
         self.cut_depth_m = depth if depth > 0.0 else 0.0
         if depth <= 0.0:
             return 0.0, 0.0
         # rake: the bottom plate's angle to the direction of travel, within the wedge's range
         plate = phi + math.pi - BUCKET_BOTTOM_OFFSET_RAD
         rake = abs(math.remainder(plate - math.atan2(uz, ux) - math.pi, math.pi))
-        surcharge = self.soil.unit_weight * min(self.ledger.bucket_m3 / (g.bucket_width_m * g.bucket_length_m), 1.0)
-        force = self.soil.resistance_n(depth, rake, surcharge)
+        soil = self.soil
+        heap = self.ledger.bucket_m3 / (g.bucket_width_m * g.bucket_length_m)
+        surcharge = soil.unit_weight * (1.0 if 1.0 < heap else heap)  # min(heap, 1.0)
+        force = soil.resistance_n(depth, rake, surcharge)
         self.soil_force_n = force
         return -force * ux, -force * uz
 

@@ -45,6 +45,9 @@ FIX_NOISE_M = {
 }
 
 
+_OPERATIONAL = NmtState.OPERATIONAL  # looked up once: pdo asks for every burst
+
+
 @dataclass
 class EncoderNode:
     """A CiA 406 absolute encoder on one joint."""
@@ -76,7 +79,7 @@ class EncoderNode:
         return [codec.encode_encoder_heartbeat(self.node_id, NmtState.BOOT_UP)]
 
     def pdo(self, codec: Codec, angle_rad: float, rate_rad_s: float) -> list[Frame]:
-        if self.silent or self.state != NmtState.OPERATIONAL:
+        if self.silent or self.state != _OPERATIONAL:
             return []
         return [codec.encode_encoder(self.node_id, angle_rad, rate_rad_s)]
 
