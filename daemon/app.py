@@ -24,7 +24,7 @@ import numpy as np
 
 from daemon.cycle.phases import MOVING_PHASES
 from daemon.cycle.site import depth_below
-from daemon.loop import CommandSource, Controller, TickSchedule, TimingStats
+from daemon.loop import LATE_PERIODS, CommandSource, Controller, TickSchedule, TimingStats
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.gcwatch import GcPauses
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings, can_bus_kwargs, load_site_file
@@ -55,6 +55,7 @@ class ServiceReport:
     lifecycle: str = Lifecycle.INACTIVE.value
     timing: dict[str, Any] = field(default_factory=dict)
     slow_ticks: list[dict[str, Any]] = field(default_factory=list)  # ticks over SLOW_TICK_S: when, how long, in what
+    late_ticks: list[dict[str, Any]] = field(default_factory=list)  # ticks that missed their schedule: when, how late
     gc: dict[str, Any] = field(default_factory=dict)  # the garbage collector's pauses by generation
     frames_sent: int = 0
     frames_received: int = 0
@@ -156,6 +157,8 @@ class FieldService:
         t_start = self.clock()
         lateness = self.schedule.ticked(t_start)
         self.controller.tick_fn.supervisor.note_tick_lateness(lateness, self.period)
+        if lateness > LATE_PERIODS * self.period:
+            self._late_tick(t_start, lateness)
         frames = self.controller.tick(t_start)  # never raises: a failing stage yields Block
         c_send = time.thread_time()
         try:
@@ -195,6 +198,16 @@ class FieldService:
             self._t_set_waiting = None
         else:
             self._arm()  # woken a little early (the loop's clock resolution): again
+
+    def _late_tick(self, t_s: float, lateness_s: float) -> None:
+        """A tick that started more than half a period after its due time: the host (or this
+        process) held the control thread up; logged with how long since the last tick."""
+        since = t_s - self.t_last_tick
+        log.warning("tick %.0f ms late (%.0f ms since the last one): the control thread was held up", 1e3 * lateness_s,
+                    1e3 * since)
+        if len(self.report.late_ticks) < SLOW_TICKS_KEPT:
+            self.report.late_ticks.append({"t_s": round(t_s, 3), "late_ms": round(1e3 * lateness_s, 2),
+                                           "since_last_ms": round(1e3 * since, 2)})
 
     def _slow_tick(self, t_s: float, t0_perf: float, compute_s: float, cpu_s: float) -> None:
         gc_pause = self.gc_pauses.during(t0_perf)

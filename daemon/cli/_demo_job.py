@@ -135,7 +135,7 @@ CONNECT_TIMEOUT_S = 60.0  # for the daemon to load the job and open its operator
 
 
 def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace) -> int:
-    from daemon.cli.demo import DemoProcesses, free_port
+    from daemon.cli.demo import DemoProcesses, free_port, print_bus_timing, tick_figures
     from daemon.cycle.job import load_job_file
     from daemon.errors import BackhoeError
     from daemon.operator.job_client import JobClient, connect_when_up
@@ -177,6 +177,7 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
     rc = 1
     try:
         procs.start_hub()
+        procs.start_capture()
         sim = procs.start("sim", sim_site + procs.seed + ["--report", str(out / "sim-report.json"), "--trace", str(out)])
         run = procs.start("run", ["--job", str(job_path), "--zenoh", str(CONFIG_DIR / "zenoh-router.json5"),
                                   "--zenoh-listen", endpoint, "--report", str(out / "run-report.json"), "--view", str(out),
@@ -203,8 +204,11 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
         summary["operator"] = {"endpoint": endpoint, "operator_id": DEMO_OPERATOR, "depth_eased": script.depth_eased,
                                "passes_ended": script.passes_ended, "design_confirmed": script.design_confirmed,
                                "terrain_confirmed": script.terrain_confirmed, "records_seen": records}
+        summary["bus_timing"] = procs.bus_timing(settings)
+        summary["tick"] = tick_figures(report.get("timing", {}))
         print(f"  controller exited with status {run_rc}")
         print_summary(summary)
+        print_bus_timing(summary["bus_timing"], report.get("timing", {}))
         print(f"  valves after the controller stopped: {'all Blocked' if blocked else outputs}")
         _write(summary, out, args.report)
         rc = 0 if run_rc == 0 and blocked and summary["state"] == "done" else 1

@@ -1,9 +1,15 @@
-"""`backhoe can hub`: a loopback CAN hub (python-can-remote over a python-can bus).
+"""`backhoe can`: CAN tools.
 
-Processes that cannot share a SocketCAN interface (no `vcan` in the kernel) share a bus
-through this hub: each client opens ``can.Bus(interface="remote", channel="ws://HOST:PORT/")``
-and every frame one client sends reaches all the others. It binds 127.0.0.1 by default; it
-carries no authentication, so never bind it to a network interface on a machine.
+- ``hub``: a loopback CAN hub (python-can-remote over a python-can bus). Processes that cannot
+  share a SocketCAN interface (no `vcan` in the kernel) share a bus through this hub: each
+  client opens ``can.Bus(interface="remote", channel="ws://HOST:PORT/")`` and every frame one
+  client sends reaches all the others. It binds 127.0.0.1 by default; it carries no
+  authentication, so never bind it to a network interface on a machine.
+- ``timing``: how often each message came in a capture of the bus (a candump log, or any file
+  python-can reads; `python -m can.logger -i socketcan -c can0 -f bus.log` records one): the
+  controller's valve commands and heartbeat, whose periods the valve nodes' fail-safe times
+  out on, and the encoders'. Mean, median, p99 and largest interval, and the gaps longer than
+  3 periods (`drivers.timing`).
 """
 
 from __future__ import annotations
@@ -32,6 +38,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     hub.add_argument("--interface", default="virtual", help="python-can interface behind the hub (default virtual)")
     hub.add_argument("--channel", default="0", help="channel of that interface (default 0)")
     hub.set_defaults(func=_hub)
+    timing = actions.add_parser(
+        "timing",
+        help="how often each message came in a capture of the bus (valve commands, heartbeat, encoders)",
+        description="Read a capture (candump .log, .asc, .blf, .csv) and print, per message, the intervals between its "
+        "frames: mean, median, p99, largest, and the gaps over 3 nominal periods (the valve nodes' fail-safe timeout).",
+    )
+    from daemon.cli._common import add_machine_options
+
+    add_machine_options(timing)
+    timing.add_argument("capture", nargs="+", metavar="FILE", help="capture files, read in order")
+    timing.add_argument("--json", action="store_true", help="print the figures as JSON")
+    timing.set_defaults(func=_timing)
 
 
 def serve_hub(host: str, port: int, interface: str = "virtual", channel: str = "0"):
@@ -48,6 +66,45 @@ def serve_hub(host: str, port: int, interface: str = "virtual", channel: str = "
     thread = threading.Thread(target=server.serve_forever, name="can-hub", daemon=True)
     thread.start()
     return server, f"ws://{host}:{server.server_port}/"
+
+
+def bus_timing(settings, records) -> dict:
+    """`drivers.timing.message_periods` of captured (time, frame) records, with the machine's
+    nominal periods and names."""
+    from daemon.safety.supervisor import ENCODER_PERIOD_S
+    from drivers.machine import codec_for
+    from drivers.timing import message_periods
+
+    nominal = {"valve command": settings.control.period_s, "heartbeat": settings.valves.heartbeat_period_s,
+               "encoder": ENCODER_PERIOD_S}
+    joints = settings.joints.items()
+    return message_periods(records, codec_for(settings), nominal, {j.encoder_node: n for n, j in joints},
+                           {j.valve: n for n, j in joints})
+
+
+def _timing(args: argparse.Namespace) -> int:
+    import json
+
+    from daemon.cli._common import load_settings
+    from daemon.errors import UsageError
+    from drivers.timing import read_capture
+
+    settings = load_settings(args)
+    records = []
+    for path in args.capture:
+        try:
+            records.extend(read_capture(path))
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"{path}: cannot read the capture: {exc}") from exc
+    periods = bus_timing(settings, records)
+    if args.json:
+        print(json.dumps({k: p.to_dict() for k, p in periods.items()}, indent=2))
+    elif not periods:
+        print(f"no frames of the message set in {len(records)} captured frames")
+    else:
+        for p in periods.values():
+            print(p.line())
+    return 0
 
 
 def _hub(args: argparse.Namespace) -> int:

@@ -40,6 +40,7 @@ from daemon.cli._common import add_machine_options, load_settings
 # The simulator's time to write the 3D replay (trace, HTML, PNG) after SIGTERM.
 SIM_STOP_S = 30.0
 DEFAULT_MOVES = "demo-moves.toml"
+BUS_CAPTURE = "bus.log"  # in the run directory: the bus as a listener on the hub saw it
 DEFAULT_JOB = "demo-job.toml"
 
 
@@ -74,11 +75,13 @@ def backhoe_command() -> list[str]:
 
 
 class Child:
-    """A child process with its output in a log file, stopped with SIGTERM then SIGKILL."""
+    """A child process with its output in a log file, stopped with SIGTERM (or `stop_signal`)
+    then SIGKILL."""
 
-    def __init__(self, name: str, argv: list[str], log_path: Path, stdout=None):
+    def __init__(self, name: str, argv: list[str], log_path: Path, stdout=None, stop_signal: int = signal.SIGTERM):
         self.name = name
         self.log_path = log_path
+        self.stop_signal = stop_signal
         self._log = open(log_path, "w", encoding="utf-8")
         self.proc = subprocess.Popen(
             argv,
@@ -90,7 +93,7 @@ class Child:
 
     def stop(self, timeout_s: float = 3.0) -> int:
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+            self.proc.send_signal(self.stop_signal)
             try:
                 self.proc.wait(timeout_s)
             except subprocess.TimeoutExpired:
@@ -140,6 +143,25 @@ class DemoProcesses:
         """`backhoe NAME` with the common options, then `options`."""
         return self._child(name, [name] + self.common + options)
 
+    def start_capture(self) -> Child:
+        """A passive listener on the hub, recording every frame with its own clock to
+        bus.log (`python -m can.logger`, candump format): what `backhoe can timing` reads."""
+        argv = [sys.executable, "-m", "can.logger", "-i", "remote", "-c", self.url, "-f", str(self.out / BUS_CAPTURE)]
+        child = Child("capture", argv, self.out / "capture.log", stop_signal=signal.SIGINT)
+        self.children.append(child)
+        return child
+
+    def bus_timing(self, settings) -> dict | None:
+        """The capture's valve-command and heartbeat periods (`drivers.timing`), or None."""
+        from daemon.cli.can import bus_timing
+        from drivers.timing import read_capture
+
+        try:
+            periods = bus_timing(settings, read_capture(self.out / BUS_CAPTURE))
+        except (OSError, ValueError):
+            return None
+        return {k: p.to_dict() for k, p in periods.items() if not k.startswith("encoder")}
+
     def _child(self, name: str, argv: list[str], stdout=None) -> Child:
         child = Child(name, self.cmd + argv, self.out / f"{name}.log", stdout=stdout)
         self.children.append(child)
@@ -179,10 +201,13 @@ class DemoProcesses:
 
     def stop(self, run: Child, sim: Child) -> int:
         """Stop the controller, let the valve nodes report what they do with no controller,
-        then stop the simulator; the controller's exit status."""
+        then stop the simulator and the bus capture; the controller's exit status."""
         run_rc = run.stop()
         time.sleep(0.5)
         sim.stop(timeout_s=SIM_STOP_S)  # it writes the 3D replay on the way out
+        for child in self.children:
+            if child.name == "capture":
+                child.stop()
         return run_rc
 
     def close(self) -> None:
@@ -247,6 +272,32 @@ class BusMonitor:
         self.bus.shutdown()
 
 
+def tick_figures(timing: dict) -> dict:
+    """The run report's tick figures a summary keeps: compute and lateness, overruns, stalls."""
+    keep = ("ticks", "deadline_ticks", "overruns", "slow_ticks", "host_stalls", "compute", "lateness", "interval")
+    return {k: timing.get(k) for k in keep}
+
+
+def print_bus_timing(periods: dict | None, timing: dict) -> None:
+    """Two lines: the controller's tick (compute per tick, lateness against its schedule) and
+    the bus as the capture saw it (valve commands, heartbeat)."""
+    c, late = timing.get("compute", {}), timing.get("lateness", {})
+    if c.get("n"):
+        print(f"  control tick: compute median {c['median_ms']:.2f} ms, p99 {c['p99_ms']:.2f}, max {c['max_ms']:.2f} of "
+              f"{timing['ticks']} ticks; late (> half a period) {timing.get('overruns', 0)}, slow (> 3 ms) "
+              f"{timing.get('slow_ticks', 0)} of which host stalls {timing.get('host_stalls', 0)}; lateness p99 "
+              f"{late.get('p99_ms', 0.0):.2f} ms")
+    if not periods:
+        return
+    valves = [p for k, p in periods.items() if k.startswith("valve command")]
+    beat = periods.get("heartbeat")
+    if valves and valves[0].get("mean_ms") is not None:
+        worst = max(valves, key=lambda p: p["max_ms"])
+        print(f"  on the bus (a listener on the hub): valve commands every {worst['mean_ms']:.3f} ms mean, p99 "
+              f"{worst['p99_ms']:.2f}, max {worst['max_ms']:.2f} ms, {sum(p['gaps'] for p in valves)} gaps over 3 periods"
+              + (f"; heartbeat every {beat['mean_ms']:.2f} ms mean, max {beat['max_ms']:.2f} ms" if beat and beat.get("mean_ms") else ""))
+
+
 def _run_dir(args: argparse.Namespace) -> Path:
     path = Path(args.out) if args.out else Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     path.mkdir(parents=True, exist_ok=True)
@@ -298,6 +349,7 @@ def _demo_moves(args: argparse.Namespace) -> int:
     rc = 1
     try:
         procs.start_hub()
+        procs.start_capture()
         sim = procs.start("sim", procs.seed + ["--report", str(out / "sim-report.json"), "--trace", str(out)])
         monitor = BusMonitor(settings, procs.url)
         run = procs.start("run", ["--moves", str(moves_path), "--exit-when-done", "--report", str(out / "run-report.json")])
@@ -318,11 +370,15 @@ def _demo_moves(args: argparse.Namespace) -> int:
         outputs = sim_report.get("final_valve_outputs", {})
         blocked = all(abs(v) == 0.0 for v in outputs.values()) and bool(outputs)
         print(f"  valves after the controller stopped: {'all Blocked' if blocked else outputs}")
+        timing = procs.bus_timing(settings)
+        print_bus_timing(timing, report["timing"])
         summary = {
             "moves": report["script"],
             "latency_ms": lat,
             "machine_loop_latency_ms": loop,
             "valves_blocked_after_stop": blocked,
+            "bus_timing": timing,
+            "tick": tick_figures(report["timing"]),
             "run_dir": str(out),
         }
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

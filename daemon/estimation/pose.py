@@ -76,6 +76,7 @@ class PoseFilter:
         est, gnss = settings.estimation, settings.gnss
         self.zone = site.site.zone
         self.geoid = site.site.geoid_model
+        geodesy.prepare(self.zone, self.geoid)  # not in the tick of the first fix
         self.arm = frames.LeverArm(gnss.antenna_forward_m, gnss.antenna_left_m, gnss.antenna_up_m)
         self.design_rank = FIX_NAMES.index(gnss.design_fix)
         self.position_timeout_s = gnss.position_timeout_s

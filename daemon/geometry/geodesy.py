@@ -188,6 +188,16 @@ def _factor_proj(zone: int):
     return Proj(CRS.from_epsg(GEOGRAPHIC_EPSG + zone))
 
 
+def prepare(zone: int | str, geoid_model: str = "gsigeo2011") -> None:
+    """Load now what the conversions of a zone and geoid model load on first use (pyproj
+    and its transformers, the geoid grid: tens of milliseconds), so that the first GNSS fix
+    does not pay for it inside a control tick."""
+    number = parse_zone(zone)
+    _transformers(number)
+    _factor_proj(number)
+    _geoid(geoid_model)
+
+
 def project(lat_deg: float, lon_deg: float, zone: int | str) -> tuple[float, float]:
     """(X northing, Y easting) [m] in the zone for JGD2011 latitude/longitude [deg]."""
     from pyproj.exceptions import ProjError
