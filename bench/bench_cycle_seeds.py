@@ -1,37 +1,49 @@
-"""The work cycle's time over simulator seeds 1-4 (the demo job in lockstep, one run per seed): the job is chaotic, one seed is one sample."""
+"""The work cycle over simulator seeds 1-16 (the demo job in lockstep, one whole job per seed, as many at once as there are cores): the job is chaotic, one seed is one sample."""
 
 from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from bench import Figure
 
-SEEDS = (1, 2, 3, 4)
+SEEDS = tuple(range(1, 17))
 
 
-def run(quick: bool) -> list[Figure]:
+def _job(seed: int, duration_s: float) -> dict:
+    """One seed's job in a process of its own: its summary and the simulator's spill."""
     from daemon.app import run_job_lockstep
     from daemon.settings import CONFIG_DIR, load_file
     from sim import settings as sim_config
 
+    sim = sim_config.load_file(None, [*sim_config.EXAMPLE_SITE_OVERRIDES, f"sim.seed={seed}"])
+    job = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=duration_s)
+    return {**job.summary, "spilled_m3": job.lockstep.sim.plant.ledger.spilled_m3}
+
+
+def run(quick: bool) -> list[Figure]:
     seeds = SEEDS[:1] if quick else SEEDS
     duration = 60.0 if quick else 900.0
     figures: list[Figure] = []
     cycles: list[float] = []
     worst_bucket = worst_left = 0.0
-    for seed in seeds:
-        sim = sim_config.load_file(None, [*sim_config.EXAMPLE_SITE_OVERRIDES, f"sim.seed={seed}"])
-        job = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=duration)
-        s = job.summary
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=min(len(seeds), os.cpu_count() or 1)) as pool:
+        summaries = list(pool.map(_job, seeds, [duration] * len(seeds)))
+    wall_s = time.perf_counter() - t0
+    for seed, s in zip(seeds, summaries):
         times = list(s["cycle_times_s"])
         cycles += times
-        ledger = job.lockstep.sim.plant.ledger
         figures += [
             Figure(f"seed {seed}: cycles (state {s['state']})", s["cycles"], ""),
             Figure(f"seed {seed}: cycle time, mean / median", s["mean_cycle_s"] or float("nan"), "s", "<= 15 s"),
             Figure("  median", float(np.median(times)) if times else float("nan"), "s"),
             Figure("  m3 left above the design in the region", s["remaining_m3"] if s["remaining_m3"] is not None else float("nan"), "m3"),
-            Figure("  soil spilled (simulator)", ledger.spilled_m3, "m3"),
+            Figure("  soil spilled (simulator)", s["spilled_m3"], "m3"),
+            Figure("  real-time factor of its lockstep run", s["realtime_factor"], "x"),
             Figure("  over-dig max, the true whole bucket", 100.0 * s["overdig_bucket_m"], "cm", "<= 3 cm"),
         ]
         worst_bucket = max(worst_bucket, s["overdig_bucket_m"])
@@ -41,5 +53,7 @@ def run(quick: bool) -> list[Figure]:
         Figure("  median of every cycle", float(np.median(cycles)) if cycles else float("nan"), "s"),
         Figure("  worst whole-bucket over-dig", 100.0 * worst_bucket, "cm", "<= 3 cm"),
         Figure("  most soil left", worst_left, "m3"),
+        Figure(f"  wall time for the {len(seeds)} jobs, {min(len(seeds), os.cpu_count() or 1)} at once", wall_s, "s",
+               "a few minutes"),
     ]
     return figures

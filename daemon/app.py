@@ -38,9 +38,11 @@ SOURCE_CHECK_S = 0.5  # how often source staleness is logged (edges only)
 # How often the service's slow loop looks around (watchdog, lifecycle, sources, status): the
 # ticks run on their own timer and on the sensor frames, never from here.
 HOUSEKEEPING_S = 0.02
-# A tick that computes this long is logged with what the work cycle was doing and whether a
-# garbage collection ran in it (a tick of 100 ms leaves the frames queued behind it old).
-SLOW_TICK_S = 0.03
+# A tick that computes this long is kept in the run report with what the work cycle was doing,
+# whether a garbage collection ran in it and how much of it the thread had the processor (the
+# budget: p99 under 1 ms, none over 3 ms that is not a host stall) ...
+SLOW_TICK_S = 0.003
+SLOW_TICK_LOG_S = 0.03  # ... and one this long is logged too (it leaves the frames queued behind it old)
 SLOW_TICKS_KEPT = 50
 
 
@@ -216,7 +218,8 @@ class FieldService:
             status = self.cycle.status()
             where = f" in {status['phase']}" + (f"/{status['segment']}" if status.get("segment") else "")
         collected = f", a generation-{gc_pause[0]} collection of {1e3 * gc_pause[1]:.0f} ms in it" if gc_pause else ""
-        log.warning("slow tick: %.0f ms (cpu %.0f ms)%s%s", 1e3 * compute_s, 1e3 * cpu_s, where, collected)
+        if compute_s > SLOW_TICK_LOG_S:
+            log.warning("slow tick: %.0f ms (cpu %.0f ms)%s%s", 1e3 * compute_s, 1e3 * cpu_s, where, collected)
         if len(self.report.slow_ticks) < SLOW_TICKS_KEPT:
             self.report.slow_ticks.append({"t_s": round(t_s, 3), "compute_ms": round(1e3 * compute_s, 2), "cpu_ms": round(1e3 * cpu_s, 2),
                                            "where": where.strip(), "gc_ms": round(1e3 * gc_pause[1], 2) if gc_pause else None})

@@ -405,10 +405,16 @@ class WorkCycle:
             raise JobError("BUSY", f"a pattern is chosen in phase {Phase.SELECT.value}; the cycle is in {self.phase.value}")
         self._refuse_while_planning("select_pattern")
         state = self._need_state()
-        return self._ask("select_pattern", lambda: self._plan_dig(state, job, job.depth_m),
-                         lambda ticket: self._selected(state, job, *ticket.result()), on_reply)
 
-    def _selected(self, state, job: JobRequest, plan: Plan, dig_swing: float, start_x: float) -> dict:
+        def work():
+            plan, dig_swing, start_x = self._plan_dig(state, job, job.depth_m)
+            pose = state.pose
+            region = self.site.region_from(pose.x_m, pose.y_m, (pose.heading_rad - dig_swing) % (2 * math.pi))
+            return plan, dig_swing, start_x, region
+
+        return self._ask("select_pattern", work, lambda ticket: self._selected(state, job, *ticket.result()), on_reply)
+
+    def _selected(self, state, job: JobRequest, plan: Plan, dig_swing: float, start_x: float, region) -> dict:
         if self.phase not in (Phase.SELECT, Phase.DONE):  # pragma: no cover - nothing moves the phase meanwhile
             raise JobError("BUSY", f"the cycle went on to {self.phase.value} while the pattern was planned")
         self.job, self.depth_m = job, job.depth_m
@@ -417,9 +423,7 @@ class WorkCycle:
         self.parking = False
         self.refused, self.left_at = [], []  # the last job's search for a next start point
         self.phase = Phase.SELECT
-        pose = state.pose
-        azimuth = (pose.heading_rad - dig_swing) % (2 * math.pi)
-        self.site.set_region(pose.x_m, pose.y_m, azimuth)
+        self.site.use_region(region)
         self.remaining_m3 = self.site.remaining_m3()
         self.message = "pattern selected: set_truck and start"
         self._event("pattern_selected", mode=job.mode, start_x_m=start_x, dig_swing_rad=dig_swing,

@@ -62,6 +62,7 @@ class SiteModel:
         self.terrain = terrain
         self.half_width_m = half_width_m
         self.region: Region | None = None
+        self._region_block: tuple[tuple[slice, slice], np.ndarray] | None = None  # the region's cells, worked out once
         self._design_h = volumes.design_heights(terrain, design)
         self.cut_m3 = 0.0  # removed by the passes so far (the machine's measure)
         # counts the changes of the terrain's heights (each pass's cut, a store's recovered
@@ -81,7 +82,18 @@ class SiteModel:
     # -- the region ------------------------------------------------------------------------
     def set_region(self, x0_m: float, y0_m: float, azimuth_rad: float) -> Region:
         """The region dug from a swing centre at (x0, y0) toward `azimuth_rad`: the stretch of
-        the design along that line, out to the machine's reach."""
+        the design along that line, out to the machine's reach; set as the model's."""
+        self.region, self._region_block = self.region_from(x0_m, y0_m, azimuth_rad)
+        return self.region
+
+    def use_region(self, found: tuple[Region, Any]) -> Region:
+        """Set a region worked out beside the tick (`region_from`)."""
+        self.region, self._region_block = found
+        return self.region
+
+    def region_from(self, x0_m: float, y0_m: float, azimuth_rad: float) -> tuple[Region, Any]:
+        """`set_region`'s region and its cells, worked out without setting them (the planner
+        does it: the region's mask over the grid takes milliseconds)."""
         s = np.arange(0.0, REACH_M + 2.0, SECTION_STEP_M)
         c, si = math.cos(azimuth_rad), math.sin(azimuth_rad)
         h = self.design.heights_at(x0_m + s * c, y0_m + s * si)
@@ -90,13 +102,32 @@ class SiteModel:
             s0, s1 = float(s[inside][0]), float(s[inside][-1])
         else:
             s0, s1 = 0.0, REACH_M
-        self.region = Region(x0_m, y0_m, azimuth_rad, s0, s1, self.half_width_m)
-        return self.region
+        region = Region(x0_m, y0_m, azimuth_rad, s0, s1, self.half_width_m)
+        return region, self._block_of(region)
+
+    def _block_of(self, region: Region) -> tuple[tuple[slice, slice], np.ndarray]:
+        """The rows and columns of the terrain holding the region's cells, and the region's
+        mask over them: the region is a strip a few cells wide, and the volumes after every
+        pass are summed over it alone (in the whole grid's cell order, so to the same figure)."""
+        mask = volumes.region_mask(self.terrain, region.polygon())
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        if not len(rows):
+            block = (slice(0, 0), slice(0, 0))
+        else:
+            block = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+        return block, mask[block]
+
+    def _block(self) -> tuple[tuple[slice, slice], np.ndarray]:
+        if self._region_block is None:
+            self._region_block = self._block_of(self.region)
+        return self._region_block
 
     def volumes(self) -> volumes.CutFill:
         """Cut and fill in the region (all the terrain when no region is set)."""
-        region = self.region.polygon() if self.region is not None else None
-        return volumes.cut_fill(self.terrain, self.design, region, self._design_h)
+        if self.region is None:
+            return volumes.cut_fill(self.terrain, self.design, None, self._design_h)
+        block, mask = self._block()
+        return volumes.cut_fill_cells(self.terrain.h_m[block], self._design_h[block], mask, self.terrain.cell_area_m2)
 
     def remaining_m3(self) -> float:
         return self.volumes().cut_m3

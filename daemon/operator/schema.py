@@ -24,8 +24,9 @@ VERSION = 1
 # select_pattern takes `advance` and a start without `h_m`; set_truck's bed takes
 # `side_height_m`; the verb `end_pass`; the error code E_NO_TICK. 3: query/design, terrain
 # and records answer from the product model (with their parameters, QUERY_KEYS). 4: the
-# event job_done carries `left_at`.
-REVISION = 4
+# event job_done carries `left_at`. 5: plans beside the tick (planning verbs reply once their
+# plan is made; cycle.planning; the events plan_late, plan_made, plan_dropped; CANCELLED).
+REVISION = 5
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
 MODES = ("upward", "downward", "trench", "cut-slope", "embankment-slope", "floor", "loading")

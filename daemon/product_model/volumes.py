@@ -70,11 +70,17 @@ def region_mask(terrain, region) -> np.ndarray:
 def cut_fill(terrain, design, region=None, design_h: np.ndarray | None = None) -> CutFill:
     """Cut and fill between terrain (a `TerrainGrid`) and design (a `Tin`) in a region."""
     dh = design_heights(terrain, design) if design_h is None else design_h
-    mask = region_mask(terrain, region)
-    diff = terrain.h_m - dh
+    return cut_fill_cells(terrain.h_m, dh, region_mask(terrain, region), terrain.cell_area_m2)
+
+
+def cut_fill_cells(h_m: np.ndarray, design_h_m: np.ndarray, mask: np.ndarray, cell_area_m2: float) -> CutFill:
+    """`cut_fill` over given cells: terrain and design heights and the region's mask, arrays
+    of one shape (a block of the grid cut out around the region gives the figures of the
+    whole grid: the same cells, summed in the same order)."""
+    diff = h_m - design_h_m
     known = mask & np.isfinite(diff)
     d = diff[known]
-    a = terrain.cell_area_m2
+    a = cell_area_m2
     cut = float(np.sum(d[d > 0]) * a)
     fill = float(-np.sum(d[d < 0]) * a)
     return CutFill(cut, fill, float(known.sum() * a), float((mask & ~known).sum() * a),

@@ -385,3 +385,19 @@ def test_a_plan_that_comes_late_holds_the_joints_and_is_not_a_fault():
     assert settled and max(abs(w[3][n]) for w in settled for n in ("boom", "arm", "bucket")) < 0.02, (moving, settled[-1])
     assert moving > 0.05, "the front was moving when the depth change was asked"
     assert s["state"] == "working" and run.lockstep.controller.tick_fn.lifecycle is Lifecycle.ACTIVE
+
+
+@pytest.mark.timeout(1200)
+def test_the_whole_demo_job_in_lockstep_reaches_its_end():
+    """The demo job from the first pass to the job's end, as `backhoe demo --lockstep` digs it
+    (about 15-25 cycles): the region taken down to the design without a fault or an alarm,
+    the whole bucket never more than 3 cm below the design, every plan made (the inline
+    planner: at once), the truck loaded. A whole job is a test now that lockstep runs it at
+    about 10x real time (BENCHMARKS.md)."""
+    run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=900.0)
+    s, cycle = run.summary, run.cycle
+    assert s["state"] == "done", (s["state"], s["reason"], s["sim_seconds"])
+    assert s["alarms"] == [] and cycle.plans_late == 0 and cycle.planning is None
+    assert s["cycles"] >= 10 and s["volume_m3"] > 4.0 and s["truck_m3"] > 3.0
+    assert s["overdig_bucket_m"] <= 0.03
+    assert (s["remaining_m3"] or 0.0) < 1.5
