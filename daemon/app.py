@@ -126,6 +126,7 @@ class FieldService:
         self.view_dir = Path(view_dir) if view_dir is not None else None
         self.asbuilt = asbuilt
         self.controller = Controller(settings, self.codec, operator, site, protection, cycle)
+        self.controller.stage_clock = time.perf_counter  # a slow tick says where its time went
         self.stats = TimingStats(self.period)
         self.schedule = TickSchedule(self.period)
         self._timer: asyncio.TimerHandle | None = None
@@ -144,6 +145,7 @@ class FieldService:
         self.gc_pauses = GcPauses()
         self.t_set_complete: float | None = None  # a set of joint frames completed in this batch, received then
         self._t_set_waiting: float | None = None  # a set that came early for its tick, received then
+        self._stage_totals_s: dict[str, float] = {}  # where the ticks' time went, summed by stage
         self._loop: asyncio.AbstractEventLoop | None = None
 
     # -- the hot path --------------------------------------------------------------------
@@ -162,7 +164,7 @@ class FieldService:
         if lateness > LATE_PERIODS * self.period:
             self._late_tick(t_start, lateness)
         frames = self.controller.tick(t_start)  # never raises: a failing stage yields Block
-        c_send = time.thread_time()
+        c_send, t_send = time.thread_time(), time.perf_counter()
         try:
             self._send(frames, t_start)
             self.send_cpu_s += time.thread_time() - c_send
@@ -171,9 +173,13 @@ class FieldService:
             self.report.error = str(exc)
             self.controller.bus.failed = str(exc)
             self.stop.set()
+        t_send_done = time.perf_counter()
         self.health.tick(t_start)
         self.t_last_tick = t_start
         compute, cpu = time.perf_counter() - t0, time.thread_time() - c0
+        for stage, dt in self.controller.stages_s.items():
+            self._stage_totals_s[stage] = self._stage_totals_s.get(stage, 0.0) + dt
+        self._stage_totals_s["send"] = self._stage_totals_s.get("send", 0.0) + (t_send_done - t_send)
         self.stats.record(t_start, None if t_set_s is None else self.clock() - t_set_s, compute, cpu, t_set_s is None,
                           lateness)
         if compute > SLOW_TICK_S:
@@ -222,7 +228,8 @@ class FieldService:
             log.warning("slow tick: %.0f ms (cpu %.0f ms)%s%s", 1e3 * compute_s, 1e3 * cpu_s, where, collected)
         if len(self.report.slow_ticks) < SLOW_TICKS_KEPT:
             self.report.slow_ticks.append({"t_s": round(t_s, 3), "compute_ms": round(1e3 * compute_s, 2), "cpu_ms": round(1e3 * cpu_s, 2),
-                                           "where": where.strip(), "gc_ms": round(1e3 * gc_pause[1], 2) if gc_pause else None})
+                                           "where": where.strip(), "gc_ms": round(1e3 * gc_pause[1], 2) if gc_pause else None,
+                                           "stages_ms": {k: round(1e3 * v, 2) for k, v in self.controller.stages_s.items()}})
 
     def _on_frame(self, frame: Frame, t_rx_s: float) -> None:
         c0 = time.thread_time()
@@ -376,6 +383,8 @@ class FieldService:
             report.send_cpu_s = self.send_cpu_s
             report.lifecycle = controller.tick_fn.lifecycle.value
             report.timing = self.stats.summary()
+            ticks = max(1, self.stats.ticks)
+            report.timing["stages_mean_ms"] = {k: round(1e3 * v / ticks, 4) for k, v in self._stage_totals_s.items()}
             self.gc_pauses.remove()
             report.gc = self.gc_pauses.summary()
             report.drops = dict(self.codec.drops)

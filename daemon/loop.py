@@ -369,6 +369,10 @@ class Controller:
         self.ticks = 0
         self.alarms: list[tuple[float, str]] = []
         self.errors: list[BaseException] = []  # exceptions a tick turned into FAULT
+        # Where the last tick's time went, by stage, when the service hands in its clock (a
+        # slow tick is reported with it); None: not measured (lockstep, tests).
+        self.stage_clock: Callable[[], float] | None = None
+        self.stages_s: dict[str, float] = {}
 
     def on_frame(self, frame: Frame, t_rx_s: float) -> bool:
         """Take a received frame; True when it completes a fresh set of joint readings."""
@@ -398,18 +402,26 @@ class Controller:
         control, supervisor, encoding), the frames are Block for every valve, the lifecycle
         goes to FAULT and the exception is kept as the alarm."""
         self.fresh.clear()
+        clock = self.stage_clock
         try:
+            c0 = clock() if clock else 0.0
             self.codec.expire(t_s)  # count a fast packet whose rest never came
             commands = self.operator.commands(self.last, t_s)
             resets = {name: f.implausible_resets for name, f in self.estimator.filters.items()}
             predict = self.estimator.clearances_after if self.estimator.protection is not None else None
+            c1 = clock() if clock else 0.0
             state = self.estimator.state_at(t_s)
+            c2 = clock() if clock else 0.0
             if self.cycle is not None:
                 out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)
                 commands = replace(commands, references=out.references, motion=out.motion)
                 self.tick_fn.supervisor.work_zones = self.cycle.exclusion_zones
+            c3 = clock() if clock else 0.0
             result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.fronts_after)
             frames = [self.codec.encode_valve_command(cmd) for cmd in result.valve_commands]
+            if clock:
+                c4 = clock()
+                self.stages_s = {"operator": c1 - c0, "estimate": c2 - c1, "cycle": c3 - c2, "control": c4 - c3}
         except Exception as exc:  # noqa: BLE001 - any failure must end in Block
             self.tick_fn.lifecycle = Lifecycle.FAULT
             text = f"INTERNAL_ERROR: {type(exc).__name__}: {exc}"

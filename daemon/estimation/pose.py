@@ -189,17 +189,20 @@ class PoseFilter:
             fix, reason = "none", f"no GNSS Position Data for {age:.1f} s"
         elif FIX_NAMES.index(fix) < self.design_rank:
             reason = f"GNSS fix is {fix}; design-relative work needs {FIX_NAMES[self.design_rank]}"
-        # Predicted to t_s: the covariance grows while no measurement comes.
+        # Predicted to t_s: the covariance grows while no measurement comes (its diagonal is
+        # all that is read, added to on floats: numpy's 4 x 4 set-up would cost more).
         dt = max(0.0, t_s - self.t_s)
-        p = self.kf.P + np.diag([self.q_pos * dt, self.q_pos * dt, self.q_pos * dt, self.q_heading * dt])
+        grow, grow_heading = self.q_pos * dt, self.q_heading * dt
+        p = self.kf.P
+        x = self.kf.x.tolist()
         return PoseEstimate(
-            x_m=float(self.kf.x[0]),
-            y_m=float(self.kf.x[1]),
-            h_m=float(self.kf.x[2]),
-            heading_rad=float(self.kf.x[3]) % TWO_PI,
-            std_xy_m=math.sqrt(max(p[0, 0], p[1, 1])),
-            std_h_m=math.sqrt(p[2, 2]),
-            std_heading_rad=math.sqrt(p[3, 3]),
+            x_m=x[0],
+            y_m=x[1],
+            h_m=x[2],
+            heading_rad=x[3] % TWO_PI,
+            std_xy_m=math.sqrt(max(float(p[0, 0]) + grow, float(p[1, 1]) + grow)),
+            std_h_m=math.sqrt(float(p[2, 2]) + grow),
+            std_heading_rad=math.sqrt(float(p[3, 3]) + grow_heading),
             fix=fix,
             design_ok=not reason,
             reason=reason,

@@ -85,6 +85,7 @@ class Plan:
         self.geometry = geometry
         self.joints = joints
         self._segments: list[tuple[str, float, float]] | None = None
+        self._read: tuple[float, tuple[kin.JointAngles, kin.JointAngles]] | None = None  # the last reading, and its time
 
     # -- the samples ------------------------------------------------------------------------
     @property
@@ -136,9 +137,13 @@ class Plan:
         return kin.JointAngles(*map(float, angles))
 
     def joints_and_rates_at(self, t_s: float) -> tuple[kin.JointAngles, kin.JointAngles]:
-        """`joints_at` and `rates_at` in one reading of the plan (the tick wants both)."""
-        angles, rates = timing.at_time(self.q, self.timing, t_s)
-        return kin.JointAngles(*map(float, angles)), kin.JointAngles(*map(float, rates))
+        """`joints_at` and `rates_at` in one reading of the plan (the tick wants both, and
+        the tracking the pose: the last reading is kept for the same time)."""
+        read = self._read  # (time, reading): one object, so that a reader on another thread
+        if read is None or read[0] != t_s:  # (the planner's) never pairs a time with another's reading
+            angles, rates = timing.at_time_floats(self.q, self.timing, t_s)
+            read = self._read = (t_s, (kin.JointAngles(*angles), kin.JointAngles(*rates)))
+        return read[1]
 
     def rates_at(self, t_s: float) -> kin.JointAngles:
         """Joint target rates (rad/s) at t_s, the feedforward: continuous, within the rate
@@ -148,7 +153,7 @@ class Plan:
 
     def pose_at(self, t_s: float) -> kin.Pose:
         """Tip pose at t_s (forward kinematics of the joint targets)."""
-        return kin.forward(*self.joints_at(t_s), self.geometry)
+        return kin.forward(*self.joints_and_rates_at(t_s)[0], self.geometry)
 
     def segment_at(self, t_s: float) -> str:
         return self.path.segment[timing.locate(self.timing.t_s, t_s) + 1]

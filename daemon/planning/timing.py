@@ -26,6 +26,7 @@ time.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -52,6 +53,16 @@ class Timing:
     @property
     def duration_s(self) -> float:
         return float(self.t_s[-1])
+
+    @functools.cached_property
+    def rate_knots(self) -> list[float]:
+        """`rate_t_s` as floats (read every tick: plain floats are faster than numpy's)."""
+        return self.rate_t_s.tolist()
+
+    @functools.cached_property
+    def rate_columns(self) -> list[list[float]]:
+        """`rate_rad_s` per joint, as floats."""
+        return self.rate_rad_s.T.tolist()
 
 
 def parametrise(q: np.ndarray, joints, start_speed: float = 0.0, end_speed: float = 0.0) -> Timing:
@@ -192,6 +203,35 @@ def _excess(g, ds, u, amax):
     return out
 
 
+def _interp(x: float, xp, fp, j: int) -> float:
+    """`np.interp(x, xp, fp)` for one x in [xp[0], xp[-1]) with j = the index of the last
+    knot at or before it, on plain floats and in numpy's own order of arithmetic (the slope
+    first, then the step from the left knot; the right knot's side when that is NaN), so that
+    the result is numpy's to the bit."""
+    if x == xp[j]:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    y = slope * (x - xp[j]) + fp[j]
+    if y != y:  # NaN: try the other side, as numpy does
+        y = slope * (x - xp[j + 1]) + fp[j + 1]
+        if y != y and fp[j] == fp[j + 1]:
+            y = fp[j]
+    return y
+
+
+def rates_at(timing: Timing, t: float) -> list[float]:
+    """The feedforward joint rates at time t (`at_time`'s), per joint, as floats."""
+    knots = timing.rate_t_s
+    cols = timing.rate_columns
+    if t >= knots[-1]:
+        return [c[-1] for c in cols]
+    if t < knots[0]:
+        return [c[0] for c in cols]
+    j = int(np.searchsorted(knots, t, side="right")) - 1
+    xp = timing.rate_knots
+    return [_interp(t, xp, c, j) for c in cols]
+
+
 def locate(t_s: np.ndarray, t: float) -> int:
     """Index i of the segment [t_i, t_i+1] holding t (clamped to the path)."""
     i = int(np.searchsorted(t_s, t, side="right")) - 1
@@ -206,28 +246,36 @@ def at_time(q: np.ndarray, timing: Timing, t: float) -> tuple[np.ndarray, np.nda
     middles: continuous, never above a rate limit, and changing no faster than the
     acceleration limits allow; they differ from the angles' own slope by a fraction of one
     sample's rate change. Before the start: the first pose; after the end: the last, at rest."""
+    angles, rates = at_time_floats(q, timing, t)
+    return np.array(angles), np.array(rates)
+
+
+def at_time_floats(q: np.ndarray, timing: Timing, t: float) -> tuple[list[float], list[float]]:
+    """`at_time` as lists of floats, its arithmetic on plain floats (the tick reads a plan
+    every 10 ms: numpy's set-up for three numbers costs more than the numbers)."""
     t_s = timing.t_s
+    n = q.shape[1]
     if len(t_s) < 2:
-        return q[0].copy(), np.zeros(q.shape[1])
+        return q[0].tolist(), [0.0] * n
     if t >= t_s[-1]:
-        return q[-1].copy(), np.zeros(q.shape[1])
-    rates = np.array([np.interp(t, timing.rate_t_s, timing.rate_rad_s[:, c]) for c in range(q.shape[1])])
+        return q[-1].tolist(), [0.0] * n
+    rates = rates_at(timing, t)
     if t <= t_s[0]:
-        return q[0].copy(), rates
+        return q[0].tolist(), rates
     i = locate(t_s, t)
-    return _angle(q, timing, i, t - t_s[i]), rates
+    return _angle(q, timing, i, t - float(t_s[i])), rates
 
 
 def _accel(timing: Timing, i: int) -> float:
-    v0, v1 = timing.speed[i], timing.speed[i + 1]
-    return (v1 * v1 - v0 * v0) / (2.0 * timing.ds[i])
+    v0, v1 = float(timing.speed[i]), float(timing.speed[i + 1])
+    return (v1 * v1 - v0 * v0) / (2.0 * float(timing.ds[i]))
 
 
-def _angle(q, timing, i, tau):
-    v0 = timing.speed[i]
+def _angle(q, timing, i, tau) -> list[float]:
+    v0 = float(timing.speed[i])
     s = v0 * tau + 0.5 * _accel(timing, i) * tau * tau
-    f = min(1.0, max(0.0, s / timing.ds[i]))
-    return q[i] + f * (q[i + 1] - q[i])
+    f = min(1.0, max(0.0, s / float(timing.ds[i])))
+    return [a + f * (b - a) for a, b in zip(q[i].tolist(), q[i + 1].tolist())]
 
 
 def speed_along(q: np.ndarray, rates_rad_s, joints) -> float:

@@ -949,3 +949,20 @@ def test_a_scoop_at_the_edge_of_the_reach_curls_as_far_as_the_arm_lets_it():
     assert curled < out[0] < open_
     assert out[1] == curled  # a pose well within reach keeps its attitude
     kin.inverse(float(xs[0]), float(zs[0]), float(out[0]), g, joints)  # and the joint solve takes it
+
+
+def test_the_feedforward_rates_read_on_floats_are_numpy_s_interpolation_to_the_bit():
+    """`timing.rates_at` (read every tick) is `np.interp` written out on floats: the same
+    figures to the bit for times anywhere in a planned pass, on its knots and off them."""
+    import numpy as np
+
+    from daemon.planning import timing as tm
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q = np.cumsum(rng.normal(0.0, 0.02, (rng.integers(3, 120), 3)), axis=0)
+        t = tm.parametrise(q, MACHINE.joints)
+        times = np.concatenate([rng.uniform(-0.1, t.duration_s + 0.1, 300), t.rate_t_s, [0.0, t.duration_s]])
+        for x in times:
+            want = [float(np.interp(x, t.rate_t_s, t.rate_rad_s[:, c])) for c in range(3)]
+            assert tm.rates_at(t, float(x)) == want
