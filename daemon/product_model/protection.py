@@ -207,10 +207,13 @@ class DesignProtection:
     def _pose_points(self, rows: np.ndarray) -> np.ndarray:
         """The samples at each pose of `clearances`' rows, local coordinates (poses * P, 3),
         in the C build's order of arithmetic."""
-        a = rows[:, 14:15] + math.pi - self.bottom_offset_rad
-        bx = rows[:, 12:13] + self._along * np.cos(a)
+        a = (rows[:, 14] + math.pi - self.bottom_offset_rad).tolist()
+        # libm's cosine and sine, as the C build takes them (numpy's own may differ in the last bit)
+        cos_a = np.array([[math.cos(v)] for v in a])
+        sin_a = np.array([[math.sin(v)] for v in a])
+        bx = rows[:, 12:13] + self._along * cos_a
         by = np.broadcast_to(self._across, bx.shape)
-        bz = rows[:, 13:14] + self._along * np.sin(a)
+        bz = rows[:, 13:14] + self._along * sin_a
         ox, oy = self.design.origin_xy
         out = np.empty(bx.shape + (3,))
         for c, shift in ((0, ox), (1, oy), (2, 0.0)):
