@@ -147,6 +147,7 @@ class FieldService:
         self._t_set_waiting: float | None = None  # a set that came early for its tick, received then
         self._stage_totals_s: dict[str, float] = {}  # where the ticks' time went, summed by stage
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._stopping = False  # the shutdown's Block frames are the last: no tick after them
 
     # -- the hot path --------------------------------------------------------------------
 
@@ -189,7 +190,7 @@ class FieldService:
 
     def _arm(self) -> None:
         """The timer for the next tick the sensors do not trigger (set again when that moves)."""
-        if self._loop is None or self.stop.is_set():
+        if self._loop is None or self.stop.is_set() or self._stopping:
             return
         when = self.schedule.wakeup_s()
         if self._timer is not None:
@@ -201,6 +202,8 @@ class FieldService:
 
     def _on_timer(self) -> None:
         self._timer = self._timer_at = None
+        if self._stopping:
+            return
         if self.schedule.due(self.clock()):
             self._tick(self._t_set_waiting)
             self._t_set_waiting = None
@@ -244,7 +247,7 @@ class FieldService:
         the freshest of every source (not on the first set, with the rest still queued), when
         the schedule says it is its tick's time; else it waits for its due time."""
         t_set, self.t_set_complete = self.t_set_complete, None
-        if t_set is None:
+        if t_set is None or self._stopping:  # on the way out only the Block frames go
             return
         if self.schedule.on_set(t_set):
             self._t_set_waiting = None
@@ -346,6 +349,7 @@ class FieldService:
                     break
         finally:
             t_stop = clock()
+            self._stopping = True
             self.notifier.stopping("stopping: valves Block")
             if self._timer is not None:
                 self._timer.cancel()
