@@ -44,6 +44,7 @@ HOUSEKEEPING_S = 0.02
 SLOW_TICK_S = 0.003
 SLOW_TICK_LOG_S = 0.03  # ... and one this long is logged too (it leaves the frames queued behind it old)
 SLOW_TICKS_KEPT = 50
+LATE_LOG_EVERY_S = 1.0  # late ticks are logged at most once a second (each counted in the report)
 
 
 # ----------------------------------------------------------------------------------------
@@ -148,6 +149,7 @@ class FieldService:
         self._stage_totals_s: dict[str, float] = {}  # where the ticks' time went, summed by stage
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stopping = False  # the shutdown's Block frames are the last: no tick after them
+        self._t_late_logged, self._late_unlogged = -math.inf, 0
 
     # -- the hot path --------------------------------------------------------------------
 
@@ -214,8 +216,12 @@ class FieldService:
         """A tick that started more than half a period after its due time: the host (or this
         process) held the control thread up; logged with how long since the last tick."""
         since = t_s - self.t_last_tick
-        log.warning("tick %.0f ms late (%.0f ms since the last one): the control thread was held up", 1e3 * lateness_s,
-                    1e3 * since)
+        self._late_unlogged += 1
+        if t_s - self._t_late_logged >= LATE_LOG_EVERY_S:  # a line a second at most, with how many it stands for
+            more = f"; {self._late_unlogged - 1} more since the last such line" if self._late_unlogged > 1 else ""
+            log.warning("tick %.0f ms late (%.0f ms since the last one): the control thread was held up%s", 1e3 * lateness_s,
+                        1e3 * since, more)
+            self._t_late_logged, self._late_unlogged = t_s, 0
         if len(self.report.late_ticks) < SLOW_TICKS_KEPT:
             self.report.late_ticks.append({"t_s": round(t_s, 3), "late_ms": round(1e3 * lateness_s, 2),
                                            "since_last_ms": round(1e3 * since, 2)})
