@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import faulthandler
 import gc
 import json
 import logging
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -150,6 +152,9 @@ class FieldService:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stopping = False  # the shutdown's Block frames are the last: no tick after them
         self._t_late_logged, self._late_unlogged = -math.inf, 0
+        # BACKHOE_TICK_STACKS=MS: a tick that takes longer prints every thread's stack to stderr
+        # (the journal), where the time went; for finding a slow path, not for the machine's work
+        self._stack_after_s = _tick_stacks_s()
 
     # -- the hot path --------------------------------------------------------------------
 
@@ -160,6 +165,8 @@ class FieldService:
 
     def _tick(self, t_set_s: float | None) -> None:
         """One tick now; `t_set_s`: when the sensor set it runs on completed (None: none came)."""
+        if self._stack_after_s:
+            faulthandler.dump_traceback_later(self._stack_after_s, repeat=False)
         t0, c0 = time.perf_counter(), time.thread_time()
         t_start = self.clock()
         lateness = self.schedule.ticked(t_start)
@@ -188,6 +195,8 @@ class FieldService:
         if compute > SLOW_TICK_S:
             self._slow_tick(t_start, t0, compute, cpu)
         self.handler_cpu_s += time.thread_time() - c0
+        if self._stack_after_s:
+            faulthandler.cancel_dump_traceback_later()
         self._arm()
 
     def _arm(self) -> None:
@@ -414,6 +423,14 @@ class FieldService:
                         log.error("the 3D view's inputs were not written to %s: %s", self.view_dir, exc)
             log.info("stopped: valves Blocked for %d cycles, bus closed (%.0f ms)", SHUTDOWN_BLOCK_CYCLES, 1e3 * report.shutdown_s)
         return report
+
+
+def _tick_stacks_s() -> float:
+    """BACKHOE_TICK_STACKS (milliseconds) as seconds; 0: off, also when it is not a number."""
+    try:
+        return max(0.0, float(os.environ.get("BACKHOE_TICK_STACKS", "0")) / 1e3)
+    except ValueError:
+        return 0.0
 
 
 async def serve(
