@@ -83,28 +83,24 @@ def _where(source: str, table: str, key: str) -> str:
     return f"{source}: [{table}] {key}" if table else f"{source}: {key}"
 
 
-def _check_scalar(value: Any, tp: Any, meta: dict, where: str, problems: list[str]) -> Any:
-    """Return the value converted to `tp`, or append a problem and return None."""
+def _problem(value: Any, tp: Any, meta: dict) -> tuple[str, str, Any]:
+    """("", "", the value converted to `tp`) or (kind, why, None): kind "type" for a value of
+    the wrong type or not finite, "range" for one outside its bounds, choices or pattern."""
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            problems.append(f"{where}: expected {_type_name(tp)}, got {value!r}")
-            return None
+            return "type", f"expected {_type_name(tp)}, got {value!r}", None
         value = float(value)
         if not math.isfinite(value):
-            problems.append(f"{where}: must be finite, got {value!r}")
-            return None
+            return "type", f"must be finite, got {value!r}", None
     elif tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            problems.append(f"{where}: expected {_type_name(tp)}, got {value!r}")
-            return None
+            return "type", f"expected {_type_name(tp)}, got {value!r}", None
     elif tp is bool:
         if not isinstance(value, bool):
-            problems.append(f"{where}: expected {_type_name(tp)}, got {value!r}")
-            return None
+            return "type", f"expected {_type_name(tp)}, got {value!r}", None
     elif tp is str:
         if not isinstance(value, str):
-            problems.append(f"{where}: expected {_type_name(tp)}, got {value!r}")
-            return None
+            return "type", f"expected {_type_name(tp)}, got {value!r}", None
     unit = f" {meta['unit']}" if meta.get("unit") else ""
     bounds = (
         ("ge", lambda v, b: v >= b, ">="),
@@ -115,18 +111,75 @@ def _check_scalar(value: Any, tp: Any, meta: dict, where: str, problems: list[st
     for name, ok, sign in bounds:
         bound = meta.get(name)
         if bound is not None and not ok(value, bound):
-            problems.append(f"{where}: must be {sign} {bound:g}{unit}, got {value!r}")
-            return None
+            return "range", f"must be {sign} {bound:g}{unit}, got {value!r}", None
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         listed = ", ".join(repr(c) for c in sorted(choices))
-        problems.append(f"{where}: must be one of {listed}, got {value!r}")
-        return None
+        return "range", f"must be one of {listed}, got {value!r}", None
     pattern = meta.get("pattern")
     if pattern is not None and not re.fullmatch(pattern, value):
-        problems.append(f"{where}: must match {pattern}, got {value!r}")
+        return "range", f"must match {pattern}, got {value!r}", None
+    return "", "", value
+
+
+def _check_scalar(value: Any, tp: Any, meta: dict, where: str, problems: list[str]) -> Any:
+    """Return the value converted to `tp`, or append a problem and return None."""
+    kind, why, value = _problem(value, tp, meta)
+    if kind:
+        problems.append(f"{where}: {why}")
         return None
     return value
+
+
+def _value_problem(f: dataclasses.Field, tp: Any, value: Any, prefix: str, none_ok: bool) -> tuple[str, str, str] | None:
+    args = typing.get_args(tp)
+    if type(None) in args:
+        if value is None and none_ok:
+            return None
+        tp = next(a for a in args if a is not type(None))
+    kind, why, _ = _problem(value, tp, dict(f.metadata))
+    return (f.name, kind, f"{prefix}{f.name}: {why}") if kind else None
+
+
+def value_problems(obj: Any, prefix: str = "") -> list[tuple[str, str, str]]:
+    """Every field of the dataclass instance `obj` checked as `build` checks a file's values
+    (type, finiteness, bounds, choices, pattern, against the field's `setting`), for values
+    made in code: (field name, kind "type" or "range", one line naming the field) per problem,
+    all of them. None passes in a field whose type allows it."""
+    hints = typing.get_type_hints(type(obj))
+    found = (_value_problem(f, hints[f.name], getattr(obj, f.name), prefix, True) for f in dataclasses.fields(obj))
+    return [p for p in found if p is not None]
+
+
+def field_problems(cls: type, name: str, value: Any, prefix: str = "") -> list[tuple[str, str, str]]:
+    """`value_problems` of one value offered for field `name` of `cls` (None is a problem)."""
+    found = _value_problem(_field(cls, name), typing.get_type_hints(cls)[name], value, prefix, False)
+    return [] if found is None else [found]
+
+
+def _field(cls: type, name: str) -> dataclasses.Field:
+    return next(f for f in dataclasses.fields(cls) if f.name == name)
+
+
+def like(cls: type, name: str, default: Any = dataclasses.MISSING, *, doc: str | None = None) -> Any:
+    """A field with the unit, bounds and choices of `cls`'s field `name`, and its default and
+    doc unless given: a fact that several schemas take, declared once where its owner keeps it."""
+    f = _field(cls, name)
+    meta = dict(f.metadata)
+    if doc is not None:
+        meta["doc"] = doc
+    if default is dataclasses.MISSING:
+        default = f.default
+    return setting(default, **meta)
+
+
+def closed_range(cls: type, name: str) -> tuple[float, float, str]:
+    """The closed range [low, high] of `cls`'s field `name` and its unit, for an interface that
+    states the range to its clients (the operator's)."""
+    meta = _field(cls, name).metadata
+    if meta["ge"] is None or meta["le"] is None:
+        raise TypeError(f"{cls.__name__}.{name} has no closed range (ge and le)")
+    return meta["ge"], meta["le"], meta["unit"]
 
 
 def build(cls: type[T], data: Any, source: str, table: str, problems: list[str]) -> T | None:

@@ -33,8 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daemon.settings import FIX_NAMES
+
 JOINTS = ("boom", "arm", "bucket", "swing")
-FIXES = ("none", "gnss", "dgnss", "rtk-float", "rtk-fixed")
 SILENT_SOURCES = ("slope", "gnss", "estop", "valve_flow")
 
 _SPEC = re.compile(r"^(?P<what>[a-z_]+(?:\.[a-z_]+)*?)(?:=(?P<value>[^@]+))?(?:@(?P<start>[0-9.eE+-]+?)(?:\+(?P<dur>[0-9.eE+-]+))?)?$")
@@ -108,8 +109,8 @@ def parse_spec(spec: str) -> Fault:
         raise FaultError(f"{spec!r}: unknown fault (known: {known})")
     value: float | str | None
     if target == "gnss" and kind == "fix":
-        if raw not in FIXES:
-            raise FaultError(f"{spec!r}: gnss.fix must be one of {', '.join(FIXES)}")
+        if raw not in FIX_NAMES:
+            raise FaultError(f"{spec!r}: gnss.fix must be one of {', '.join(FIX_NAMES)}")
         value = raw
     elif kind in ("noisy", "lost", "errors"):
         value = _number(raw, spec)

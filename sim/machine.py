@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from daemon.geometry import frames, geodesy
+from daemon.geometry.truck import TruckSpec
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.codec import (
     Codec,
@@ -444,14 +445,16 @@ def make_plant(machine: Settings, sim: SimSettings, x_m: float, y_m: float, h_m:
         t = sim.truck
         c, s = math.cos(grid_heading_rad), math.sin(grid_heading_rad)
         # forward = (cos, sin) in (X, Y); left = (sin, -cos)
-        truck = TruckBed(
-            x_m + t.forward_m * c + t.left_m * s,
-            y_m + t.forward_m * s - t.left_m * c,
-            (grid_heading_rad + t.heading_offset_rad) % (2.0 * math.pi),
-            h_m + t.floor_height_m,
+        truck = TruckBed(TruckSpec(
+            x_m=x_m + t.forward_m * c + t.left_m * s,
+            y_m=y_m + t.forward_m * s - t.left_m * c,
+            heading_rad=(grid_heading_rad + t.heading_offset_rad) % (2.0 * math.pi),
+            ground_h_m=h_m,
             length_m=t.length_m,
             width_m=t.width_m,
-        )
+            floor_height_m=t.floor_height_m,
+            side_height_m=t.side_height_m,
+        ))
     placement = Placement(x_m, y_m, h_m, grid_heading_rad, g.boom_foot_forward_m, g.boom_foot_height_m)
     initial = {name: getattr(sim.initial, f"{name}_rad") for name in JOINT_NAMES}
     step_s = sim.sim.physics_step_s

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daemon.settings import FIX_NAMES
 from drivers.codec import (
     Codec,
     EstopState,
@@ -24,13 +25,9 @@ from drivers.codec import (
 )
 from drivers.frames import Frame
 
-FIX_METHOD = {
-    "none": GnssMethod.NO_GNSS,
-    "gnss": GnssMethod.GNSS_FIX,
-    "dgnss": GnssMethod.DGNSS,
-    "rtk-float": GnssMethod.RTK_FLOAT,
-    "rtk-fixed": GnssMethod.RTK_FIXED,
-}
+# The fix method the receiver reports for each of the settings' fix names, in their order.
+FIX_METHOD = dict(zip(FIX_NAMES, (GnssMethod.NO_GNSS, GnssMethod.GNSS_FIX, GnssMethod.DGNSS, GnssMethod.RTK_FLOAT,
+                                  GnssMethod.RTK_FIXED), strict=True))
 
 
 # Position noise (1 sigma, horizontal and vertical, m) of the receiver's fix types when the

@@ -12,11 +12,10 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-from daemon.settings import CONFIG_DIR, apply_overrides, load_schema, read_toml, parse_toml, setting
+from daemon.geometry.truck import TruckSpec
+from daemon.settings import CONFIG_DIR, FIX_NAMES, apply_overrides, like, load_schema, read_toml, parse_toml, setting
 
 DEFAULT_SIM_FILE = CONFIG_DIR / "sim.toml"
-
-FIX_CHOICES = ("none", "gnss", "dgnss", "rtk-float", "rtk-fixed")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -82,9 +81,10 @@ class Truck:
     forward_m: float = setting(0.0, unit="m", doc="bed centre ahead of the swing axis", ge=-30.0, le=30.0)
     left_m: float = setting(6.2, unit="m", doc="bed centre left of the swing axis", ge=-30.0, le=30.0)
     heading_offset_rad: float = setting(0.0, unit="rad", doc="bed axis from the machine's heading", ge=-math.pi, le=math.pi)
-    floor_height_m: float = setting(1.2, unit="m", doc="bed floor above the ground [estimate, 10 t class]", ge=0.0, le=5.0)
-    length_m: float = setting(5.1, unit="m", doc="inner bed length [estimate]", gt=0.5, le=20.0)
-    width_m: float = setting(2.2, unit="m", doc="inner bed width [estimate]", gt=0.5, le=5.0)
+    floor_height_m: float = like(TruckSpec, "floor_height_m")
+    length_m: float = like(TruckSpec, "length_m")
+    width_m: float = like(TruckSpec, "width_m")
+    side_height_m: float = like(TruckSpec, "side_height_m")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -134,7 +134,7 @@ class Pose:
     heading_reference: str = setting("true", doc="north of heading_rad: true north, or the plane rectangular grid's north", choices=("true", "grid"))
     pitch_deg: float = setting(0.3, unit="deg", doc="upper-structure pitch (nose up positive)", ge=-30.0, le=30.0)
     roll_deg: float = setting(-0.2, unit="deg", doc="upper-structure roll (right side down positive)", ge=-30.0, le=30.0)
-    fix: str = setting("rtk-fixed", doc="GNSS fix the receiver reports", choices=FIX_CHOICES)
+    fix: str = setting("rtk-fixed", doc="GNSS fix the receiver reports", choices=FIX_NAMES)
     satellites: int = setting(18, doc="satellites in use", ge=0, le=99)
     hdop: float = setting(0.7, doc="horizontal dilution of precision", ge=0.0, le=99.0)
     geoid_separation_m: float = setting(40.0, unit="m", doc="geoid height the receiver reports (informational)", ge=-200.0, le=200.0)

@@ -21,9 +21,8 @@ P grows with the square of the depth and with the class's cohesion, so a deep or
 loads the cylinders until the pressures reach relief and the machine slows by itself (seed
 3.4(2), 3.6). The plant applies P against the bucket tip's direction of motion.
 
-Classes. Seed Table 2 sorts soils into four classes by the dipper coefficient K (easy to
-excavate 0.95-1.0, relatively easy 0.85-0.90, slightly difficult 0.70-0.80, difficult
-0.50-0.70). K is the bucket fill factor: the share of the heaped capacity a pass brings up,
+Classes. Seed Table 2 sorts soils into four classes by the dipper coefficient K (its ranges
+kept once, by the controller's planning: `daemon.planning.soil`). K is the bucket fill factor: the share of the heaped capacity a pass brings up,
 a planning figure (the controller sizes each pass by it). The simulated bucket itself holds
 its heaped capacity of loose soil (the rating's 1:1 heap) and spills the rest, so a pass
 planned at K leaves the 1-K margin a real bucket has for a cut a little longer or deeper than
@@ -43,6 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from daemon.planning.soil import soil_class as table_2_class
 from sim.hydraulics import G_M_S2
 
 
@@ -50,7 +50,6 @@ from sim.hydraulics import G_M_S2
 class SoilClass:
     name: str
     number: int
-    dipper_range: tuple[float, float]  # seed Table 2
     density_kg_m3: float  # bank [E]
     friction_deg: float  # phi [E]
     cohesion_pa: float  # c [E]
@@ -60,21 +59,28 @@ class SoilClass:
     materials: str = ""
 
     @property
+    def dipper_range(self) -> tuple[float, float]:
+        """Seed Table 2's range of the dipper coefficient K_d, as the controller's planning
+        keeps it (`daemon.planning.soil`)."""
+        c = table_2_class(self.name)
+        return c.kd_min, c.kd_max
+
+    @property
     def dipper(self) -> float:
-        lo, hi = self.dipper_range
-        return 0.5 * (lo + hi)
+        """The representative K_d: the middle of the class's range."""
+        return table_2_class(self.name).kd
 
 
 SOIL_CLASSES: dict[str, SoilClass] = {
     c.name: c
     for c in (
-        SoilClass("easy", 1, (0.95, 1.00), 1700.0, 32.0, 2.0e3, 20.0, 0.0, 1.12,
+        SoilClass("easy", 1, 1700.0, 32.0, 2.0e3, 20.0, 0.0, 1.12,
                   "dry and fine earth and sand, loose soil, sandy clay, finely crushed rock"),
-        SoilClass("relatively-easy", 2, (0.85, 0.90), 1800.0, 30.0, 15.0e3, 20.0, 5.0e3, 1.25,
+        SoilClass("relatively-easy", 2, 1800.0, 30.0, 15.0e3, 20.0, 5.0e3, 1.25,
                   "packed soil, clay, small granulated gravel, compact soil"),
-        SoilClass("slightly-difficult", 3, (0.70, 0.80), 1950.0, 28.0, 45.0e3, 18.0, 15.0e3, 1.35,
+        SoilClass("slightly-difficult", 3, 1950.0, 28.0, 45.0e3, 18.0, 15.0e3, 1.35,
                   "material crushed with light blasting, damp clay, conglomerate with cobblestones"),
-        SoilClass("difficult", 4, (0.50, 0.70), 2100.0, 35.0, 110.0e3, 22.0, 30.0e3, 1.55,
+        SoilClass("difficult", 4, 2100.0, 35.0, 110.0e3, 22.0, 30.0e3, 1.55,
                   "blasted rock, hard shale, limestone, granite, till (stiff clay)"),
     )
 }

@@ -1,31 +1,26 @@
-"""A dump truck's bed standing by the excavator: where it is, how big, what it carries and
-where in the bed the load lies.
+"""A dump truck's bed standing by the excavator, with what it carries and where in the bed
+the load lies.
 
-The bed is a rectangle in the site frame (centre, heading of its long axis, inner length and
-width, floor height); its load is kept on a grid of `cell_m` cells over the bed floor, in bank
-m^3, so that the centroid and the heap's shape can be reported (a loader aims at the middle
-of the bed; a load off to one side is a load a truck should not drive off with). Figures are
-[E] for a 10 t class dump truck: inner bed about 5.1 x 2.2 m, floor about 1.2 m above
-ground (plus a side wall 0.5 m), heaped capacity about 6 m^3. Pure: no clock, no I/O.
+The truck itself (where it stands, its bed's size and heights, the bed's frame) is the
+controller's description, `daemon.geometry.truck.TruckSpec`; this module adds its load, kept
+on a grid of `cell_m` cells over the bed floor, in bank m^3, so that the centroid and the
+heap's shape can be reported (a loader aims at the middle of the bed; a load off to one side is
+a load a truck should not drive off with). Heaped capacity about 6 m^3 [E, 10 t class]. Pure:
+no clock, no I/O.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from daemon.geometry.truck import TruckSpec
+
 
 @dataclass
 class TruckBed:
-    x_m: float  # bed centre, site X (northing)
-    y_m: float  # site Y (easting)
-    heading_rad: float  # grid azimuth of the bed's long axis (toward the cab)
-    floor_h_m: float  # bed floor height, site H
-    length_m: float = 5.1
-    width_m: float = 2.2
-    wall_m: float = 0.5
+    spec: TruckSpec
     capacity_m3: float = 6.0  # heaped, loose
     cell_m: float = 0.25
     load: np.ndarray = field(init=False)
@@ -33,20 +28,47 @@ class TruckBed:
     def __post_init__(self) -> None:
         self.load = np.zeros((max(1, round(self.length_m / self.cell_m)), max(1, round(self.width_m / self.cell_m))))
 
+    @property
+    def x_m(self) -> float:
+        """Bed centre, site X (northing)."""
+        return self.spec.x_m
+
+    @property
+    def y_m(self) -> float:
+        return self.spec.y_m
+
+    @property
+    def heading_rad(self) -> float:
+        """Grid azimuth of the bed's long axis (toward the cab)."""
+        return self.spec.heading_rad
+
+    @property
+    def floor_h_m(self) -> float:
+        """Bed floor height, site H."""
+        return self.spec.floor_h_m
+
+    @property
+    def length_m(self) -> float:
+        return self.spec.length_m
+
+    @property
+    def width_m(self) -> float:
+        return self.spec.width_m
+
+    @property
+    def wall_m(self) -> float:
+        """The side boards above the floor."""
+        return self.spec.side_height_m
+
     def to_bed(self, x_m: float, y_m: float) -> tuple[float, float]:
         """Site (X, Y) -> bed coordinates (u along the bed toward the cab, v to its left)."""
-        dx, dy = x_m - self.x_m, y_m - self.y_m
-        c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
-        # azimuth clockwise from north: forward = (cos, sin) in (X, Y); left = (sin, -cos)
-        return dx * c + dy * s, dx * s - dy * c
+        return self.spec.to_bed(x_m, y_m)
 
     def to_site(self, u_m: float, v_m: float) -> tuple[float, float]:
-        c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
-        return self.x_m + u_m * c + v_m * s, self.y_m + u_m * s - v_m * c
+        return self.spec.to_site(u_m, v_m)
 
     def contains(self, x_m: float, y_m: float) -> bool:
-        u, v = self.to_bed(x_m, y_m)
-        return abs(u) <= 0.5 * self.length_m and abs(v) <= 0.5 * self.width_m
+        return self.spec.inside_bed(x_m, y_m)
 
     def receive(self, x_m: float, y_m: float, bank_m3: float) -> bool:
         """Soil falling at (x, y): into the bed (True) or not (False, the caller spills it)."""
@@ -76,8 +98,9 @@ class TruckBed:
         return float((self.load.sum(axis=1) * us).sum() / total), float((self.load.sum(axis=0) * vs).sum() / total)
 
     def corners(self) -> list[tuple[float, float]]:
-        hl, hw = 0.5 * self.length_m, 0.5 * self.width_m
-        return [self.to_site(u, v) for u, v in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))]
+        """The bed's corners in the site frame, front left first (the order of the traces)."""
+        rear_right, front_right, front_left, rear_left = self.spec.corners()
+        return [front_left, front_right, rear_right, rear_left]
 
     def summary(self) -> dict:
         c = self.centroid()

@@ -54,17 +54,19 @@ from typing import Any, Callable
 import numpy as np
 
 from daemon.control.reference import RampReference
-from daemon.cycle.job import JobError, JobRequest, TruckSpec
+from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobError, JobRequest, check_request, check_value
 from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.planner import InlinePlanner, Planner, PlanTicket
-from daemon.cycle.site import REACH_M, SiteModel
+from daemon.cycle.site import SiteModel
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
+from daemon.geometry.truck import TruckSpec
 from daemon.planning import Plan, PlanningError, finish_here, plan_pass, regenerate
 from daemon.planning.loading import Truck
 from daemon.product_model.protection import cutting_edge_site
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import Settings, stopping_times_s
+from daemon.safety.supervisor import ExclusionZone
+from daemon.settings import CycleSettings, Settings, stopping_times_s
 
 ARM_JOINTS = ("boom", "arm", "bucket")
 SHAPING_NEAR_DESIGN_M = 0.03  # a planned tip this close above the design is shaping it
@@ -241,6 +243,7 @@ class WorkCycle:
         self.settings = settings
         self.cfg = settings.cycle
         self.geometry = settings.geometry
+        self.reach_m = kin.max_reach_m(settings.geometry, settings.joints)  # the tip from the boom foot pin
         self.site = site
         self.planner = scaled_machine(settings, self.cfg.plan_rate_share)
         self.load_planner = scaled_machine(settings, self.cfg.load_rate_share)
@@ -409,7 +412,7 @@ class WorkCycle:
         def work():
             plan, dig_swing, start_x = self._plan_dig(state, job, job.depth_m)
             pose = state.pose
-            region = self.site.region_from(pose.x_m, pose.y_m, (pose.heading_rad - dig_swing) % (2 * math.pi))
+            region = self.site.region_from(pose.x_m, pose.y_m, (pose.heading_rad - dig_swing) % (2 * math.pi), self.reach_m)
             return plan, dig_swing, start_x, region
 
         return self._ask("select_pattern", work, lambda ticket: self._selected(state, job, *ticket.result()), on_reply)
@@ -432,16 +435,20 @@ class WorkCycle:
                 "remaining_m3": self.remaining_m3}
 
     def set_truck(self, truck: TruckSpec) -> dict:
+        check_request(truck)
         self._refuse_while_planning("set_truck")  # the plan being made may be the way to this truck
         state = self._need_state()
         point = truck.unloading_point(0, self.cfg.unload_positions)
         d = math.hypot(point[0] - state.pose.x_m, point[1] - state.pose.y_m)
-        if d > REACH_M:
-            raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre, beyond the reach of {REACH_M:g} m")
+        if d - self.geometry.boom_foot_forward_m > self.reach_m:
+            raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre, beyond the reach "
+                                          f"of {self.reach_m:.2f} m from the boom foot pin")
         if d < 3.0:
             raise JobError("UNREACHABLE", f"the truck's bed centre is {d:.1f} m from the swing centre: too close to dump into")
         self.truck = truck
-        self.exclusion_zones = [truck.cab_zone()]
+        # the cab, where the driver sits: the one zone a loading machine's operator must keep
+        # the bucket out of (the bucket goes round over the bed's rear end)
+        self.exclusion_zones = [ExclusionZone("truck cab", *truck.cab())]
         self._unload_moved = {}  # the truck moved: the dumps are found clear again
         self._event("truck_set", x_m=truck.x_m, y_m=truck.y_m, heading_rad=truck.heading_rad)
         return {"distance_m": d}
@@ -450,8 +457,7 @@ class WorkCycle:
         """Phase 3: the operator's fine-tuning of the depth; the pass is regenerated from where
         the bucket is (seed 3.3(3)) when it is under way, else kept for the next passes. The
         reply dict, or PLANNING while the regenerated pass is made (the reply to `on_reply`)."""
-        if isinstance(depth_m, bool) or not isinstance(depth_m, (int, float)) or not 0.01 <= depth_m <= 3.0:
-            raise JobError("OUT_OF_RANGE", f"depth {depth_m!r} m: must be a number in [0.01, 3]")
+        depth_m = check_value(JobRequest, "depth_m", depth_m)
         self._refuse_while_planning("set_depth")
         if self.plan is not None and self.phase in (Phase.TRAVEL, Phase.EXCAVATE) and not self.parking:
             segment = self.plan.segment_at(self.plan_t)
@@ -527,9 +533,7 @@ class WorkCycle:
                                    then=lambda: {"phase": self.phase.value}, on_reply=on_reply)
 
     def set_unload_speed(self, share: float) -> dict:
-        if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.05 <= share <= 1.0:
-            raise JobError("OUT_OF_RANGE", f"unloading speed {share!r}: a share of the planned dump rate in [0.05, 1]")
-        self.unload_speed = float(share)
+        self.unload_speed = check_value(CycleSettings, "unload_speed", share)
         return {"unload_speed": self.unload_speed}
 
     def start(self) -> dict:
@@ -1009,7 +1013,7 @@ class WorkCycle:
         (`SiteModel.start_candidates`, a pass's depth counted as one layer)."""
         frame = self._frame(state, self.dig_swing)
         layer = self.depth_m or self.last_dig_depth_m or 0.0  # one pass's depth
-        return frame, self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer)
+        return frame, self.site.start_candidates(frame, self.cfg.min_cut_m, self.reach_m, layer_m=layer)
 
     def _search_next_pass(self, state):
         """The next pass along the design (the operator asked for ``advance``): the start
@@ -1041,8 +1045,9 @@ class WorkCycle:
         if not math.isfinite(h):
             raise JobError("OUTSIDE_TERRAIN", f"the start point X={job.x_m:.2f} Y={job.y_m:.2f} has no present terrain under it")
         p = frame.to_body(frames.SitePoint(job.x_m, job.y_m, h))
-        if not 0.5 < p.x_m < REACH_M:
-            raise JobError("UNREACHABLE", f"the start point is {p.x_m:.2f} m ahead of the boom foot, outside 0.5..{REACH_M:g} m")
+        if not MIN_AHEAD_OF_FOOT_M < p.x_m < self.reach_m:
+            raise JobError("UNREACHABLE", f"the start point is {p.x_m:.2f} m ahead of the boom foot, "
+                                          f"outside {MIN_AHEAD_OF_FOOT_M:g}..{self.reach_m:.2f} m")
         try:
             plan = self._plan_at(state, job, p.x_m, p.z_m if job.h_m is not None else None, depth, swing)
         except (PlanningError, kin.KinematicsError) as exc:

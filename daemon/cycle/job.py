@@ -4,11 +4,13 @@
 point in the site frame (X northing, Y easting, H; H may be left to the terrain), the depth
 (None: the soil class's approximate depth, seed 3.7(1)), the soil class (seed Table 2), an
 optional tip angle, and whether the system may go on to the next start point along the design
-by itself (``advance``, off unless asked). `TruckSpec`: where the dump truck stands (its bed
-centre in the site frame, the grid azimuth of its long axis, bed size and heights).
+by itself (``advance``, off unless asked). The truck (`daemon.geometry.truck.TruckSpec`) and
+the unloading speed (the ``[cycle]`` table's `unload_speed`) are declared where their owners
+keep them. Each figure's unit and bounds are declared once, on its field; the job file, the
+operator schema and the work cycle read them from there.
 
 A request that cannot be carried out raises `JobError` with a stable `code` and a message
-saying why; nothing is changed by a refused request.
+saying why (every problem of the request at once); nothing is changed by a refused request.
 """
 
 from __future__ import annotations
@@ -18,13 +20,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from daemon.errors import BackhoeError
+from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
+from daemon.geometry.truck import TruckSpec
 from daemon.planning import MODES, SOIL_CLASSES
 from daemon.planning.soil import TIP_ANGLE_MAX_RAD, TIP_ANGLE_MIN_RAD
-from daemon.settings import load_schema, read_toml, setting
+# CycleSettings from daemon.settings: daemon.cycle.settings imported before it is an import circle
+from daemon.settings import CycleSettings, field_problems, like, load_schema, read_toml, setting, value_problems
 
 LOADING_MODE = "loading"
 DIG_MODES = tuple(m for m in MODES if m != LOADING_MODE)
 SOIL_NAMES = tuple(c.name for c in SOIL_CLASSES)
+# A start point closer than this ahead of the boom foot pin (body x) is under the machine.
+MIN_AHEAD_OF_FOOT_M = 0.5
 
 
 class JobError(BackhoeError):
@@ -35,114 +42,49 @@ class JobError(BackhoeError):
         self.code = code
 
 
-def _finite(name: str, value, low: float = -math.inf, high: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise JobError("BAD_VALUE", f"{name} must be a finite number, got {value!r}")
-    if not low <= value <= high:
-        raise JobError("OUT_OF_RANGE", f"{name} = {value:g} is outside [{low:g}, {high:g}]")
+# The codes of a field's bad value where it has its own (else BAD_VALUE for a value of the
+# wrong type or not finite, OUT_OF_RANGE for one outside its bounds).
+_FIELD_CODES = {"mode": "BAD_MODE", "soil": "BAD_SOIL"}
+
+
+def _refuse(problems: list[tuple[str, str, str]]) -> None:
+    """Raise one JobError for every problem found, with the code of the first."""
+    if problems:
+        name, kind, _ = problems[0]
+        code = _FIELD_CODES.get(name) or ("BAD_VALUE" if kind == "type" else "OUT_OF_RANGE")
+        raise JobError(code, "; ".join(line for _, _, line in problems))
+
+
+def check_request(obj) -> None:
+    """Refuse a request (`JobRequest`, `TruckSpec`) whose values lie outside their fields'
+    bounds, with every problem in the message."""
+    _refuse(value_problems(obj))
+
+
+def check_value(cls: type, name: str, value) -> float:
+    """`value` as the float that field `name` of `cls` takes, or JobError saying why not."""
+    _refuse(field_problems(cls, name, value))
     return float(value)
 
 
 @dataclass(frozen=True)
 class JobRequest:
-    mode: str
-    x_m: float  # start point, site X (northing)
-    y_m: float  # site Y (easting)
-    h_m: float | None = None  # None: on the present terrain
-    depth_m: float | None = None
-    soil: str = "relatively-easy"
-    tip_angle_rad: float | None = None
-    advance: bool = False  # the operator allows the system to go on along the design
+    mode: str = setting(doc="excavation pattern (seed Fig. 4)", choices=DIG_MODES)
+    x_m: float = setting(unit="m", doc="start point, site X (northing)", ge=-SITE_XY_LIMIT_M, le=SITE_XY_LIMIT_M)
+    y_m: float = setting(unit="m", doc="start point, site Y (easting)", ge=-SITE_XY_LIMIT_M, le=SITE_XY_LIMIT_M)
+    h_m: float | None = setting(None, unit="m", doc="start point, site H (None: on the present terrain)",
+                                ge=SITE_H_MIN_M, le=SITE_H_MAX_M)
+    # The depth below the terrain at the start. The shallowest: a cut no deeper than the GNSS's
+    # height noise (2 cm, 1 sigma) is not one; the scripted operator's eased depth stops there.
+    depth_m: float | None = setting(None, unit="m", doc="depth below the terrain at the start (None: the soil's approximate depth)",
+                                    ge=0.05, le=3.0)
+    soil: str = setting("relatively-easy", doc="seed Table 2 class", choices=SOIL_NAMES)
+    # the planner's range of the bucket tip angle (seed 3.8)
+    tip_angle_rad: float | None = setting(None, unit="rad", doc="bucket tip angle", ge=TIP_ANGLE_MIN_RAD, le=TIP_ANGLE_MAX_RAD)
+    advance: bool = setting(False, doc="the operator allows the system to go on along the design")
 
     def __post_init__(self) -> None:
-        if self.mode not in DIG_MODES:
-            raise JobError("BAD_MODE", f"unknown excavation pattern {self.mode!r} (one of {', '.join(DIG_MODES)})")
-        _finite("start x_m", self.x_m)
-        _finite("start y_m", self.y_m)
-        if self.h_m is not None:
-            _finite("start h_m", self.h_m, -1000.0, 10000.0)
-        if self.depth_m is not None:
-            _finite("depth_m", self.depth_m, 0.01, 3.0)
-        if self.soil not in SOIL_NAMES:
-            raise JobError("BAD_SOIL", f"unknown soil class {self.soil!r} (one of {', '.join(SOIL_NAMES)})")
-        if self.tip_angle_rad is not None:
-            # the planner's range of the bucket tip angle (seed 3.8)
-            _finite("tip_angle_rad", self.tip_angle_rad, TIP_ANGLE_MIN_RAD, TIP_ANGLE_MAX_RAD)
-
-
-# The cab of a 10 t class dump truck ahead of its bed [E]: 1.75 m long, 2.3 m wide, its roof
-# 2.9 m above the ground, 0.2 m between the bed's front board and the cab.
-CAB_LENGTH_M = 1.75
-CAB_WIDTH_M = 2.3
-CAB_HEIGHT_M = 2.9
-CAB_GAP_M = 0.2
-
-
-@dataclass(frozen=True)
-class TruckSpec:
-    x_m: float  # bed centre, site X
-    y_m: float  # site Y
-    heading_rad: float  # grid azimuth of the bed's long axis, toward the cab
-    ground_h_m: float  # ground under the truck, site H
-    length_m: float = 5.1  # inner bed [E, 10 t class]
-    width_m: float = 2.2
-    floor_height_m: float = 1.2  # bed floor above the ground
-    side_height_m: float = 0.5  # side boards above the floor
-
-    def __post_init__(self) -> None:
-        _finite("truck x_m", self.x_m)
-        _finite("truck y_m", self.y_m)
-        _finite("truck heading_rad", self.heading_rad, -2 * math.pi, 2 * math.pi)
-        _finite("truck ground_h_m", self.ground_h_m, -1000.0, 10000.0)
-        _finite("truck length_m", self.length_m, 0.5, 20.0)
-        _finite("truck width_m", self.width_m, 0.5, 5.0)
-        _finite("truck floor_height_m", self.floor_height_m, 0.0, 5.0)
-        _finite("truck side_height_m", self.side_height_m, 0.0, 3.0)
-
-    @property
-    def top_h_m(self) -> float:
-        return self.ground_h_m + self.floor_height_m + self.side_height_m
-
-    def to_site(self, u_m: float, v_m: float) -> tuple[float, float]:
-        """Bed coordinates (u along the long axis, v to its left) -> site (X, Y)."""
-        c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
-        return self.x_m + u_m * c + v_m * s, self.y_m + u_m * s - v_m * c
-
-    def cab_zone(self):
-        """The truck's cab as an exclusion zone for the supervisor (`ExclusionZone`): a
-        cylinder round the cab ahead of the bed (+u), up to the cab's roof. The bucket is never
-        to come near the cab, where the driver sits (it is the one zone a loading machine's
-        operator must keep the bucket out of: the bucket goes round over the bed's rear end)."""
-        from daemon.safety.supervisor import ExclusionZone
-
-        x, y = self.to_site(0.5 * self.length_m + CAB_GAP_M + 0.5 * CAB_LENGTH_M, 0.0)
-        radius = math.hypot(0.5 * CAB_LENGTH_M, 0.5 * max(self.width_m, CAB_WIDTH_M))
-        return ExclusionZone("truck cab", x, y, radius, self.ground_h_m + CAB_HEIGHT_M)
-
-    def to_bed(self, x_m: float, y_m: float) -> tuple[float, float]:
-        """Site (X, Y) -> bed coordinates (u, v): the inverse of `to_site`."""
-        dx, dy = x_m - self.x_m, y_m - self.y_m
-        c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
-        return dx * c + dy * s, dx * s - dy * c
-
-    def inside_bed(self, x_m: float, y_m: float, margin_m: float = 0.0) -> bool:
-        """Whether site (X, Y) lies over the bed, at least `margin_m` inside its side boards."""
-        u, v = self.to_bed(x_m, y_m)
-        return abs(u) <= 0.5 * self.length_m - margin_m and abs(v) <= 0.5 * self.width_m - margin_m
-
-    def corners(self) -> list[tuple[float, float]]:
-        hl, hw = 0.5 * self.length_m, 0.5 * self.width_m
-        return [self.to_site(u, v) for u, v in ((-hl, -hw), (hl, -hw), (hl, hw), (-hl, hw))]
-
-    def unloading_point(self, load_index: int, positions: int) -> tuple[float, float]:
-        """Where the k-th load (from 0) is dumped: spread front to rear over the bed's middle
-        60 %, in turn, so that the heap grows evenly along the bed (seed 2.3(5))."""
-        if positions <= 1:
-            u = 0.0
-        else:
-            k = load_index % positions
-            u = self.length_m * (-0.3 + 0.6 * k / (positions - 1))
-        return self.to_site(u, 0.0)
+        check_request(self)
 
 
 # ----------------------------------------------------------------------------------------
@@ -151,25 +93,13 @@ class TruckSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class _JobTable:
-    mode: str = setting("trench", doc="excavation pattern (seed Fig. 4)")
-    start_x_m: float = setting(unit="m", doc="excavation start point, site X (northing)")
-    start_y_m: float = setting(unit="m", doc="site Y (easting)")
-    depth_m: float = setting(math.nan, unit="m", doc="depth below the terrain at the start (absent: the soil's approximate depth)")
-    soil: str = setting("relatively-easy", doc="seed Table 2 class")
+    mode: str = like(JobRequest, "mode", "trench")
+    start_x_m: float = like(JobRequest, "x_m", doc="excavation start point, site X (northing)")
+    start_y_m: float = like(JobRequest, "y_m", doc="site Y (easting)")
+    depth_m: float = like(JobRequest, "depth_m", math.nan, doc="depth below the terrain at the start (absent: the soil's approximate depth)")
+    soil: str = like(JobRequest, "soil")
     advance: bool = setting(True, doc="go on to the next start point along the design until the region reaches it")
-    unload_speed: float = setting(1.0, doc="unloading speed, share of the planned dump rate", gt=0.05, le=1.0)
-
-
-@dataclass(frozen=True, kw_only=True)
-class _TruckTable:
-    x_m: float = setting(unit="m", doc="bed centre, site X")
-    y_m: float = setting(unit="m", doc="bed centre, site Y")
-    heading_rad: float = setting(0.0, unit="rad", doc="grid azimuth of the bed's long axis")
-    ground_h_m: float = setting(unit="m", doc="ground under the truck, site H")
-    length_m: float = setting(5.1, unit="m", gt=0.5, le=20.0)
-    width_m: float = setting(2.2, unit="m", gt=0.5, le=5.0)
-    floor_height_m: float = setting(1.2, unit="m", ge=0.0, le=5.0)
-    side_height_m: float = setting(0.5, unit="m", ge=0.0, le=3.0)
+    unload_speed: float = like(CycleSettings, "unload_speed", 1.0, doc="unloading speed, share of the planned dump rate")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -177,7 +107,7 @@ class _JobFile:
     design: str = setting(doc="design surface (J-LandXML), relative paths from the job file's folder")
     terrain: str = setting(doc="present terrain (LandXML TIN, .npz grid, LAS)")
     job: _JobTable = setting()
-    truck: _TruckTable = setting()
+    truck: TruckSpec = setting()
 
 
 @dataclass(frozen=True)
@@ -194,13 +124,12 @@ def load_job_file(path: Path | str) -> JobFile:
     a request the cycle cannot take raises JobError."""
     path = Path(path)
     raw = load_schema(_JobFile, read_toml(path), str(path))
-    j, t = raw.job, raw.truck
+    j = raw.job
     job = JobRequest(j.mode, j.start_x_m, j.start_y_m, None, None if math.isnan(j.depth_m) else j.depth_m, j.soil,
                      None, j.advance)
-    truck = TruckSpec(t.x_m, t.y_m, t.heading_rad, t.ground_h_m, t.length_m, t.width_m, t.floor_height_m, t.side_height_m)
 
     def resolve(p: str) -> Path:
         q = Path(p)
         return q if q.is_absolute() else (path.parent / q)
 
-    return JobFile(job, truck, resolve(raw.design), resolve(raw.terrain), j.unload_speed)
+    return JobFile(job, raw.truck, resolve(raw.design), resolve(raw.terrain), j.unload_speed)

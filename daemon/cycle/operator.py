@@ -16,14 +16,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from daemon.cycle.cycle import PLANNING, WorkCycle
-from daemon.cycle.job import JobError, JobRequest, TruckSpec
+from daemon.cycle.job import JobError, JobRequest
+from daemon.geometry.truck import TruckSpec
 from daemon.loop import Commands, TickResult
 from daemon.safety.lifecycle import Lifecycle
+from daemon.settings import closed_range
 
 
 WAIT_FOR_POSE_S = 15.0
 STALL_DEPTH_FACTOR = 0.7  # a stalled pass: the scripted operator takes 30 % off the depth
-MIN_EASED_DEPTH_M = 0.05  # ... but goes no shallower than this: it ends the pass instead
+# ... but no shallower than the cycle takes a depth: it ends the pass instead
+MIN_EASED_DEPTH_M = closed_range(JobRequest, "depth_m")[0]
 
 
 def eased_depth(depth_m: float | None) -> float | None:

@@ -20,13 +20,13 @@ from typing import Any
 
 import numpy as np
 
+from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M
 from daemon.geometry import frames
 from daemon.planning import Polyline
 from daemon.product_model import volumes
 from daemon.product_model.section import boom_plane_section
 from daemon.product_model.terrain import EdgeSweep
 
-REACH_M = 11.0  # body x beyond which no start point is looked for (the machine's reach)
 SECTION_STEP_M = 0.05
 # The grade's over-dig normal to the design is looked for among this many deepest cells.
 GRADE_NORMAL_CELLS = 50
@@ -80,10 +80,11 @@ class SiteModel:
         self.revision += 1
 
     # -- the region ------------------------------------------------------------------------
-    def set_region(self, x0_m: float, y0_m: float, azimuth_rad: float) -> Region:
+    def set_region(self, x0_m: float, y0_m: float, azimuth_rad: float, reach_m: float) -> Region:
         """The region dug from a swing centre at (x0, y0) toward `azimuth_rad`: the stretch of
-        the design along that line, out to the machine's reach; set as the model's."""
-        self.region, self._region_block = self.region_from(x0_m, y0_m, azimuth_rad)
+        the design along that line, looked for out to 2 m beyond the machine's reach (`reach_m`,
+        from the boom foot pin); set as the model's."""
+        self.region, self._region_block = self.region_from(x0_m, y0_m, azimuth_rad, reach_m)
         return self.region
 
     def use_region(self, found: tuple[Region, Any]) -> Region:
@@ -91,17 +92,17 @@ class SiteModel:
         self.region, self._region_block = found
         return self.region
 
-    def region_from(self, x0_m: float, y0_m: float, azimuth_rad: float) -> tuple[Region, Any]:
+    def region_from(self, x0_m: float, y0_m: float, azimuth_rad: float, reach_m: float) -> tuple[Region, Any]:
         """`set_region`'s region and its cells, worked out without setting them (the planner
         does it: the region's mask over the grid takes milliseconds)."""
-        s = np.arange(0.0, REACH_M + 2.0, SECTION_STEP_M)
+        s = np.arange(0.0, reach_m + 2.0, SECTION_STEP_M)
         c, si = math.cos(azimuth_rad), math.sin(azimuth_rad)
         h = self.design.heights_at(x0_m + s * c, y0_m + s * si)
         inside = np.isfinite(h)
         if inside.any():
             s0, s1 = float(s[inside][0]), float(s[inside][-1])
         else:
-            s0, s1 = 0.0, REACH_M
+            s0, s1 = 0.0, reach_m
         region = Region(x0_m, y0_m, azimuth_rad, s0, s1, self.half_width_m)
         return region, self._block_of(region)
 
@@ -164,17 +165,18 @@ class SiteModel:
         sec = boom_plane_section(frame, self.design, self.terrain)
         return sec.terrain, sec.design
 
-    def excess_along(self, frame: frames.BodyFrame) -> tuple[np.ndarray, np.ndarray]:
-        """Body x samples along the boom plane inside the design and the terrain's height
-        above the design there (m; negative: below)."""
-        x = np.arange(0.5, REACH_M, SECTION_STEP_M)
+    def excess_along(self, frame: frames.BodyFrame, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Body x samples along the boom plane inside the design, from where the machine's
+        front ends out to its reach (`reach_m`, from the boom foot pin), and the terrain's
+        height above the design there (m; negative: below)."""
+        x = np.arange(MIN_AHEAD_OF_FOOT_M, reach_m, SECTION_STEP_M)
         pts = frame.to_site_array(np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]))
         t = self.terrain.heights_at(pts[:, 0], pts[:, 1])
         d = self.design.heights_at(pts[:, 0], pts[:, 1])
         ok = np.isfinite(t) & np.isfinite(d)
         return x[ok], (t - d)[ok]
 
-    def start_candidates(self, frame: frames.BodyFrame, min_cut_m: float, limit: int = 8,
+    def start_candidates(self, frame: frames.BodyFrame, min_cut_m: float, reach_m: float, limit: int = 8,
                          layer_m: float = 0.0) -> list[tuple[float, float]]:
         """Where a next pass may start (body x) with the terrain's height above the design
         there, best first: the deepest soil still above the design, farther first on a tie
@@ -182,7 +184,7 @@ class SiteModel:
         pass's depth), soil within one layer of the deepest counts as a tie: the region is
         taken down a layer at a time from the far side, instead of the next pass going
         wherever a previous one left the ground a few centimetres higher."""
-        x, excess = self.excess_along(frame)
+        x, excess = self.excess_along(frame, reach_m)
         keep = excess > min_cut_m
         if not keep.any():
             return []

@@ -176,8 +176,7 @@ class PoseFilter:
     # -- the estimate --------------------------------------------------------------------
 
     def fix_name(self) -> str:
-        rank = FIX_RANK.get(self.method, 0)
-        return {0: "none", 1: "gnss", 2: "dgnss", 3: "rtk-float", 4: "rtk-fixed"}[rank]
+        return FIX_NAMES[FIX_RANK.get(self.method, 0)]
 
     def estimate(self, t_s: float) -> PoseEstimate | None:
         if self.kf is None or self.t_s is None:

@@ -68,6 +68,10 @@ from daemon.errors import BackhoeError
 TWO_PI = 2.0 * math.pi
 # A point closer than this to the swing axis defines no boom plane.
 ON_AXIS_M = 1e-3
+# Bounds of a site point: a Japan Plane Rectangular zone spans well under +-1000 km; heights
+# of work sites lie between the Dead Sea and the high passes.
+SITE_XY_LIMIT_M = 1.0e6
+SITE_H_MIN_M, SITE_H_MAX_M = -500.0, 5000.0
 
 
 class FramesError(BackhoeError):

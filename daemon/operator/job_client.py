@@ -30,8 +30,9 @@ import threading
 import time
 from typing import Any, Callable
 
-from daemon.cycle.job import JobRequest, TruckSpec
+from daemon.cycle.job import JobRequest
 from daemon.cycle.operator import WAIT_FOR_POSE_S, JobProgress, eased_depth
+from daemon.geometry.truck import TruckSpec
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
 from daemon.operator.work import select_pattern_args, set_truck_args

@@ -4,8 +4,10 @@ Pure: JSON text in, typed values or a `CommandError` with a stable code out; no 
 clock, no threads. Every payload is a JSON object with ``"v": 1`` (the schema version) and,
 for commands, ``"operator": "<operator_id>"`` (the id of the sender's liveliness token
 ``backhoe/<machine_id>/operator/<operator_id>``). Validation checks types, ranges (joint
-ranges and reach from the machine file), the seed's operation modes (Fig. 4) and soil classes
-(Table 2); `validate_command` never changes anything, so an invalid command changes nothing.
+ranges and reach from the machine file; every figure's bounds those the work cycle declares
+for it, in `daemon.cycle.job`, `daemon.geometry.truck` and the ``[cycle]`` table), the seed's
+operation modes (Fig. 4) and soil classes (Table 2); a payload's problems are reported
+together; `validate_command` never changes anything, so an invalid command changes nothing.
 """
 
 from __future__ import annotations
@@ -16,7 +18,11 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from daemon.planning.soil import TIP_ANGLE_MAX_RAD, TIP_ANGLE_MIN_RAD, soil_names
+from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobRequest
+from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
+from daemon.geometry.truck import TruckSpec
+from daemon.planning.soil import soil_names
+from daemon.settings import CycleSettings, closed_range
 
 VERSION = 1
 # Backward-compatible additions within "v": 1 (docs/operator-api.md "Revisions"): a client
@@ -26,7 +32,9 @@ VERSION = 1
 # and records answer from the product model (with their parameters, QUERY_KEYS). 4: the
 # event job_done carries `left_at`. 5: plans beside the tick (planning verbs reply once their
 # plan is made; cycle.planning; the events plan_late, plan_made, plan_dropped; CANCELLED).
-REVISION = 5
+# 6: the figures' bounds are the work cycle's, checked here (depth_m at most 3 m; heading_rad
+# from -2pi); a payload's problems refused together.
+REVISION = 6
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
 MODES = ("upward", "downward", "trench", "cut-slope", "embankment-slope", "floor", "loading")
@@ -92,16 +100,16 @@ MACHINE_ID = OPERATOR_ID
 DEADMAN_BUDGET_S = 0.5
 MAX_OPERATOR_LEASE_MS = 300
 
-# Site-frame bounds: a Japan Plane Rectangular zone spans well under +-1000 km; heights of
-# work sites lie between the Dead Sea and the high passes.
-SITE_XY_LIMIT_M = 1.0e6
-SITE_H_MIN_M, SITE_H_MAX_M = -500.0, 5000.0
-DEPTH_MIN_M = 0.05
-UNLOAD_SPEED_MIN_PCT, UNLOAD_SPEED_MAX_PCT = 10.0, 100.0
-BED_LIMITS_M = {"length_m": (1.0, 12.0), "width_m": (1.0, 4.0), "height_m": (0.5, 5.0)}
-SIDE_HEIGHT_LIMITS_M = (0.0, 3.0)  # the bed's side boards above its floor (optional)
-SIDE_HEIGHT_DEFAULT_M = 0.5
-MIN_FORWARD_OF_FOOT_M = 1.0  # a target closer than this to the boom foot is under the cab
+# The bounds of the figures, as the work cycle declares them (site points: daemon.geometry.frames).
+DEPTH_MIN_M, DEPTH_MAX_M, _ = closed_range(JobRequest, "depth_m")  # and no deeper than the machine digs
+TIP_ANGLE_MIN_RAD, TIP_ANGLE_MAX_RAD, _ = closed_range(JobRequest, "tip_angle_rad")
+HEADING_MIN_RAD, HEADING_MAX_RAD, _ = closed_range(TruckSpec, "heading_rad")
+# The cycle takes a share of the planned dump rate; the operator sends it in per cent.
+UNLOAD_SPEED_MIN_PCT, UNLOAD_SPEED_MAX_PCT = (round(100.0 * b, 9) for b in closed_range(CycleSettings, "unload_speed")[:2])
+# set_truck's bed keys -> the `TruckSpec` fields they set (height_m: the floor above the ground);
+# side_height_m may be left out (then the truck's default).
+BED_FIELDS = {"length_m": "length_m", "width_m": "width_m", "height_m": "floor_height_m", "side_height_m": "side_height_m"}
+BED_OPTIONAL = ("side_height_m",)
 
 
 class CommandError(Exception):
@@ -174,8 +182,8 @@ def reach_problem(point: dict[str, float], at: MachinePosition, limits: Limits, 
     d = math.hypot(x, z)
     if d > limits.max_reach_m + slack_m:
         return f"{d:.2f} m from the boom foot pin; reach is {limits.max_reach_m:.2f} m (out by {d - limits.max_reach_m:.2f} m)"
-    if x < MIN_FORWARD_OF_FOOT_M:
-        return f"{r:.2f} m from the swing axis: under the machine (at least {MIN_FORWARD_OF_FOOT_M + limits.boom_foot_forward_m:.2f} m)"
+    if x < MIN_AHEAD_OF_FOOT_M:
+        return f"{r:.2f} m from the swing axis: under the machine (at least {MIN_AHEAD_OF_FOOT_M + limits.boom_foot_forward_m:.2f} m)"
     return None
 
 
@@ -201,6 +209,32 @@ def _number(obj: dict, key: str, verb: str, lo: float, hi: float, unit: str, req
     if not lo <= value <= hi:
         raise CommandError(E_INVALID, f"{_where(verb, key)} = {value:g} {unit} is outside [{lo:g}, {hi:g}] {unit}")
     return value
+
+
+def _bounded(obj: dict, key: str, verb: str, cls: type, name: str, required: bool = True, high: float | None = None) -> float | None:
+    """`_number` within the closed range of `cls`'s field `name` (and at most `high`)."""
+    lo, hi, unit = closed_range(cls, name)
+    return _number(obj, key, verb, lo, hi if high is None else min(hi, high), unit, required)
+
+
+class _Problems:
+    """Runs a payload's field checks and keeps every E_INVALID one, to refuse them together."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def __call__(self, check, *args, **kwargs):
+        try:
+            return check(*args, **kwargs)
+        except CommandError as exc:
+            if exc.code != E_INVALID:
+                raise
+            self.lines.append(exc.message)
+            return None
+
+    def raise_any(self) -> None:
+        if self.lines:
+            raise CommandError(E_INVALID, "; ".join(self.lines))
 
 
 def _bool(obj: dict, key: str, verb: str, default: bool) -> bool:
@@ -319,30 +353,36 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
             out["lease_ms"] = lease
         return out
     if verb == "select_pattern":
-        mode = _choice(args, "mode", verb, MODES)
-        start = _site_point(args, "start", verb, h_required=False)
-        out = {"mode": mode, "start": start, "soil": _choice(args, "soil", verb, SOIL_CLASSES, "relatively-easy"),
-               "advance": _bool(args, "advance", verb, False)}
-        depth = _number(args, "depth_m", verb, DEPTH_MIN_M, limits.max_depth_m, "m", required=False)
+        check = _Problems()
+        out = {"mode": check(_choice, args, "mode", verb, MODES), "start": check(_site_point, args, "start", verb, h_required=False),
+               "soil": check(_choice, args, "soil", verb, SOIL_CLASSES, "relatively-easy"),
+               "advance": check(_bool, args, "advance", verb, False)}
+        depth = check(_bounded, args, "depth_m", verb, JobRequest, "depth_m", required=False, high=limits.max_depth_m)
+        tip = check(_bounded, args, "tip_angle_rad", verb, JobRequest, "tip_angle_rad", required=False)
+        check.raise_any()
         if depth is not None:
             out["depth_m"] = depth
-        tip = _number(args, "tip_angle_rad", verb, TIP_ANGLE_MIN_RAD, TIP_ANGLE_MAX_RAD, "rad", required=False)
         if tip is not None:
             out["tip_angle_rad"] = tip
         return out
     if verb == "set_depth":
-        return {"depth_m": _number(args, "depth_m", verb, DEPTH_MIN_M, limits.max_depth_m, "m")}
+        return {"depth_m": _bounded(args, "depth_m", verb, JobRequest, "depth_m", high=limits.max_depth_m)}
     if verb == "set_truck":
-        bed = _object(args, "bed", verb, tuple(BED_LIMITS_M) + ("side_height_m",))
-        sizes = {k: _number(bed, k, f"{verb}: bed", lo, hi, "m") for k, (lo, hi) in BED_LIMITS_M.items()}
-        lo, hi = SIDE_HEIGHT_LIMITS_M
-        side = _number(bed, "side_height_m", f"{verb}: bed", lo, hi, "m", required=False)
-        sizes["side_height_m"] = SIDE_HEIGHT_DEFAULT_M if side is None else side
-        return {
-            "position": _site_point(args, "position", verb),
-            "heading_rad": _number(args, "heading_rad", verb, -math.pi, 2 * math.pi, "rad"),
+        check = _Problems()
+        bed = check(_object, args, "bed", verb, tuple(BED_FIELDS))
+        sizes = {} if bed is None else {
+            key: check(_bounded, bed, key, f"{verb}: bed", TruckSpec, name, required=key not in BED_OPTIONAL)
+            for key, name in BED_FIELDS.items()}
+        out = {
+            "position": check(_site_point, args, "position", verb),
+            "heading_rad": check(_bounded, args, "heading_rad", verb, TruckSpec, "heading_rad"),
             "bed": sizes,
         }
+        check.raise_any()
+        for key in BED_OPTIONAL:
+            if sizes[key] is None:
+                sizes[key] = getattr(TruckSpec, BED_FIELDS[key])
+        return out
     if verb == "set_unload_speed":
         return {"speed_pct": _number(args, "speed_pct", verb, UNLOAD_SPEED_MIN_PCT, UNLOAD_SPEED_MAX_PCT, "%")}
     if verb == "estop":

@@ -13,7 +13,8 @@ import math
 from typing import Any
 
 from daemon.cycle.cycle import PLANNING
-from daemon.cycle.job import JobError, JobRequest, TruckSpec
+from daemon.cycle.job import JobError, JobRequest, check_request
+from daemon.geometry.truck import TruckSpec
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
 
@@ -56,8 +57,8 @@ def truck_spec(args: dict[str, Any]) -> TruckSpec:
     """set_truck's validated arguments as the cycle's `TruckSpec` (position: the bed centre
     and the ground under it; bed height_m: the floor above that ground)."""
     p, bed = args["position"], args["bed"]
-    return TruckSpec(p["x_m"], p["y_m"], args["heading_rad"], p["h_m"], bed["length_m"], bed["width_m"],
-                     bed["height_m"], bed["side_height_m"])
+    return TruckSpec(x_m=p["x_m"], y_m=p["y_m"], heading_rad=args["heading_rad"], ground_h_m=p["h_m"],
+                     **{name: bed[key] for key, name in schema.BED_FIELDS.items()})
 
 
 def cycle_input(verb: str, args: dict[str, Any]) -> Any:
@@ -67,7 +68,9 @@ def cycle_input(verb: str, args: dict[str, Any]) -> Any:
         if verb == "select_pattern":
             return job_request(args)
         if verb == "set_truck":
-            return truck_spec(args)
+            truck = truck_spec(args)
+            check_request(truck)
+            return truck
     except JobError as exc:
         raise refusal(verb, exc) from exc
     if verb == "set_depth":
@@ -122,8 +125,7 @@ def set_truck_args(truck: TruckSpec) -> dict[str, Any]:
     return {
         "position": {"x_m": truck.x_m, "y_m": truck.y_m, "h_m": truck.ground_h_m},
         "heading_rad": truck.heading_rad,
-        "bed": {"length_m": truck.length_m, "width_m": truck.width_m, "height_m": truck.floor_height_m,
-                "side_height_m": truck.side_height_m},
+        "bed": {key: getattr(truck, name) for key, name in schema.BED_FIELDS.items()},
     }
 
 

@@ -11,9 +11,10 @@ import pytest
 
 from daemon.control.pid import JointPid
 from daemon.cycle.cycle import WorkCycle, rotate_tilt
-from daemon.cycle.job import JobError, JobRequest, TruckSpec, load_job_file
+from daemon.cycle.job import JobError, JobRequest, load_job_file
 from daemon.cycle.phases import OPERATOR_DECISIONS, PHASE_NUMBERS, ROLES, Phase
 from daemon.cycle.site import SiteModel
+from daemon.geometry.truck import TruckSpec
 from daemon.product_model.terrain import TerrainGrid
 from daemon.settings import CONFIG_DIR, load_file
 
@@ -47,7 +48,7 @@ def test_a_bad_job_request_is_refused_with_a_stable_code(kwargs, code):
 
 
 def test_unloading_points_spread_front_to_rear_by_load_count():
-    truck = TruckSpec(100.0, 200.0, math.radians(30.0), 25.0, length_m=5.0)
+    truck = TruckSpec(x_m=100.0, y_m=200.0, heading_rad=math.radians(30.0), ground_h_m=25.0, length_m=5.0)
     points = [truck.unloading_point(k, 3) for k in range(6)]
     along = [(x - 100.0) * math.cos(math.radians(30.0)) + (y - 200.0) * math.sin(math.radians(30.0)) for x, y in points]
     assert along[:3] == pytest.approx([-1.5, 0.0, 1.5])
@@ -75,7 +76,7 @@ def _flat_site(cut_m: float = 0.5) -> SiteModel:
 
 def test_site_model_counts_the_region_and_lowers_it_along_a_pass():
     site = _flat_site(0.5)
-    region = site.set_region(0.0, 5.0, 0.0)  # along grid north from (0, 5)
+    region = site.set_region(0.0, 5.0, 0.0, 9.88)  # along grid north from (0, 5)
     assert region.s0_m == pytest.approx(0.0) and region.s1_m == pytest.approx(10.0, abs=0.1)
     before = site.remaining_m3()
     assert before == pytest.approx(10.0 * 1.0 * 0.5, rel=0.05)
@@ -96,12 +97,12 @@ def test_start_candidates_deepest_first_and_none_when_finished():
     site = _flat_site(0.5)
     site.terrain.h_m[70:, :] = 9.6  # far part nearly done: 0.1 m left
     frame = SimpleNamespace(to_site_array=lambda b: np.column_stack([b[:, 0], np.full(len(b), 5.0), b[:, 2]]))
-    cands = site.start_candidates(frame, 0.05)
+    cands = site.start_candidates(frame, 0.05, 9.88)
     assert cands and cands[0][1] == pytest.approx(0.5)
     assert all(c[1] <= cands[0][1] + 1e-6 for c in cands)
     assert cands[0][0] == pytest.approx(max(c[0] for c in cands if c[1] > 0.45))  # farther first on a tie
     site.terrain.h_m[:, :] = 9.52
-    assert site.start_candidates(frame, 0.05) == []
+    assert site.start_candidates(frame, 0.05, 9.88) == []
 
 
 def test_tilt_turns_with_the_swing():
@@ -259,12 +260,12 @@ def test_start_candidates_take_the_region_down_a_layer_at_a_time_from_the_far_si
     site = _flat_site(0.5)
     site.terrain.h_m[70:, :] -= 0.3  # the far part one shallow pass down already
     frame = SimpleNamespace(to_site_array=lambda b: np.column_stack([b[:, 0], np.full(len(b), 5.0), b[:, 2]]))
-    deepest = site.start_candidates(frame, 0.05)
+    deepest = site.start_candidates(frame, 0.05, 9.88)
     assert deepest[0][1] == pytest.approx(0.5)  # no layer: the highest soil first, wherever it is
-    layered = site.start_candidates(frame, 0.05, layer_m=0.4)
+    layered = site.start_candidates(frame, 0.05, 9.88, layer_m=0.4)
     assert layered[0][0] == pytest.approx(max(c[0] for c in layered))  # within a layer: the far side first
     assert layered[0][1] == pytest.approx(0.2)
-    assert site.start_candidates(frame, 0.05, layer_m=0.1)[0][1] > 0.4  # more than a layer apart: the higher soil
+    assert site.start_candidates(frame, 0.05, 9.88, layer_m=0.1)[0][1] > 0.4  # more than a layer apart: the higher soil
 
 
 def test_over_dig_is_measured_normal_to_the_design():
@@ -352,7 +353,7 @@ def test_over_the_truck_the_way_back_goes_on_only_while_the_bucket_stays_above_i
 
 
 def test_the_dump_begins_once_the_bucket_is_over_the_bed_while_the_swing_still_brakes_into_place():
-    truck = TruckSpec(100.0, 50.0, 0.3, 10.0)
+    truck = TruckSpec(x_m=100.0, y_m=50.0, heading_rad=0.3, ground_h_m=10.0)
     assert truck.inside_bed(*truck.to_site(2.0, 0.5), margin_m=0.5)
     assert not truck.inside_bed(*truck.to_site(2.3, 0.0), margin_m=0.5)  # within the margin of the rear board
     assert not truck.inside_bed(*truck.to_site(0.0, -0.7), margin_m=0.5)
