@@ -30,7 +30,9 @@ from daemon.settings import CycleSettings, field_problems, like, load_schema, re
 LOADING_MODE = "loading"
 DIG_MODES = tuple(m for m in MODES if m != LOADING_MODE)
 SOIL_NAMES = tuple(c.name for c in SOIL_CLASSES)
-# A start point closer than this ahead of the boom foot pin (body x) is under the machine.
+# A start point closer than this ahead of the boom foot pin (body x) is under the machine. The
+# cycle's search for a next start point begins here, and the demo job's late passes start
+# between 0.5 and 1 m (the operator schema's 1 m refused such a start the cycle digs).
 MIN_AHEAD_OF_FOOT_M = 0.5
 
 

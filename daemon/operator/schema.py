@@ -33,7 +33,7 @@ VERSION = 1
 # event job_done carries `left_at`. 5: plans beside the tick (planning verbs reply once their
 # plan is made; cycle.planning; the events plan_late, plan_made, plan_dropped; CANCELLED).
 # 6: the figures' bounds are the work cycle's, checked here (depth_m at most 3 m; heading_rad
-# from -2pi); a payload's problems refused together.
+# from -2pi; a start 0.5 m ahead of the boom foot); a payload's problems refused together.
 REVISION = 6
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
