@@ -2,8 +2,9 @@
 the machine's, run by a phase machine on the control tick.
 
 - `phases`: the phases and Table 1's role assignment (who decides what in each);
-- `job`: what the operator asks for (pattern, start point, depth, truck, unload speed) and
-  its validation;
+- `job`: what the operator asks for (pattern, start point, depth, soil) with the bounds of
+  each figure, and the check of a request against them (the truck it asks for is
+  `daemon.geometry.truck.TruckSpec`);
 - `site`: the machine's model of the work: design, present terrain lowered by every pass,
   the region dug from this standing point, volumes and the next start point;
 - `cycle`: `WorkCycle`, the phase machine: plans each pass (`daemon.planning`), swings in the
