@@ -24,25 +24,18 @@ from sim.linkage import PINS, front_linkages
 from sim.lockstep import run_dig
 from sim.machine import make_plant
 from sim.trace import TraceRecorder
-from sim.view import (
-    MAX_HTML_SAMPLES,
-    ViewError,
-    build_scene,
-    html_data,
-    load_planned,
-    machine_faces,
-    pose_frames,
-    render_run,
-    struts,
-    write_replay,
-)
+from sim.view import ViewError, render_run, write_replay
+from sim.view.files import load_planned
+from sim.view.machine import machine_faces, pose_frames, struts
+from sim.view.replay import MAX_HTML_SAMPLES, html_data
+from sim.view.scene import build_scene
 
 BACKHOE = os.path.join(os.path.dirname(sys.executable), "backhoe")
 HARNESS = Path(__file__).with_name("replay_harness.js")
 NODE = shutil.which("node")
 needs_node = pytest.mark.skipif(NODE is None, reason="node is not installed: the page's script is not run")
-EXECUTED = (227, 18, 27)  # sim.view.EXECUTED_COLOUR
-PLANNED = (31, 79, 216)  # sim.view.PLANNED_COLOUR
+EXECUTED = (227, 18, 27)  # sim.view.snapshot.EXECUTED_COLOUR
+PLANNED = (31, 79, 216)  # sim.view.snapshot.PLANNED_COLOUR
 
 
 # -- fixtures ------------------------------------------------------------------------------
@@ -226,7 +219,7 @@ def test_cylinders_have_the_plants_lengths(pose):
          "x_m": 0.0, "y_m": 0.0, "h_m": 0.0, "heading_rad": 0.4}
     joints = {"boom": pose[0], "arm": pose[1], "bucket": pose[2], "swing": 0.7}
     frames = pose_frames(m, joints)
-    from sim.view import _fourbar, _strut_point, fourbar_pins
+    from sim.view.machine import _fourbar, _strut_point, fourbar_pins
 
     C = _fourbar(fourbar_pins(m), joints["bucket"])
     s = struts(m)
@@ -302,7 +295,7 @@ def test_long_runs_are_decimated_for_the_page(dig):
 
 
 def test_truck_load_is_drawn_as_a_heap_of_the_same_volume():
-    from sim.view import REPOSE_SLOPE, heap_heights
+    from sim.view.scene import REPOSE_SLOPE, heap_heights
 
     load = np.zeros((20, 9))
     load[10, 4] = 0.6  # one dump, as the plant records it: all in the cell under the bucket

@@ -11,7 +11,8 @@ import sys
 import pytest
 
 from sim.lockstep import run_dig
-from sim.view import machine_lines, render_run, write_run
+from sim.view import render_run, write_run
+from sim.view.machine import machine_lines
 
 import os
 BACKHOE = os.path.join(os.path.dirname(sys.executable), "backhoe")
