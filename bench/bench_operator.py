@@ -29,7 +29,10 @@ def _measure(settings, n: int, hold_s: float, cycle=None):
     """Round trips (ms) of n set_depth commands and the telemetry rate received meanwhile,
     with a control loop calling commands() every 10 ms (and, with `cycle`, applying the job
     verbs to the work cycle in that tick, as the service does)."""
-    from daemon.operator.zenoh_iface import OperatorClient, ZenohOperator, session_config
+    from daemon.operator.client import OperatorClient
+    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
+    from daemon.operator.server import ZenohOperator
+    from daemon.operator.session import session_config
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     daemon = ZenohOperator(settings, session_config("router", listen=[endpoint]), cycle=cycle)
@@ -43,7 +46,7 @@ def _measure(settings, n: int, hold_s: float, cycle=None):
 
     ticker = threading.Thread(target=tick, name="bench-tick")
     ticker.start()
-    client = OperatorClient(session_config("client", connect=[endpoint], lease_ms=300), "ex01", "bench")
+    client = OperatorClient(session_config("client", connect=[endpoint], lease_ms=MAX_OPERATOR_LEASE_MS), "ex01", "bench")
     states: list[float] = []
     try:
         client.connect()

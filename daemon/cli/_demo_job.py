@@ -139,7 +139,9 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
     from daemon.cycle.job import load_job_file
     from daemon.errors import BackhoeError
     from daemon.operator.job_client import JobClient, connect_when_up
-    from daemon.operator.zenoh_iface import OPERATOR_LEASE_MS, OperatorClient, session_config
+    from daemon.operator.client import OperatorClient
+    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
+    from daemon.operator.session import session_config
     from daemon.settings import CONFIG_DIR
     from sim.settings import EXAMPLE_SITE_OVERRIDES
 
@@ -154,7 +156,7 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
 
     def make_client() -> OperatorClient:
         conf = session_config("client", connect=[endpoint], config_file=CONFIG_DIR / "zenoh-client.json5",
-                              lease_ms=OPERATOR_LEASE_MS)
+                              lease_ms=MAX_OPERATOR_LEASE_MS)
         return OperatorClient(conf, settings.machine.id, DEMO_OPERATOR)
 
     script = client = None
@@ -228,7 +230,7 @@ def _records_seen(client) -> dict:
     """What the operator reads of the as-built record at the end of the work (query/records):
     the passes the store holds then (the writer may still have the last one in hand)."""
     from daemon.operator.schema import CommandError
-    from daemon.operator.zenoh_iface import OperatorLinkError
+    from daemon.operator.session import OperatorLinkError
 
     try:
         data = client.query("records", params={"since_pass_id": 2**31 - 1})["data"]

@@ -99,7 +99,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _client(args, operator: bool):
     import getpass
 
-    from daemon.operator.zenoh_iface import OperatorClient, session_config
+    from daemon.operator.client import OperatorClient
+    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
+    from daemon.operator.session import session_config
 
     password = args.password
     if args.password_file:
@@ -107,13 +109,14 @@ def _client(args, operator: bool):
             password = fh.readline().rstrip("\n")
     connect = args.connect or ([] if args.config else ["tcp/127.0.0.1:7447"])
     conf = session_config("client", connect=connect, config_file=args.config, user=args.user, password=password,
-                          lease_ms=300)
+                          lease_ms=MAX_OPERATOR_LEASE_MS)
     operator_id = (args.operator_id or args.user or getpass.getuser()) if operator else args.operator_id
     return OperatorClient(conf, args.machine_id, operator_id, timeout_s=args.timeout)
 
 
 def _fail(exc) -> int:
-    from daemon.operator.zenoh_iface import E_NO_REPLY, OperatorLinkError
+    from daemon.operator.client import E_NO_REPLY
+    from daemon.operator.session import OperatorLinkError
 
     if isinstance(exc, OperatorLinkError):
         print(f"backhoe: error: E_NO_REPLY: {exc}", file=sys.stderr)
@@ -123,9 +126,11 @@ def _fail(exc) -> int:
 
 
 def _arguments(args) -> dict:
+    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
+
     v = args.verb_name
     if v == "enable":
-        return {"takeover": args.takeover, "lease_ms": 300}
+        return {"takeover": args.takeover, "lease_ms": MAX_OPERATOR_LEASE_MS}
     if v == "select_pattern":
         start = {"x_m": args.x, "y_m": args.y}
         if args.h is not None:
@@ -156,7 +161,7 @@ def _arguments(args) -> dict:
 
 def _run(args) -> int:
     from daemon.operator.schema import CommandError
-    from daemon.operator.zenoh_iface import OperatorLinkError
+    from daemon.operator.session import OperatorLinkError
 
     try:
         with _client(args, operator=True) as client:
@@ -181,7 +186,7 @@ def _run(args) -> int:
 def _query(args) -> int:
     from daemon.errors import UsageError
     from daemon.operator.schema import CommandError
-    from daemon.operator.zenoh_iface import OperatorLinkError
+    from daemon.operator.session import OperatorLinkError
 
     params = {}
     if getattr(args, "args", None):
@@ -248,7 +253,7 @@ def _watch(args) -> int:
     import threading
 
     from daemon.operator.schema import CommandError
-    from daemon.operator.zenoh_iface import OperatorLinkError
+    from daemon.operator.session import OperatorLinkError
 
     latest: list[dict] = []
     events: collections.deque = collections.deque(maxlen=20)

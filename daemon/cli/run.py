@@ -169,7 +169,8 @@ def _run(args: argparse.Namespace) -> int:
     zenoh_operator = None
     try:
         if args.zenoh:
-            from daemon.operator.zenoh_iface import ZenohOperator, session_config
+            from daemon.operator.server import ZenohOperator
+            from daemon.operator.session import session_config
 
             motion = operator if not isinstance(operator, HoldStill) else None
             conf = session_config(mode=None, config_file=args.zenoh, listen=args.zenoh_listen or ())

@@ -33,9 +33,10 @@ from typing import Any, Callable
 from daemon.cycle.job import JobRequest, TruckSpec
 from daemon.cycle.operator import WAIT_FOR_POSE_S, JobProgress, eased_depth
 from daemon.operator import schema
+from daemon.operator.client import OperatorClient
 from daemon.operator.schema import CommandError
+from daemon.operator.session import OperatorLinkError
 from daemon.operator.work import select_pattern_args, set_truck_args
-from daemon.operator.zenoh_iface import OPERATOR_LEASE_MS, OperatorClient, OperatorLinkError
 
 log = logging.getLogger("backhoe.operator.job")
 
@@ -138,7 +139,7 @@ class JobClient:
         p = self.progress
         self._wait_state(lambda s: True, TELEMETRY_SILENCE_S, f"no telemetry from backhoe/{self.client.machine_id}/state")
         # 1. control; the tick goes READY once every sensor is fresh
-        self._command("enable", lease_ms=OPERATOR_LEASE_MS)
+        self._command("enable", lease_ms=schema.MAX_OPERATOR_LEASE_MS)
         self._wait_state(_knows_where_it_is, WAIT_FOR_POSE_S, f"no machine position (GNSS) within {WAIT_FOR_POSE_S:g} s")
         # 2. the job, on the terrain the machine knows (the operator's confirmation, Table 1)
         self._confirm_terrain()

@@ -1,7 +1,7 @@
 """The operator's job verbs and the work cycle: payloads <-> `daemon.cycle` requests, the
 cycle's refusals as the interface's error codes, and what telemetry and events show of it.
 
-Pure: no Zenoh, no threads, no clock. `daemon.operator.zenoh_iface` calls the `WorkCycle`
+Pure: no Zenoh, no threads, no clock. `daemon.operator.inbox` calls the `WorkCycle`
 on the control tick with what `cycle_input` makes of a validated request; a client (the
 demo's scripted operator, `daemon.operator.job_client`) builds its payloads from a job file
 with `select_pattern_args` and `set_truck_args`, the inverse mapping.

@@ -18,11 +18,13 @@ import pytest
 import zenoh
 
 from daemon.operator import schema
-from daemon.operator.zenoh_iface import ZenohOperator, session_config
+from daemon.operator.server import ZenohOperator
+from daemon.operator.session import session_config
 
 OPERATOR = r"""
 import sys, time
-from daemon.operator.zenoh_iface import OperatorClient, session_config
+from daemon.operator.client import OperatorClient
+from daemon.operator.session import session_config
 client = OperatorClient(session_config("client", connect=[sys.argv[1]], lease_ms=300), "ex01", "alice")
 client.connect()
 client.command("enable", lease_ms=300)

@@ -24,10 +24,13 @@ from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import load_job_file
 from daemon.cycle.site import SiteModel
 from daemon.operator import schema
-from daemon.operator.schema import CommandError
+from daemon.operator.client import OperatorClient
+from daemon.operator.inbox import APPLY_TIMEOUT_S
 from daemon.operator.queries import product_model_queries, unpacked
+from daemon.operator.schema import CommandError
+from daemon.operator.server import ZenohOperator
+from daemon.operator.session import session_config
 from daemon.operator.work import select_pattern_args, set_truck_args
-from daemon.operator.zenoh_iface import APPLY_TIMEOUT_S, OperatorClient, ZenohOperator, session_config
 from daemon.product_model.asbuilt import AsBuiltStore
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.asbuilt_writer import AsBuiltWriter

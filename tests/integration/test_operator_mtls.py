@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from daemon.operator.zenoh_iface import OperatorClient, OperatorLinkError, ZenohOperator, session_config
+from daemon.operator.client import OperatorClient
+from daemon.operator.server import ZenohOperator
+from daemon.operator.session import OperatorLinkError, session_config
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 OPENSSL = shutil.which("openssl")

@@ -8,7 +8,9 @@ import socket
 import pytest
 
 from daemon.app import run_lockstep
-from daemon.operator.zenoh_iface import OperatorClient, ZenohOperator, session_config
+from daemon.operator.client import OperatorClient
+from daemon.operator.server import ZenohOperator
+from daemon.operator.session import session_config
 from daemon.safety.lifecycle import Lifecycle
 
 

@@ -22,8 +22,10 @@ from daemon.estimation.pose import PoseEstimate
 from daemon.estimation.state import MachineState
 from daemon.loop import TickResult
 from daemon.operator import schema
+from daemon.operator.client import E_NO_REPLY, OperatorClient
 from daemon.operator.schema import CommandError
-from daemon.operator.zenoh_iface import E_NO_REPLY, OperatorClient, ZenohOperator, session_config
+from daemon.operator.server import ZenohOperator
+from daemon.operator.session import session_config
 from daemon.safety.lifecycle import Lifecycle
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"

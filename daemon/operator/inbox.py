@@ -1,53 +1,34 @@
-"""The operator interface over Eclipse Zenoh (DESIGN.md "Operator interface", issue 9).
+"""The operator's intent, control and deadman as the control tick reads them: `OperatorInbox`.
 
-Owns the key space under ``backhoe/<machine_id>/`` (docs/operator-api.md is the contract):
+Zenoh-free (the import contract "The operator's inbox and telemetry import no Zenoh" holds it
+so): fed by `handle_command(verb, payload)` and `token_appeared`/`token_gone(operator_id)`,
+from whatever thread, and read by the `Controller` as a `CommandSource` (`commands()`, every
+tick). `daemon.operator.server.ZenohOperator` puts it on a Zenoh session. The handlers take
+the inbox lock for microseconds and never block on the control loop, and the tick reads an
+immutable snapshot, so neither waits on the other. With a work cycle wired, the job verbs
+are handed to the tick, which applies them to the cycle (see `OperatorInbox`).
 
-- ``state``: telemetry, JSON ``"v": 1``, published at 20 Hz by a thread of its own;
-- ``events``: lifecycle changes, alarms, operator and control events, completed cycles;
-- ``cmd/<verb>``: one queryable; every command gets one reply, ok (``reply``) with the
-  resulting intent, or a coded error (``reply_err``), and an invalid one changes nothing;
-- ``query/<name>``: config and status; design, terrain and records from the product model
-  (`daemon.operator.queries`) when the daemon has them;
-- liveliness ``operator/<operator_id>``: the deadman. One operator holds control; when its
-  token goes (process killed, link cut, process frozen past its 300 ms lease) the next
-  `commands()` asks for HOLD.
-
-Two layers: `OperatorInbox` is the thread-safe operator intent and control logic (no Zenoh:
-fed by `handle_command`, `token_appeared`, `token_gone`) and a `CommandSource` for the
-`Controller`; `ZenohOperator` puts it on a Zenoh session. `OperatorClient` is the client side
-(the `backhoe op` CLI, the tests, the benchmark). Zenoh calls back on its own threads: the
-handlers take the inbox lock for microseconds and never block on the control loop, and the
-tick reads an immutable snapshot, so neither waits on the other.
+One operator holds control; when its liveliness token goes (process killed, link cut,
+process frozen past its lease) the next `commands()` asks for HOLD.
 """
 
 from __future__ import annotations
 
 import collections
-import concurrent.futures
-import dataclasses
-import json
 import logging
 import math
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
-
-import zenoh
-
-from daemon.errors import BackhoeError
 
 from daemon.loop import Commands, CommandSource, TickResult
 from daemon.operator import schema, work
-from daemon.operator.queries import NOT_AVAILABLE, TerrainSnapshot, terrain_answer
+from daemon.operator.queries import TerrainSnapshot
 from daemon.operator.schema import CommandError, Limits, MachinePosition
 
 log = logging.getLogger("backhoe.operator")
 
-TELEMETRY_RATE_HZ = 20.0
-OPERATOR_LEASE_MS = 300  # an operator's session lease: the deadman's detection time
-OPERATOR_KEEP_ALIVE = 4  # keep-alives per lease (one every 75 ms)
 RESET_HOLD_S = 0.5  # how long a reset is offered to the tick (it needs one tick without faults)
 EVENTS_KEPT = 256
 
@@ -59,75 +40,9 @@ STORED = ("select_pattern", "set_depth", "set_truck", "set_unload_speed")
 # Job verbs wait for the control tick to apply them: this long for a tick to take one (the
 # tick runs every 10 ms), then (taken) this long for the cycle's method to return.
 APPLY_TIMEOUT_S = 2.0
-JOB_VERB_THREADS = 4  # job verbs waiting for the tick at once (a stop must get past a pattern being planned)
 TICK_APPLY_LIMIT_S = 30.0
 FAST_CYCLE_VERBS = ("start", "stop", "set_unload_speed")  # flags only, applied under the lock
 VIEW_PERIOD_S = 0.05  # the cycle's state for telemetry is taken this often (tick clock)
-
-
-def keys(machine_id: str) -> dict[str, str]:
-    """The key expressions of one machine."""
-    base = f"backhoe/{machine_id}"
-    return {
-        "base": base,
-        "state": f"{base}/state",
-        "events": f"{base}/events",
-        "cmd": f"{base}/cmd/*",
-        "query": f"{base}/query/*",
-        "operators": f"{base}/operator/*",
-    }
-
-
-# ----------------------------------------------------------------------------------------
-# Sessions
-
-
-def session_config(
-    mode: str = "client",
-    connect: list[str] | tuple[str, ...] = (),
-    listen: list[str] | tuple[str, ...] = (),
-    config_file: str | Path | None = None,
-    user: str | None = None,
-    password: str | None = None,
-    lease_ms: int | None = None,
-) -> zenoh.Config:
-    """A Zenoh configuration: from `config_file` (JSON5) if given, then the arguments on top.
-    Multicast scouting is always switched off: endpoints are explicit (DESIGN.md)."""
-    try:
-        conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
-        if mode and (config_file is None or mode != "client" or not connect):
-            conf.insert_json5("mode", json.dumps(mode))
-        if connect:
-            conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        if listen:
-            conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        if user is not None:
-            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
-        if lease_ms is not None:
-            conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-            conf.insert_json5("transport/link/tx/keep_alive", str(OPERATOR_KEEP_ALIVE))
-    except Exception as exc:  # zenoh.ZError and OSError: one line for the user
-        from daemon.errors import ConfigError
-
-        raise ConfigError(f"zenoh config {config_file or '<arguments>'}: {exc}") from exc
-    return conf
-
-
-def open_session(conf: zenoh.Config) -> zenoh.Session:
-    try:
-        return zenoh.open(conf)
-    except Exception as exc:
-        raise OperatorLinkError(f"zenoh: cannot open the session: {exc}") from exc
-
-
-class OperatorLinkError(BackhoeError):
-    """No Zenoh session, or no reply where one was due (client side)."""
-
-
-# ----------------------------------------------------------------------------------------
-# The operator's intent and what the tick gets
 
 
 @dataclass
@@ -733,6 +648,10 @@ class OperatorInbox:
         with self._lock:
             return self._status_locked()
 
+    def last_result(self) -> TickResult | None:
+        """The last tick's result (the one `commands()` was given), None before the first."""
+        return self._last_result
+
     def terrain_snapshot(self) -> TerrainSnapshot | None:
         """The work cycle's terrain as the tick last copied it (None without a work cycle)."""
         return self._terrain
@@ -744,405 +663,3 @@ class OperatorInbox:
     def loads(self) -> dict[str, Any] | None:
         view = self._cycle_view
         return None if view is None else work.loads_view(view, self._last_cycle)
-
-
-# ----------------------------------------------------------------------------------------
-# Telemetry
-
-
-def telemetry(inbox: OperatorInbox, settings, seq: int) -> dict[str, Any]:
-    """The `state` sample: versioned JSON of the last tick and the operator's intent."""
-    from daemon.geometry import frames, kinematics
-
-    status = inbox.status()
-    result = inbox._last_result
-    view = status["cycle"]
-    out: dict[str, Any] = {
-        "v": schema.VERSION,
-        "machine": inbox.machine_id,
-        "seq": seq,
-        "stamp_unix_s": time.time(),
-        "lifecycle": status["lifecycle"],
-        # the work cycle's phase (select, travel, ..., done) when one is wired, else the run state
-        "phase": view["phase"] if view is not None else status["run"],
-        "operator": {k: status[k] for k in ("enabled", "run", "hold", "hold_reason", "estop", "controller", "operators")},
-        "intent": status["intent"],
-        "cycle": view,  # the work cycle's state (work.cycle_view), null without one
-        "joints": None,
-        "targets_rad": None,
-        "flow_pct": None,
-        "tip_body": None,
-        "tip_site": None,
-        "machine_pose": None,
-        "gnss": None,
-        "trajectory": inbox.trajectory(),  # the pass under way (work.trajectory_view), null without
-        "loads": inbox.loads(),  # truck loads and volumes (work.loads_view), null without a work cycle
-        "faults": [],
-        "alarm": None,
-    }
-    if result is None:
-        return out
-    out["t_s"] = result.state.t_s if result.state is not None else None
-    out["targets_rad"] = dict(result.targets_rad)
-    out["flow_pct"] = dict(result.flow_pct)
-    out["faults"] = list(result.faults)
-    out["alarm"] = result.alarm
-    state = result.state
-    if state is not None and state.joints:
-        out["joints"] = {n: {"angle_rad": e.angle_rad, "rate_rad_s": e.rate_rad_s} for n, e in state.joints.items()}
-        j = state.joints
-        tip = getattr(state, "tip_body", None)  # the estimator's, when it gives one
-        site = getattr(state, "tip_site", None)
-        if tip is None and all(n in j for n in ("boom", "arm", "bucket")) and settings is not None:
-            tip = kinematics.forward(j["boom"].angle_rad, j["arm"].angle_rad, j["bucket"].angle_rad, settings.geometry)
-        if tip is not None:
-            out["tip_body"] = {"x_m": tip.x_m, "z_m": tip.z_m, "phi_rad": tip.phi_rad}
-            pose = state.pose
-            if site is None and pose is not None and settings is not None:
-                mp = frames.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad,
-                                        j["swing"].angle_rad if "swing" in j else 0.0, state.pitch_rad, state.roll_rad)
-                site = frames.tip_pose(tip.x_m, tip.z_m, tip.phi_rad, mp, settings.geometry)
-        if site is not None:
-            out["tip_site"] = {"x_m": site.x_m, "y_m": site.y_m, "h_m": site.h_m,
-                               "azimuth_rad": site.azimuth_rad, "elevation_rad": site.elevation_rad}
-        out["machine_pose"] = {"pitch_rad": state.pitch_rad, "roll_rad": state.roll_rad, "tilt_known": state.tilt_known}
-        if state.pose is not None:
-            p = state.pose
-            out["machine_pose"].update({"x_m": p.x_m, "y_m": p.y_m, "h_m": p.h_m, "heading_rad": p.heading_rad})
-            out["gnss"] = {"fix": p.fix, "design_ok": p.design_ok, "reason": p.reason, "age_s": p.age_s,
-                           "std_xy_m": p.std_xy_m, "std_h_m": p.std_h_m}
-    return out
-
-
-def _finite(obj: Any) -> Any:
-    """JSON has no NaN: a non-finite number becomes null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
-# ----------------------------------------------------------------------------------------
-# The daemon side on Zenoh
-
-
-class ZenohOperator(OperatorInbox):
-    """The inbox on a Zenoh session: queryables, liveliness, telemetry and events.
-
-    `ZenohOperator(settings, conf, machine_id=None, motion=None, queries=None, cycle=None)`
-    (`cycle`: the work cycle the job verbs act on, see `OperatorInbox`); `start()`
-    opens the session and declares everything, `close()` undeclares and closes (also as a
-    context manager). `conf` is a `zenoh.Config` (see `session_config`); the demo default is
-    router mode listening on tcp/127.0.0.1:7447 (config/zenoh-router.json5). `queries` maps
-    the product model's query names (design, records: `queries.product_model_queries`) to
-    functions of the query's parameters returning a JSON-able dict; they run on a Zenoh
-    thread. With a work cycle, `terrain` answers from the tick's snapshot of its terrain.
-    """
-
-    def __init__(self, settings, conf: zenoh.Config, machine_id: str | None = None,
-                 motion: CommandSource | None = None,
-                 queries: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] | None = None,
-                 rate_hz: float = TELEMETRY_RATE_HZ, cycle: Any = None):
-        super().__init__(machine_id or settings.machine.id, Limits.from_settings(settings), motion, cycle=cycle)
-        self.settings = settings
-        self.conf = conf
-        self.keys = keys(self.machine_id)
-        self.providers = dict(queries or {})
-        if cycle is not None and "terrain" not in self.providers:
-            self.providers["terrain"] = self._terrain_answer
-        self.rate_hz = rate_hz
-        self.session: zenoh.Session | None = None
-        self._declared: list[Any] = []
-        self._pub_state = None
-        self._pub_events = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.published = 0
-        # Job verbs wait for the control tick (and a verb that plans, for its plan): they are
-        # served on threads of their own, so that no Zenoh callback thread waits and every
-        # other command (an e-stop above all) is handled the moment it comes.
-        self._waiters: concurrent.futures.ThreadPoolExecutor | None = None
-
-    def __enter__(self) -> "ZenohOperator":
-        self.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def start(self) -> None:
-        self._waiters = concurrent.futures.ThreadPoolExecutor(max_workers=JOB_VERB_THREADS,
-                                                              thread_name_prefix=f"backhoe-op-cmd-{self.machine_id}")
-        self.session = open_session(self.conf)
-        try:
-            s = self.session
-            self._pub_state = s.declare_publisher(self.keys["state"])
-            self._pub_events = s.declare_publisher(self.keys["events"])
-            self._declared += [self._pub_state, self._pub_events]
-            self._declared.append(s.declare_queryable(self.keys["cmd"], self._on_cmd))
-            self._declared.append(s.declare_queryable(self.keys["query"], self._on_query))
-            self._declared.append(s.liveliness().declare_subscriber(self.keys["operators"], self._on_token, history=True))
-        except Exception:
-            self.close()
-            raise
-        self._thread = threading.Thread(target=self._telemetry_loop, name=f"backhoe-op-telemetry-{self.machine_id}", daemon=True)
-        self._thread.start()
-        log.info("operator interface on backhoe/%s/ (zenoh %s)", self.machine_id, self.session.zid())
-
-    def close(self) -> None:
-        self.cancel_pending("the daemon is stopping")
-        self._stop.set()
-        if self._waiters is not None:
-            self._waiters.shutdown(wait=True, cancel_futures=False)  # each waits at most for its reply's limit
-            self._waiters = None
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
-        for obj in reversed(self._declared):
-            try:
-                obj.undeclare()
-            except Exception:
-                pass
-        self._declared.clear()
-        if self.session is not None:
-            self.session.close()
-            self.session = None
-
-    # Zenoh threads ------------------------------------------------------------------
-
-    def _on_cmd(self, query: zenoh.Query) -> None:
-        handed = False
-        try:
-            key = str(query.key_expr)
-            verb = key.rsplit("/", 1)[-1]
-            payload = query.payload.to_bytes() if query.payload is not None else None
-            if "*" in key or "$" in key:
-                reply = schema.error_reply(schema.E_UNKNOWN_VERB, f"{key}: commands take one concrete verb, not a wildcard")
-            elif self.cycle is not None and verb in work.CYCLE_VERBS and self._waiters is not None:
-                try:
-                    self._waiters.submit(self._serve_waiting, query, key, verb, payload)
-                    handed = True
-                    return
-                except RuntimeError:  # shutting down
-                    reply = schema.error_reply(schema.E_NO_TICK, f"cmd/{verb}: the daemon is stopping; nothing changed")
-            else:
-                reply = self.handle_command(verb, payload)
-            self._reply(query, key, reply)
-        finally:
-            if not handed:
-                query.drop()
-
-    def _serve_waiting(self, query: zenoh.Query, key: str, verb: str, payload: bytes | None) -> None:
-        """A job verb, on a waiter thread: handled (waiting for the tick), replied, released."""
-        try:
-            self._reply(query, key, self.handle_command(verb, payload))
-        except Exception:  # the reply could not be sent (the session closed): nothing else to do
-            log.exception("cmd/%s: the reply was not sent", verb)
-        finally:
-            query.drop()
-
-    def _on_query(self, query: zenoh.Query) -> None:
-        try:
-            key = str(query.key_expr)
-            name = key.rsplit("/", 1)[-1]
-            try:
-                if "*" in key or "$" in key:
-                    raise CommandError(schema.E_UNKNOWN_QUERY, f"{key}: ask for one concrete query")
-                params = schema.parse_query(name, query.payload.to_bytes() if query.payload is not None else None)
-                reply = schema.ok_reply({"query": name, "data": self._answer(name, params)})
-            except CommandError as exc:
-                reply = exc.reply()
-            except Exception as exc:
-                log.exception("query/%s failed", name)
-                reply = schema.error_reply(schema.E_INTERNAL, f"query/{name}: {type(exc).__name__}: {exc}")
-            self._reply(query, key, reply)
-        finally:
-            query.drop()
-
-    def _answer(self, name: str, params: dict[str, Any]) -> dict[str, Any]:
-        if name == "status":
-            return {**self.status(), "recent_events": self.recent_events()[-20:]}
-        if name == "config":
-            from daemon.settings import as_dict
-
-            lim = self.limits
-            return {
-                "machine_id": self.machine_id,
-                "machine": as_dict(self.settings),
-                "limits": {"max_reach_m": lim.max_reach_m, "max_depth_m": lim.max_depth_m,
-                           "joint_ranges_rad": {k: list(v) for k, v in lim.joint_ranges_rad.items()}},
-                "modes": list(schema.MODES),
-                "soil_classes": list(schema.SOIL_CLASSES),
-                "verbs": list(schema.VERBS),
-                "api": {"v": schema.VERSION, "revision": schema.REVISION},
-                "work_cycle": self.cycle is not None,
-                "error_codes": list(schema.ERROR_CODES),
-                "telemetry_rate_hz": self.rate_hz,
-                "operator_lease_ms_max": schema.MAX_OPERATOR_LEASE_MS,
-            }
-        provider = self.providers.get(name)
-        if provider is None:
-            raise CommandError(schema.E_NOT_AVAILABLE, f"query/{name}: not available in this daemon: "
-                               f"{NOT_AVAILABLE.get(name, 'no provider')}")
-        return provider(params)
-
-    def _terrain_answer(self, params: dict[str, Any]) -> dict[str, Any]:
-        snap = self.terrain_snapshot()
-        if snap is None:
-            raise CommandError(schema.E_NOT_AVAILABLE, "query/terrain: the work cycle's terrain is not read yet")
-        return terrain_answer(snap, params)
-
-    def _reply(self, query: zenoh.Query, key: str, reply: dict[str, Any]) -> None:
-        text = json.dumps(_finite(reply), separators=(",", ":"))
-        if reply.get("ok"):
-            query.reply(key, text, encoding=zenoh.Encoding.APPLICATION_JSON)
-        else:
-            query.reply_err(text, encoding=zenoh.Encoding.APPLICATION_JSON)
-
-    def _on_token(self, sample: zenoh.Sample) -> None:
-        operator = str(sample.key_expr).rsplit("/", 1)[-1]
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.token_appeared(operator)
-        else:
-            self.token_gone(operator)
-
-    # The telemetry thread ------------------------------------------------------------
-
-    def _telemetry_loop(self) -> None:
-        period = 1.0 / self.rate_hz
-        t_next = time.monotonic()
-        seq = 0
-        while not self._stop.is_set():
-            try:
-                for event in self.take_events():
-                    self._pub_events.put(json.dumps(_finite(event), separators=(",", ":")), encoding=zenoh.Encoding.APPLICATION_JSON)
-                sample = telemetry(self, self.settings, seq)
-                self._pub_state.put(json.dumps(_finite(sample), separators=(",", ":")), encoding=zenoh.Encoding.APPLICATION_JSON)
-                seq += 1
-                self.published = seq
-            except Exception:
-                if self._stop.is_set():
-                    break
-                log.exception("telemetry failed")
-            t_next += period
-            delay = t_next - time.monotonic()
-            if delay < -period:  # fell behind (a stalled machine): do not burst to catch up
-                t_next = time.monotonic()
-                delay = 0.0
-            self._stop.wait(max(0.0, delay))
-
-
-# ----------------------------------------------------------------------------------------
-# The client side
-
-
-class OperatorClient:
-    """An operator (or viewer) of one machine: the `backhoe op` CLI, tests and benchmark.
-
-    `connect()` opens the session with the operator lease (300 ms) and, for an operator,
-    declares the liveliness token and waits until the machine sees it; `command(verb,
-    **args)` returns the ok reply or raises `CommandError` (codes of `schema`, plus
-    E_NO_REPLY when no machine answered: absent, or the ACL denied it).
-    """
-
-    def __init__(self, conf: zenoh.Config, machine_id: str, operator_id: str | None, timeout_s: float = 5.0):
-        self.conf = conf
-        self.machine_id = machine_id
-        self.operator_id = operator_id
-        self.timeout_s = timeout_s
-        self.keys = keys(machine_id)
-        self.session: zenoh.Session | None = None
-        self.token = None
-        self._subs: list[Any] = []
-
-    def __enter__(self) -> "OperatorClient":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def connect(self, wait_seen: bool = True) -> None:
-        self.session = open_session(self.conf)
-        if self.operator_id is not None:
-            self.token = self.session.liveliness().declare_token(f"{self.keys['base']}/operator/{self.operator_id}")
-            if wait_seen:
-                self.wait_seen()
-
-    def wait_seen(self, timeout_s: float | None = None) -> None:
-        """Until the machine's status lists this operator's token (or E_NO_DEADMAN)."""
-        deadline = time.monotonic() + (timeout_s or self.timeout_s)
-        while True:
-            try:
-                if self.operator_id in self.query("status", timeout_s=min(2.0, self.timeout_s))["data"]["operators"]:
-                    return
-            except CommandError as exc:
-                if exc.code not in (E_NO_REPLY,) or time.monotonic() > deadline:
-                    raise
-            if time.monotonic() > deadline:
-                raise CommandError(schema.E_NO_DEADMAN, f"machine {self.machine_id} does not see operator {self.operator_id}'s token")
-            time.sleep(0.02)
-
-    def close(self) -> None:
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception:
-                pass
-        self._subs.clear()
-        if self.token is not None:
-            try:
-                self.token.undeclare()
-            except Exception:
-                pass
-            self.token = None
-        if self.session is not None:
-            self.session.close()
-            self.session = None
-
-    def _get(self, key: str, payload: str | None, timeout_s: float | None) -> dict[str, Any]:
-        timeout = timeout_s or self.timeout_s
-        replies = self.session.get(key, payload=payload, timeout=timeout)
-        for reply in replies:
-            if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
-            try:
-                return json.loads(reply.err.payload.to_bytes())
-            except ValueError:
-                raise CommandError(E_NO_REPLY, f"{key}: {reply.err.payload.to_string()}")
-        raise CommandError(E_NO_REPLY, f"{key}: no reply within {timeout:g} s (machine absent, or not allowed by the ACL)")
-
-    def command(self, verb: str, timeout_s: float | None = None, **args: Any) -> dict[str, Any]:
-        body = {"v": schema.VERSION, "operator": self.operator_id or "", **args}
-        reply = self._get(f"{self.keys['base']}/cmd/{verb}", json.dumps(body), timeout_s)
-        return _checked(reply)
-
-    def query(self, name: str, timeout_s: float | None = None, params: dict[str, Any] | None = None) -> dict[str, Any]:
-        """One query's reply; `params` are its parameters (docs/operator-api.md "Queries")."""
-        payload = json.dumps({**(params or {}), "v": schema.VERSION}) if params else None
-        reply = self._get(f"{self.keys['base']}/query/{name}", payload, timeout_s)
-        return _checked(reply)
-
-    def subscribe(self, what: str, callback: Callable[[dict[str, Any]], None]) -> None:
-        """`what` is "state" or "events"; callback(dict) on a Zenoh thread."""
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                callback(json.loads(sample.payload.to_bytes()))
-            except Exception:
-                log.exception("%s callback failed", what)
-
-        self._subs.append(self.session.declare_subscriber(self.keys[what], on_sample))
-
-
-E_NO_REPLY = "E_NO_REPLY"  # client side only: no machine answered within the timeout
-
-
-def _checked(reply: dict[str, Any]) -> dict[str, Any]:
-    if reply.get("ok"):
-        return reply
-    err = reply.get("error") or {}
-    detail = {k: v for k, v in err.items() if k not in ("code", "message")}
-    raise CommandError(err.get("code", schema.E_INTERNAL), err.get("message", json.dumps(reply)), **detail)

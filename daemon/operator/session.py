@@ -1,0 +1,74 @@
+"""Zenoh sessions of the operator interface: their configuration, opening one, and the key
+space of one machine (docs/operator-api.md "Key space" and "Sessions, lease and the deadman").
+
+The daemon's side (`daemon.operator.server`) and the operators' (`daemon.operator.client`)
+both open their sessions here. Multicast scouting is always off: the endpoints are explicit
+(DESIGN.md), e.g. tcp/127.0.0.1:7447. An operator's session has the lease of
+`schema.MAX_OPERATOR_LEASE_MS`, the deadman's detection time.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import zenoh
+
+from daemon.errors import BackhoeError, ConfigError
+
+OPERATOR_KEEP_ALIVE = 4  # keep-alives per lease (one every 75 ms of a 300 ms lease)
+
+
+def keys(machine_id: str) -> dict[str, str]:
+    """The key expressions of one machine."""
+    base = f"backhoe/{machine_id}"
+    return {
+        "base": base,
+        "state": f"{base}/state",
+        "events": f"{base}/events",
+        "cmd": f"{base}/cmd/*",
+        "query": f"{base}/query/*",
+        "operators": f"{base}/operator/*",
+    }
+
+
+def session_config(
+    mode: str = "client",
+    connect: list[str] | tuple[str, ...] = (),
+    listen: list[str] | tuple[str, ...] = (),
+    config_file: str | Path | None = None,
+    user: str | None = None,
+    password: str | None = None,
+    lease_ms: int | None = None,
+) -> zenoh.Config:
+    """A Zenoh configuration: from `config_file` (JSON5) if given, then the arguments on top.
+    Multicast scouting is always switched off: endpoints are explicit (DESIGN.md)."""
+    try:
+        conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+        if mode and (config_file is None or mode != "client" or not connect):
+            conf.insert_json5("mode", json.dumps(mode))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        if user is not None:
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
+        if lease_ms is not None:
+            conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+            conf.insert_json5("transport/link/tx/keep_alive", str(OPERATOR_KEEP_ALIVE))
+    except Exception as exc:  # zenoh.ZError and OSError: one line for the user
+        raise ConfigError(f"zenoh config {config_file or '<arguments>'}: {exc}") from exc
+    return conf
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        raise OperatorLinkError(f"zenoh: cannot open the session: {exc}") from exc
+
+
+class OperatorLinkError(BackhoeError):
+    """No Zenoh session, or no reply where one was due (client side)."""
