@@ -23,8 +23,9 @@ E_NO_REPLY = "E_NO_REPLY"  # client side only: no machine answered within the ti
 class OperatorClient:
     """An operator (or viewer) of one machine: the `backhoe op` CLI, tests and benchmark.
 
-    `connect()` opens the session with the operator lease (300 ms) and, for an operator,
-    declares the liveliness token and waits until the machine sees it; `command(verb,
+    `connect()` opens the session of `conf` (an operator's: `session_config(...,
+    lease_ms=schema.MAX_OPERATOR_LEASE_MS)`) and, for an operator, declares the liveliness
+    token and waits until the machine sees it; `command(verb,
     **args)` returns the ok reply or raises `CommandError` (codes of `schema`, plus
     E_NO_REPLY when no machine answered: absent, or the ACL denied it).
     """

@@ -48,7 +48,7 @@ class ZenohOperator(OperatorInbox):
     `ZenohOperator(settings, conf, machine_id=None, motion=None, queries=None, cycle=None)`
     (`cycle`: the work cycle the job verbs act on, see `OperatorInbox`); `start()`
     opens the session and declares everything, `close()` undeclares and closes (also as a
-    context manager). `conf` is a `zenoh.Config` (see `session_config`); the demo default is
+    context manager). `conf` is a `zenoh.Config` (`session.session_config`); the demo default is
     router mode listening on tcp/127.0.0.1:7447 (config/zenoh-router.json5). `queries` maps
     the product model's query names (design, records: `queries.product_model_queries`) to
     functions of the query's parameters returning a JSON-able dict; they run on a Zenoh
