@@ -16,7 +16,7 @@ import zenoh
 
 from daemon.errors import BackhoeError, ConfigError
 
-OPERATOR_KEEP_ALIVE = 4  # keep-alives per lease (one every 75 ms of a 300 ms lease)
+OPERATOR_KEEP_ALIVE = 4  # keep-alives per lease (one every quarter of it)
 
 
 def keys(machine_id: str) -> dict[str, str]:
