@@ -1,12 +1,13 @@
 """The operator's intent, control and deadman as the control tick reads them: `OperatorInbox`.
 
-Zenoh-free (the import contract "The operator's inbox and telemetry import no Zenoh" holds it
-so): fed by `handle_command(verb, payload)` and `token_appeared`/`token_gone(operator_id)`,
-from whatever thread, and read by the `Controller` as a `CommandSource` (`commands()`, every
-tick). `daemon.operator.server.ZenohOperator` puts it on a Zenoh session. The handlers take
-the inbox lock for microseconds and never block on the control loop, and the tick reads an
-immutable snapshot, so neither waits on the other. With a work cycle wired, the job verbs
-are handed to the tick, which applies them to the cycle (see `OperatorInbox`).
+Zenoh-free (the import contract "The operator's inbox and telemetry import no Zenoh, not even
+indirectly" holds it so): fed by `handle_command(verb, payload)` and `token_appeared` /
+`token_gone(operator_id)` from whatever thread, read by the `Controller` as a `CommandSource`
+(`commands()`, every tick); `daemon.operator.server.ZenohOperator` puts it on a Zenoh
+session. The handlers take the inbox lock for microseconds and never block on the control
+loop, and the tick reads an immutable snapshot, so neither waits on the other. With a work
+cycle wired, the job verbs are handed to the tick, which applies them to the cycle (see
+`OperatorInbox`).
 
 One operator holds control; when its liveliness token goes (process killed, link cut,
 process frozen past its lease) the next `commands()` asks for HOLD.
