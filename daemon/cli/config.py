@@ -27,13 +27,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _show(args: argparse.Namespace) -> int:
     from daemon import settings
+    from daemon.settings_schema import to_toml
 
     resolved = load_settings(args)
     source = args.machine or str(settings.DEFAULT_MACHINE_FILE)
     header = f"backhoe resolved configuration from {source}"
     if args.overrides:
         header += "\nwith --set " + " ".join(args.overrides)
-    sys.stdout.write(settings.to_toml(resolved, header=header))
+    sys.stdout.write(to_toml(resolved, header=header))
     return 0
 
 

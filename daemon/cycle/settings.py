@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from daemon.settings import setting
+from daemon.settings_schema import setting
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from daemon.settings import setting
+from daemon.settings_schema import setting
 
 RECORDING_FORMATS = ("log", "blf")
 

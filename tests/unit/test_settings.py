@@ -12,6 +12,7 @@ import pytest
 from daemon import settings as s
 from daemon.cli import main
 from daemon.errors import ConfigError
+from daemon.settings_schema import to_toml
 from sim import settings as sim_config
 
 SHIPPED = s.DEFAULT_MACHINE_FILE.read_text()
@@ -69,6 +70,12 @@ def test_unknown_can_interface_is_refused():
     assert line.startswith("m.toml: [can] interface: python-can has no interface 'sockcan' (known: ")
 
 
+def test_can_interface_names_are_python_cans():
+    import can
+
+    assert s.CAN_INTERFACES == frozenset(can.interfaces.VALID_INTERFACES)
+
+
 def test_booleans_are_not_numbers_and_nan_is_refused():
     lines = problems_of(SHIPPED.replace("bitrate = 500000", "bitrate = true").replace("max_flow_pct = 100.0", "max_flow_pct = nan"))
     assert "m.toml: [can] bitrate: expected an integer, got True" in lines
@@ -89,7 +96,7 @@ def test_overrides_apply_before_validation():
 
 def test_config_show_output_loads_back_to_the_same_settings():
     st = s.load_file()
-    assert s.load_string(s.to_toml(st), "shown.toml") == st
+    assert s.load_string(to_toml(st), "shown.toml") == st
 
 
 def test_cli_config_check_exits_2_with_one_line_per_problem(tmp_path: Path, capsys):
