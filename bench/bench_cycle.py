@@ -10,7 +10,7 @@ PHASES = ("travel", "excavate", "swing_to_truck", "to_unload", "unload")
 
 
 def run(quick: bool) -> list[Figure]:
-    from daemon.app import run_job_lockstep
+    from daemon.lockstep import run_job_lockstep
     from daemon.settings import CONFIG_DIR, load_file
     from sim import settings as sim_config
 

@@ -15,7 +15,7 @@ SEEDS = tuple(range(1, 17))
 
 def _job(seed: int, duration_s: float) -> dict:
     """One seed's job in a process of its own: its summary and the simulator's spill."""
-    from daemon.app import run_job_lockstep
+    from daemon.lockstep import run_job_lockstep
     from daemon.settings import CONFIG_DIR, load_file
     from sim import settings as sim_config
 

@@ -101,7 +101,7 @@ def demo_job(args: argparse.Namespace) -> int:
 
 
 def _job_lockstep(settings, job_path: Path, out: Path, args: argparse.Namespace) -> int:
-    from daemon.app import run_job_lockstep
+    from daemon.lockstep import run_job_lockstep
     from sim import settings as sim_config
 
     overrides = list(sim_config.EXAMPLE_SITE_OVERRIDES) + ([f"sim.seed={args.seed}"] if args.seed is not None else [])

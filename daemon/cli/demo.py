@@ -392,7 +392,7 @@ def _demo_moves(args: argparse.Namespace) -> int:
 
 
 def _demo_lockstep(settings, moves, out: Path, args: argparse.Namespace) -> int:
-    from daemon.app import run_lockstep
+    from daemon.lockstep import run_lockstep
     from daemon.operator.script import ScriptedOperator
     from sim import settings as sim_config
 

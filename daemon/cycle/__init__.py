@@ -12,6 +12,8 @@ the machine's, run by a phase machine on the control tick.
 - `operator`: `CycleOperator`, the command source that puts an operator's commands and the
   work cycle's references together for `daemon.loop.Controller`, and `JobScript`, the demo's
   scripted operator for a whole job;
+- `report`: the cycle's own account of a job for the run reports, and the planned passes and
+  the design written for the 3D view;
 - `settings`: the machine file's ``[cycle]`` table.
 
 Everything but `operator` is pure (no clock, no bus); `operator` only reads the tick results.

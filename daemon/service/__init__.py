@@ -1,7 +1,11 @@
-"""Running as a systemd service: notify and watchdog, CAN recording, the state directory.
+"""Running as a systemd service: the service, notify and watchdog, CAN recording, the state
+directory.
 
-The modules here are small seams that `daemon.app.serve` calls; none of them picks a bus,
-starts a task or reads a clock on its own, so each is testable with made-up times:
+- `field`: `FieldService`, the controller as an asyncio service on a real bus, and its run
+  report (`ServiceReport`).
+
+The other modules are small seams that the service calls; none of them picks a bus, starts a
+task or reads a clock on its own, so each is testable with made-up times:
 
 - `notify`: the sd_notify datagram protocol (READY, WATCHDOG, STATUS, STOPPING).
 - `watchdog`: `LoopHealth`, which says whether the control loop deserves a WATCHDOG=1.

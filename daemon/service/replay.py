@@ -4,8 +4,8 @@ Two directions, both on the recording's own clock (its timestamps, made relative
 first frame), so a replay runs as fast as the CPU allows and identically every time:
 
 - ``controller``: the machine's frames (everything the controller did not send) go
-  through the codec, the estimation and the control tick exactly as `daemon.app.serve`
-  drives them, on the tick schedule (`daemon.loop.TickSchedule`): a tick when a complete
+  through the codec, the estimation and the control tick exactly as the service
+  (`daemon.service.field.FieldService`) drives them, on the tick schedule (`daemon.loop.TickSchedule`): a tick when a complete
   set of joint readings arrives near its due time, else at its due time. The valve commands are computed and hashed, never sent: no bus is opened.
   Operator commands are not on the bus; without a script the controller stays INACTIVE
   (Blocked) and the replay exercises decoding and estimation; with the run's `--moves`
@@ -118,7 +118,7 @@ def replay_into_controller(
     codec = codec_for(settings)
     controller = Controller(settings, codec, operator, site)
     own = settings.can.addresses.controller
-    schedule = TickSchedule(settings.control.period_s)  # as daemon.app.serve runs the ticks
+    schedule = TickSchedule(settings.control.period_s)  # as the service runs the ticks
     digest = _Digest()
     result = ReplayResult(into="controller", digest="")
     seen: list[str] = []

@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from daemon.app import run_job_lockstep
+from daemon.lockstep import run_job_lockstep
 from daemon.cycle.phases import Phase
 from daemon.product_model.asbuilt import AsBuiltStore
 from daemon.settings import CONFIG_DIR, load_file

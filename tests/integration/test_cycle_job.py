@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from daemon.app import run_job_lockstep
+from daemon.lockstep import run_job_lockstep
 from daemon.safety.lifecycle import Lifecycle
 from daemon.settings import CONFIG_DIR, load_file
 from sim import settings as sim_config
@@ -139,7 +139,7 @@ def test_the_planned_passes_and_the_design_go_to_the_3d_view(job_run, tmp_path):
 
     import numpy as np
 
-    from daemon.app import write_view_inputs
+    from daemon.cycle.report import write_view_inputs
 
     files = write_view_inputs(job_run.cycle, tmp_path)
     assert [f.name for f in files] == ["planned.json", "design.json"]

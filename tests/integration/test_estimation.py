@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from daemon.app import run_lockstep
+from daemon.lockstep import run_lockstep
 from daemon.operator.script import Move, ScriptedOperator
 from drivers.frames import Frame
 

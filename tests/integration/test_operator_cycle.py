@@ -19,10 +19,11 @@ from dataclasses import replace
 
 import pytest
 
-from daemon.app import build_work_cycle, load_design, load_protection, run_lockstep
+from daemon.app import build_work_cycle, load_design, load_protection
 from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import load_job_file
 from daemon.cycle.site import SiteModel
+from daemon.lockstep import run_lockstep
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
 from daemon.operator.queries import product_model_queries, unpacked

@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from daemon.app import run_lockstep
+from daemon.lockstep import run_lockstep
 from daemon.operator.zenoh_iface import OperatorClient, ZenohOperator, session_config
 from daemon.safety.lifecycle import Lifecycle
 

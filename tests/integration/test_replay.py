@@ -1,7 +1,7 @@
 """Replay: a recorded lockstep run fed back gives the same outputs, every time.
 
 The recording is made here: controller and simulated plant on one lockstep clock (the
-loop of `daemon.app.run_lockstep`, direct transport), every frame going either way handed
+loop of `daemon.lockstep.run_lockstep`, direct transport), every frame going either way handed
 to a `CanRecorder` as the service would. It is then replayed twice through the controller
 (with the run's operator script) and twice into the simulator.
 """

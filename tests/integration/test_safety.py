@@ -15,7 +15,7 @@ import re
 
 import pytest
 
-from daemon.app import run_lockstep
+from daemon.lockstep import run_lockstep
 from daemon.loop import Commands
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.safety.lifecycle import Lifecycle

@@ -7,7 +7,7 @@ import random
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
-from daemon.app import run_lockstep
+from daemon.lockstep import run_lockstep
 from daemon.loop import Controller, HoldStill
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.settings import load_file

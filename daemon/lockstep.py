@@ -1,0 +1,357 @@
+"""The controller and the simulated machine in one process on a simulated clock: the lockstep
+runners and what they return. Wiring, like `daemon.app`: it drives the simulator (`sim`).
+
+- `run_lockstep`: controller and plant stepped together at the physics step, frames passing
+  through the codec (directly or over python-can's virtual bus), faster than real time and
+  deterministic for a given seed (`backhoe demo --lockstep`, the tests); a `LockstepResult`.
+- `run_job_lockstep`: the job of a job file dug that way by the work cycle and the scripted
+  job operator; a `JobRun`, whose summary (`job_summary`) puts the cycle's own account beside
+  the simulator's truth (`JobTruth`: the true bucket against the design).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from daemon.app import job_cycle, load_protection
+from daemon.cycle.report import cycle_report, write_view_inputs
+from daemon.cycle.site import depth_below
+from daemon.geometry.frames import BodyFrame, BoomFoot, MachinePose
+from daemon.loop import CommandSource, Controller, TickSchedule
+from daemon.settings import JOINT_NAMES, Settings, SiteSettings, load_site_file
+from drivers.frames import Frame
+from drivers.machine import codec_for
+
+
+@dataclass
+class LockstepResult:
+    t_s: list[float]
+    angles_rad: dict[str, list[float]]  # truth in the body frame, every control period
+    flows_pct: dict[str, list[float]]
+    lifecycle: list[str]
+    controller: Controller
+    sim: Any
+    sim_seconds: float
+    wall_seconds: float
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_seconds / self.wall_seconds if self.wall_seconds > 0 else float("inf")
+
+
+class _VirtualLink:
+    """Two ends of one python-can virtual channel, so frames really cross a python-can bus."""
+
+    def __init__(self, channel: str):
+        import can
+
+        self.a = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.b = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+
+    @staticmethod
+    def _send(bus: Any, frames: list[Frame]) -> None:
+        from drivers.bus import to_message
+
+        for frame in frames:
+            bus.send(to_message(frame))
+
+    @staticmethod
+    def _poll(bus: Any) -> list[Frame]:
+        from drivers.bus import from_message
+
+        out = []
+        while (msg := bus.recv(0)) is not None:
+            frame = from_message(msg)
+            if frame is not None:
+                out.append(frame)
+        return out
+
+    def close(self) -> None:
+        self.a.shutdown()
+        self.b.shutdown()
+
+
+def run_lockstep(
+    settings: Settings,
+    sim_settings: Any,
+    operator: CommandSource,
+    duration_s: float,
+    site: SiteSettings | None = None,
+    transport: str = "direct",
+    protection: Any = None,
+    until: Callable[[Controller], bool] | None = None,
+    on_step: Callable[[float, Controller, Any], None] | None = None,
+    cycle: Any = None,
+    frame_delay_s: tuple[float, float] = (0.0, 0.0),
+    host_delay_s: Callable[[float], float] | None = None,
+) -> LockstepResult:
+    """Controller and plant on one simulated clock, stepped at the physics step.
+
+    `transport` "direct" hands frames from one to the other; "virtual" sends them over a
+    python-can virtual bus (plant on one end, controller on the other). The controller ticks
+    on the tick schedule (`daemon.loop.TickSchedule`): when its sensor set completes near the
+    tick's due time, else at the due time, exactly as the service does.
+    `frame_delay_s` (to the controller, to the machine) holds the frames back that long, in
+    whole physics steps, as a slower bus, a gateway or a busy host would; the controller
+    stamps them when they reach it (its clock, not the sample's), as the service does.
+    """
+    from sim.machine import SimMachine
+
+    period = settings.control.period_s
+    site = site or load_site_file()
+    sim = SimMachine(settings, sim_settings, codec_for(settings), site, start_time_s=0.0)
+    controller = Controller(settings, codec_for(settings), operator, site, protection, cycle)
+    link = _VirtualLink(f"lockstep-{id(sim)}") if transport == "virtual" else None
+    step_s = sim.step_s
+    n_steps = int(round(duration_s / step_s))
+    trace_t: list[float] = []
+    angles: dict[str, list[float]] = {n: [] for n in JOINT_NAMES}
+    flows: dict[str, list[float]] = {n: [] for n in JOINT_NAMES}
+    states: list[str] = []
+
+    to_controller_late: collections.deque = collections.deque()  # (due, frames)
+    to_sim_late: collections.deque = collections.deque()
+    delay_up, delay_down = (max(0.0, d) for d in frame_delay_s)
+
+    def to_sim(frames: list[Frame], t_s: float) -> None:
+        if link is None:
+            for frame in frames:
+                sim.receive(frame, t_s)
+        else:
+            _VirtualLink._send(link.b, frames)
+            for frame in _VirtualLink._poll(link.a):
+                sim.receive(frame, t_s)
+
+    def to_controller(frames: list[Frame], t_s: float) -> bool:
+        if link is not None:
+            _VirtualLink._send(link.a, frames)
+            frames = _VirtualLink._poll(link.b)
+        trigger = False
+        for frame in frames:
+            trigger = controller.on_frame(frame, t_s) or trigger
+        return trigger
+
+    wall0 = time.perf_counter()
+    schedule = TickSchedule(period)
+    schedule.start(0.0)
+    to_sim(controller.startup_frames(0.0), 0.0)
+    tick_at: float | None = None  # a tick called for, to run then (host_delay_s)
+    try:
+        for k in range(1, n_steps + 1):
+            t = k * step_s
+            sim.advance_to(t)
+            while to_sim_late and to_sim_late[0][0] <= t + 1e-9:
+                to_sim(to_sim_late.popleft()[1], t)
+            frames = sim.take_frames()
+            if delay_up > 0.0:
+                if frames:
+                    to_controller_late.append((t + delay_up, frames))
+                frames = []
+                while to_controller_late and to_controller_late[0][0] <= t + 1e-9:
+                    frames.extend(to_controller_late.popleft()[1])
+            trigger = to_controller(frames, t)
+            if tick_at is None and ((trigger and schedule.on_set(t)) or schedule.due(t)):
+                tick_at = t + (host_delay_s(t) if host_delay_s is not None else 0.0)
+            elif trigger and tick_at is not None:
+                schedule.on_set(t)  # a fresher set for the tick that waits for the host
+            if tick_at is not None and t >= tick_at - 1e-9:
+                tick_at = None
+                controller.tick_fn.supervisor.note_tick_lateness(schedule.ticked(t), period)
+                if delay_down > 0.0:
+                    to_sim_late.append((t + delay_down, controller.tick(t)))
+                else:
+                    to_sim(controller.tick(t), t)
+                trace_t.append(t)
+                truth = sim.body_angles()
+                for name in JOINT_NAMES:
+                    angles[name].append(truth[name])
+                    flows[name].append(controller.last.flow_pct[name] if controller.last else 0.0)
+                states.append(controller.tick_fn.lifecycle.value)
+            if on_step is not None:
+                on_step(t, controller, sim)
+            if until is not None and until(controller):
+                break
+    finally:
+        if link is not None:
+            link.close()
+    wall = time.perf_counter() - wall0
+    return LockstepResult(trace_t, angles, flows, states, controller, sim, sim.t_s, wall)
+
+
+@dataclass
+class JobRun:
+    summary: dict
+    cycle: Any
+    lockstep: LockstepResult
+
+
+def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str, site: SiteSettings | None = None,
+                     duration_s: float = 900.0, progress: Callable[[float, Any], None] | None = None,
+                     transport: str = "direct", protect: bool = True, depth_changes: list[tuple[int, float]] | None = None,
+                     wrap_operator: Callable[[Any], CommandSource] | None = None,
+                     view_dir: Path | str | None = None, asbuilt: Path | str | None = None,
+                     frame_delay_s: tuple[float, float] = (0.0, 0.0),
+                     on_step: Callable[[float, Any, Any], None] | None = None, planner: Any = None) -> JobRun:
+    """The job of a job file, dug in lockstep against the simulator: the work cycle with the
+    scripted job operator (`daemon.cycle.operator.JobScript`), design protection on (unless
+    `protect` is false), until the job is done or fails or `duration_s` of simulated time.
+    `progress(t_s, cycle)` is called every simulated second. `depth_changes`: the scripted
+    operator's (pass, depth) changes; `wrap_operator(script)`: a command source around the
+    script (tests use it to pause or e-stop mid-job). `view_dir`: the 3D replay of the run goes
+    there (the simulator's trace at 10 Hz, the planned passes and the design: trace.json,
+    replay.html, snapshot.png, planned.json, design.json). `asbuilt`: the as-built store the
+    passes are recorded in, at once in the tick (`AsBuiltWriter`, threaded=False; times in
+    simulated seconds); a store with earlier work gives the cycle its latest terrain to start
+    from (the simulated ground starts as it always does). Its report is the summary's
+    `asbuilt`. `frame_delay_s`: as `run_lockstep`'s (the frames to the controller and to the
+    machine held back that long). `on_step(t_s, controller, sim)`: called every physics step
+    after the job's own bookkeeping (tests read the simulator's truth with it). `planner`: who
+    makes the cycle's plans (`daemon.cycle.planner`; default the inline one, at once, as
+    deterministic as the rest of the run)."""
+    from daemon.cycle.job import load_job_file
+
+    site = site or load_site_file()
+    cycle, script = job_cycle(settings, site, load_job_file(job_path), depth_changes)
+    if planner is not None:
+        cycle.plan_runner = planner
+    writer = None
+    if asbuilt is not None:
+        from daemon.service.asbuilt_writer import AsBuiltWriter
+
+        writer = AsBuiltWriter.for_cycle(cycle, asbuilt, settings.machine.id, site.site.zone, created_s=0.0,
+                                         threaded=False)
+    operator = wrap_operator(script) if wrap_operator is not None else script
+    protection = load_protection(settings, site, cycle.site.design) if protect else None
+    truth = JobTruth(cycle)
+    next_report = [1.0]
+
+    recorder: list[Any] = []
+    extra = on_step
+
+    def on_step(t_s: float, controller: Controller, sim: Any) -> None:
+        truth.sample(t_s, controller, sim)
+        if extra is not None:
+            extra(t_s, controller, sim)
+        if view_dir is not None:
+            if not recorder:
+                from sim.trace import TraceRecorder
+
+                recorder.append(TraceRecorder(sim.plant, source="lockstep"))
+            recorder[0].maybe_sample(cycle.phase.value)
+        if progress is not None and t_s >= next_report[0]:
+            next_report[0] += 1.0
+            progress(t_s, cycle)
+
+    try:
+        result = run_lockstep(settings, sim_settings, operator, duration_s, site, transport, protection,
+                              until=lambda _: script.finished, on_step=on_step, cycle=cycle, frame_delay_s=frame_delay_s)
+    finally:
+        cycle.flush_pass(cycle.t_last_s or 0.0)  # a pass under way when the run ends: as far as it went
+        asbuilt_report = writer.close() if writer is not None else None
+    summary = job_summary(cycle, script, result, truth)
+    if asbuilt_report is not None:
+        summary["asbuilt"] = asbuilt_report
+    if view_dir is not None:
+        from sim.view import write_replay
+
+        write_view_inputs(cycle, view_dir, clock="sim")
+        if recorder:
+            paths = write_replay(view_dir, recorder[0].trace())
+            summary["replay"] = {k: str(v) for k, v in paths.items()}
+    return JobRun(summary, cycle, result)
+
+
+# The true whole bucket is checked against the design while the tip is this close above it.
+BUCKET_TRUTH_NEAR_M = 0.5
+
+
+class JobTruth:
+    """What the simulator knows and the controller does not: the true bucket tip against the
+    design, sampled every control period (over-dig as it happens). Over-dig is the tip's
+    distance below the design surface, normal to it (`depth_below`): on a floor that is the
+    vertical depth, on the 1:0.25 wall of a trench a quarter of it."""
+
+    def __init__(self, cycle: Any):
+        from daemon.product_model.protection import DesignProtection
+
+        self.cycle = cycle
+        self.overdig_m = 0.0  # the tip, normal to the design
+        self.overdig_vertical_m = 0.0
+        self.overdig_bucket_m = 0.0  # the whole bucket (edge and bottom plate across the width), normal
+        self._bucket = DesignProtection.from_geometry(cycle.site.design, cycle.geometry)
+        self._next_s = 0.0
+
+    def sample(self, t_s: float, controller: Controller, sim: Any) -> None:
+        if t_s < self._next_s:
+            return
+        self._next_s = t_s + 0.01
+        plant = sim.plant
+        x, y, h = plant.tip_site()
+        design = self.cycle.site.design
+        d = design.height_at(x, y)
+        if not math.isfinite(d):
+            return
+        if d - h > self.overdig_m:
+            self.overdig_vertical_m = max(self.overdig_vertical_m, float(d - h))
+            self.overdig_m = max(self.overdig_m, depth_below(design, x, y, h, float(d - h)))
+        if h - d < BUCKET_TRUTH_NEAR_M:  # near the design: the whole bucket, as the simulator has it
+            bx, bz, phi = plant.tip_body()
+            body = self._bucket.samples_body(bx, bz, phi)
+            p = plant.placement  # the simulated machine stands level: no pitch, no roll
+            frame = BodyFrame(MachinePose(p.x_m, p.y_m, p.h_m, p.heading_rad, plant.joints["swing"].angle_rad),
+                              BoomFoot(p.foot_forward_m, p.foot_height_m))
+            clear = self._bucket.clearance_site(frame.to_site_array(body)).distance_m
+            if math.isfinite(clear):
+                self.overdig_bucket_m = max(self.overdig_bucket_m, -clear)
+
+
+def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth) -> dict:
+    """The job's figures: cycles and their times, volumes, productivity, tracking, and the
+    finished surface against the design in the region (the simulator's terrain: the truth),
+    on top of the cycle's own account (`cycle_report`)."""
+    own = cycle_report(cycle)
+    durations = [c["duration_s"] for c in own["cycles"]]
+    volume = own["volume_m3"]
+    sim = result.sim
+    grade = cycle.site.grade(sim.plant.terrain.heights_at)
+    t_work = (script.progress.t_done_s or result.sim_seconds) - (script.progress.t_started_s or 0.0)
+    plant = sim.plant
+    truck_m3 = float(plant.truck.load.sum()) if getattr(plant, "truck", None) is not None else None
+    return {
+        "state": script.progress.state,
+        "reason": script.progress.reason,
+        "phase": cycle.phase.value,  # where the work cycle stood when the run ended
+        "cycles": len(cycle.cycles),
+        "passes": cycle.passes,
+        "mean_cycle_s": own["mean_cycle_s"],
+        "best_cycle_s": own["best_cycle_s"],
+        "cycle_times_s": durations,
+        "volume_m3": volume,
+        "m3_per_h": volume / t_work * 3600.0 if t_work > 0 else None,
+        "remaining_m3": own["remaining_m3"],
+        "truck_m3": truck_m3,
+        "grade_rms_m": grade["rms_m"],
+        "grade_max_m": grade["max_m"],
+        "grade_cells": grade["cells"],
+        "overdig_max_m": truth.overdig_m,
+        "overdig_vertical_m": truth.overdig_vertical_m,
+        "overdig_bucket_m": truth.overdig_bucket_m,
+        "overdig_cells_m": grade["overdig_m"],
+        "overdig_cells_vertical_m": grade["overdig_vertical_m"],
+        "overdig_estimated_m": result.controller.overdig_max_m,
+        "tracking": own["tracking"],
+        "stalls": own["stalls"],
+        "phase_median_s": own["phase_median_s"],
+        "clock": own["clock"],
+        "slowed_s": cycle.slowed_s,
+        "sim_seconds": result.sim_seconds,
+        "wall_seconds": result.wall_seconds,
+        "realtime_factor": result.realtime_factor,
+        "alarms": [f"{t:.2f} s {a}" for t, a in result.controller.alarms],
+        "events": [e for e in cycle.events if e["event"] in ("cycle_done", "job_done", "cycle_aborted", "pass_done")],
+    }
