@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from daemon.app import run_lockstep
+from daemon.lockstep import run_lockstep
 from daemon.operator.client import OperatorClient
 from daemon.operator.server import ZenohOperator
 from daemon.operator.session import session_config
