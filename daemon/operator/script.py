@@ -18,7 +18,8 @@ from pathlib import Path
 from daemon.errors import ConfigError
 from daemon.loop import Commands, TickResult
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import JOINT_NAMES, Settings, load_schema, parse_toml, read_toml, setting
+from daemon.settings import JOINT_NAMES, Settings
+from daemon.settings_schema import load_schema, parse_toml, read_toml, setting
 
 
 @dataclass(frozen=True, kw_only=True)
