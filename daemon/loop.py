@@ -33,8 +33,8 @@ from daemon.safety.supervisor import (
     Supervisor,
 )
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
-from drivers.codec import (
-    Codec,
+from drivers.codec import Codec
+from drivers.readings import (
     EncoderHeartbeat,
     EncoderReading,
     EstopStatus,

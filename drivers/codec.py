@@ -1,20 +1,21 @@
 """The pure CAN codec: typed readings and commands to and from `Frame`s.
 
 This module owns the translation between the bus and the rest of the project: it turns
-received frames into typed readings in SI units (radians, seconds, percent), each stamped
-with the time it was measured (`t_sample_s`) and received (`t_rx_s`), and turns commands
-into frames. It never touches a bus, a clock or an event loop.
+received frames into the typed readings of `drivers.readings`, in SI units (radians,
+seconds, percent), each stamped with the time it was measured (`t_sample_s`) and received
+(`t_rx_s`), and turns commands into frames. It never touches a bus, a clock or an event loop.
 
-`config/backhoe.dbc` is the single source of the layouts. At construction the codec reads
-every message it handles from the DBC (start bit, length, signedness, scale, offset, valid
-range, unit) and compiles it into a small shift-and-mask table. Decoding from that table
-keeps the raw values, which the not-available and range checks need, costs a few
-microseconds per frame, and builds no per-frame dictionaries; the unit tests check that it
-agrees with cantools' `Message.decode`/`encode` on every message. A DBC the codec cannot
-honour (missing message or signal, Motorola byte order, other unit or length) raises
-`DbcError` at construction, never later. Messages from J1939 / NMEA 2000 senders are matched
-by PGN with the source address checked against `Addresses`; CANopen frames are matched by
-COB-ID built from the configured node ids.
+`config/backhoe.dbc` is the single source of the layouts and of the messages' periods. At
+construction the codec compiles every message it handles from the DBC (`drivers.dbc`) into a
+small shift-and-mask table. Decoding from that table keeps the raw values, which the
+not-available and range checks need, costs a few microseconds per frame, and builds no
+per-frame dictionaries; the unit tests check that it agrees with cantools'
+`Message.decode`/`encode` on every message. A DBC the codec cannot honour (missing message or
+signal, Motorola byte order, other unit or length, a periodic message without a period)
+raises `DbcError` at construction, never later. `Codec.periods_s` gives each kind of reading's
+period from the DBC's `GenMsgCycleTime`. Messages from J1939 / NMEA 2000 senders are matched by
+PGN with the source address checked against `Addresses`; CANopen frames are matched by COB-ID
+built from the configured node ids.
 
 Anything received that will not be acted on makes `decode` return None and is counted in
 `Codec.drops` under a short, stable reason (the `DROP_*` constants).
@@ -23,25 +24,51 @@ Anything received that will not be acted on makes `decode` return None and is co
 from __future__ import annotations
 
 import math
-import re
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
-from pathlib import Path
-from typing import Any, Protocol, TypeAlias
+from types import MappingProxyType
+from typing import Any
 
-import cantools
-from cantools.database.can import Database, Message
+from cantools.database.can import Database
 
+from . import heartbeat
+from .dbc import Field, Layout, Reader, Writer, load_dbc
 from .errors import DbcError
 from .fastpacket import DEFAULT_TIMEOUT_S, DROP_INCOMPLETE, DROP_TIMEOUT, Assembler, split
 from .frames import Frame
+from .readings import (
+    MAX_FLOW_PCT,
+    NAN,
+    ControllerHeartbeat,
+    EncoderHeartbeat,
+    EncoderReading,
+    EstopState,
+    EstopStatus,
+    FailSafeMode,
+    FigureOfMerit,
+    GnssHeading,
+    GnssMethod,
+    GnssPositionData,
+    GnssPositionFields,
+    GnssRapidPosition,
+    HeadingReference,
+    LimitStatus,
+    NmtCommand,
+    NmtCommandReading,
+    NmtState,
+    RadioLink,
+    Reading,
+    SlopeCompensation,
+    SlopeReading,
+    ValveCommand,
+    ValveCommandReading,
+    ValveFlowEstimate,
+    ValveState,
+)
 
 TAU = 2.0 * math.pi
-NAN = float("nan")
-
-DEFAULT_DBC_PATH = Path(__file__).resolve().parent.parent / "config" / "backhoe.dbc"
 
 DROP_UNKNOWN_ID = "unknown id"
 DROP_UNKNOWN_SOURCE = "unknown source"
@@ -53,133 +80,7 @@ DROP_OUT_OF_RANGE = "out of range"
 DROP_FAST_PACKET_INCOMPLETE = DROP_INCOMPLETE
 DROP_FAST_PACKET_TIMEOUT = DROP_TIMEOUT
 
-VALVE_NAMES: Mapping[int, str] = {1: "boom", 2: "arm", 3: "bucket", 4: "swing"}
-MAX_FLOW_PCT = 100.0
-
 PGN_POSITION_DATA = 129029
-FAST_PACKET_SEQUENCES = 8
-
-
-# --------------------------------------------------------------------------- enumerations
-
-
-class ValveState(IntEnum):
-    """ISO 11783-7 auxiliary valve state."""
-
-    BLOCK = 0
-    EXTEND = 1
-    RETRACT = 2
-    FLOAT = 3
-    ERROR = 14
-    NOT_AVAILABLE = 15
-
-
-class FailSafeMode(IntEnum):
-    """ISO 11783-7 state a valve section takes by itself when commands stop."""
-
-    BLOCK = 0
-    FLOAT = 1
-
-
-class LimitStatus(IntEnum):
-    """ISO 11783-7 estimated-flow limit status."""
-
-    NOT_LIMITED = 0
-    OPERATOR_LIMITED = 1
-    LIMITED_HIGH = 2
-    LIMITED_LOW = 3
-    NON_RECOVERABLE_FAULT = 6
-    NOT_AVAILABLE = 7
-
-
-class NmtState(IntEnum):
-    """CANopen NMT state as sent in the CiA 301 heartbeat."""
-
-    BOOT_UP = 0x00
-    STOPPED = 0x04
-    OPERATIONAL = 0x05
-    PRE_OPERATIONAL = 0x7F
-
-
-class NmtCommand(IntEnum):
-    """CANopen NMT node-control command specifier."""
-
-    START = 0x01
-    STOP = 0x02
-    ENTER_PRE_OPERATIONAL = 0x80
-    RESET_NODE = 0x81
-    RESET_COMMUNICATION = 0x82
-
-
-class FigureOfMerit(IntEnum):
-    """SAE J1939 SSI2 figure of merit of an angle."""
-
-    FULLY_FUNCTIONAL = 0
-    DEGRADED = 1
-    ERROR = 2
-    NOT_AVAILABLE = 3
-
-
-class SlopeCompensation(IntEnum):
-    """SAE J1939 SSI2 angle compensation flag."""
-
-    OFF = 0
-    ON = 1
-    ERROR = 2
-    NOT_AVAILABLE = 3
-
-
-class HeadingReference(IntEnum):
-    """NMEA 2000 direction reference of a heading."""
-
-    TRUE = 0
-    MAGNETIC = 1
-
-
-class GnssType(IntEnum):
-    """NMEA 2000 GNSS type (constellations used) of PGN 129029."""
-
-    GPS = 0
-    GLONASS = 1
-    GPS_GLONASS = 2
-    GPS_SBAS = 3
-    GPS_SBAS_GLONASS = 4
-    CHAYKA = 5
-    INTEGRATED = 6
-    SURVEYED = 7
-    GALILEO = 8
-
-
-class GnssMethod(IntEnum):
-    """NMEA 2000 GNSS fix method of PGN 129029."""
-
-    NO_GNSS = 0
-    GNSS_FIX = 1
-    DGNSS = 2
-    PRECISE_GNSS = 3
-    RTK_FIXED = 4
-    RTK_FLOAT = 5
-    ESTIMATED = 6
-    MANUAL = 7
-    SIMULATE = 8
-
-
-class EstopState(IntEnum):
-    """Remote e-stop button state."""
-
-    RELEASED = 0
-    PRESSED = 1
-    ERROR = 2
-    NOT_AVAILABLE = 3
-
-
-class RadioLink(IntEnum):
-    """Remote e-stop radio link state."""
-
-    LOST = 0
-    OK = 1
-    ERROR = 2
-    NOT_AVAILABLE = 3
 
 
 def _members(enum: type[IntEnum]) -> dict[int, Any]:
@@ -262,407 +163,6 @@ class EncoderScale:
             raise ValueError(f"EncoderScale.zero_offset_rad = {self.zero_offset_rad} is not finite")
 
 
-# --------------------------------------------------------------------------- readings
-
-
-@dataclass(frozen=True, slots=True)
-class EncoderReading:
-    """CiA 406 TPDO1: joint angle wrapped to [-pi, pi) after the zero offset, and its rate."""
-
-    node_id: int
-    angle_rad: float
-    rate_rad_s: float
-    position_counts: int
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class EncoderHeartbeat:
-    """CiA 301 heartbeat of an encoder node."""
-
-    node_id: int
-    state: NmtState
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class SlopeReading:
-    """J1939 SSI2; `t_sample_s` is the receive time minus the latency the sensor states.
-
-    `latency_s` is NaN when the sensor does not state it; `t_sample_s` is then `t_rx_s`.
-    """
-
-    pitch_rad: float
-    roll_rad: float
-    pitch_fom: FigureOfMerit
-    roll_fom: FigureOfMerit
-    latency_s: float
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class GnssRapidPosition:
-    """NMEA 2000 PGN 129025, WGS 84 / ITRF latitude and longitude."""
-
-    lat_deg: float
-    lon_deg: float
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class GnssHeading:
-    """NMEA 2000 PGN 127250: heading in [0, 2*pi), clockwise from north; NaN when not sent."""
-
-    heading_rad: float
-    reference: HeadingReference
-    sid: int
-    t_sample_s: float
-    t_rx_s: float
-    deviation_rad: float = NAN
-    variation_rad: float = NAN
-
-
-@dataclass(frozen=True, slots=True)
-class GnssPositionData:
-    """NMEA 2000 PGN 129029 (reassembled fast packet).
-
-    Fields the receiver marks not available are NaN (floats) or None (integers).
-    `t_sample_s` is the receive time of the packet's first frame; `t_rx_s` of its last.
-    """
-
-    sid: int
-    date_days: int | None
-    time_of_day_s: float
-    lat_deg: float
-    lon_deg: float
-    altitude_m: float
-    gnss_type: int
-    method: GnssMethod
-    integrity: int
-    satellites: int | None
-    hdop: float
-    pdop: float
-    geoid_separation_m: float
-    reference_station_id: int | None
-    correction_age_s: float
-    t_sample_s: float
-    t_rx_s: float
-    reference_stations: int = 1
-    reference_station_type: int = 0xF
-
-
-@dataclass(frozen=True, slots=True)
-class ValveFlowEstimate:
-    """ISO 11783-7 Auxiliary Valve Estimated Flow; flows NaN when the valve does not say."""
-
-    valve: int
-    extend_flow_pct: float
-    retract_flow_pct: float
-    state: ValveState
-    fail_safe: FailSafeMode
-    limit: LimitStatus
-    reason_code: int
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class EstopStatus:
-    """Remote e-stop receiver status (rolling counter already checked)."""
-
-    state: EstopState
-    link: RadioLink
-    counter: int
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class ValveCommandReading:
-    """A decoded Auxiliary Valve Command, as a valve node sees it.
-
-    `flow_pct` is the extended flow command when present, else the 0.4 % one.
-    """
-
-    valve: int
-    flow_pct: float
-    state: ValveState
-    fail_safe: FailSafeMode
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class ControllerHeartbeat:
-    """ISO 11783-7 heartbeat of the controller (sequence already checked)."""
-
-    sequence: int
-    t_sample_s: float
-    t_rx_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class NmtCommandReading:
-    """A CANopen NMT command; `node_id` 0 addresses all nodes."""
-
-    command: NmtCommand
-    node_id: int
-    t_sample_s: float
-    t_rx_s: float
-
-
-Reading: TypeAlias = (
-    EncoderReading
-    | EncoderHeartbeat
-    | SlopeReading
-    | GnssRapidPosition
-    | GnssHeading
-    | GnssPositionData
-    | ValveFlowEstimate
-    | EstopStatus
-    | ValveCommandReading
-    | ControllerHeartbeat
-    | NmtCommandReading
-)
-
-
-# --------------------------------------------------------------------------- commands
-
-
-@dataclass(frozen=True, slots=True)
-class ValveCommand:
-    """What the controller asks of one valve section (1 boom, 2 arm, 3 bucket, 4 swing)."""
-
-    valve: int
-    flow_pct: float
-    state: ValveState
-    fail_safe: FailSafeMode = FailSafeMode.BLOCK
-
-    def __post_init__(self) -> None:
-        if self.valve not in VALVE_NAMES:
-            raise ValueError(f"valve {self.valve} not in 1..4")
-        if not 0.0 <= self.flow_pct <= MAX_FLOW_PCT:  # also rejects NaN
-            raise ValueError(f"valve {self.valve}: flow_pct {self.flow_pct} not in [0, 100]")
-        if self.state not in _VALVE_STATES:
-            raise ValueError(f"valve {self.valve}: {self.state!r} is not a ValveState")
-        if self.fail_safe not in _FAIL_SAFE_MODES:
-            raise ValueError(f"valve {self.valve}: {self.fail_safe!r} is not a FailSafeMode")
-        object.__setattr__(self, "state", ValveState(self.state))
-        object.__setattr__(self, "fail_safe", FailSafeMode(self.fail_safe))
-
-    @classmethod
-    def block(cls, valve: int) -> ValveCommand:
-        """Both ports closed, no flow."""
-        return cls(valve, 0.0, ValveState.BLOCK)
-
-    @classmethod
-    def from_signed(cls, valve: int, signed_pct: float, fail_safe: FailSafeMode = FailSafeMode.BLOCK) -> ValveCommand:
-        """Extend for > 0, Retract for < 0, Block for 0; magnitude clamped to 100 %.
-
-        A NaN or infinite request is treated as no valid request and gives Block: a command
-        that is not a number never opens a valve.
-        """
-        if not math.isfinite(signed_pct) or signed_pct == 0.0:
-            return cls(valve, 0.0, ValveState.BLOCK, fail_safe)
-        state = ValveState.EXTEND if signed_pct > 0.0 else ValveState.RETRACT
-        return cls(valve, min(abs(signed_pct), MAX_FLOW_PCT), state, fail_safe)
-
-
-class GnssPositionFields(Protocol):
-    """What `Codec.encode_gnss_position_data` reads; a `GnssPositionData` is one.
-
-    `reference_stations` (0 or 1) and `reference_station_type` are optional attributes.
-    """
-
-    sid: int
-    date_days: int | None
-    time_of_day_s: float
-    lat_deg: float
-    lon_deg: float
-    altitude_m: float
-    gnss_type: int
-    method: int
-    integrity: int
-    satellites: int | None
-    hdop: float
-    pdop: float
-    geoid_separation_m: float
-    reference_station_id: int | None
-    correction_age_s: float
-
-
-# --------------------------------------------------------------------------- DBC loading
-
-
-def _one_line(exc: BaseException) -> str:
-    # cantools wraps the DBC parser's message in 'DBC: "..."'; the inner one is the news.
-    inner = getattr(exc, "e_dbc", None)
-    text = str(inner if inner is not None else exc)
-    return re.sub(r"\s+", " ", text).strip() or type(exc).__name__
-
-
-_LOAD_ERRORS = (cantools.database.errors.Error, cantools.errors.Error, OSError, UnicodeDecodeError, ValueError)
-
-
-def load_dbc(path: str | Path | None = None) -> Database:
-    """The CAN database from `path` (default: the shipped config/backhoe.dbc); DbcError if bad."""
-    path = DEFAULT_DBC_PATH if path is None else Path(path)
-    try:
-        db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
-    except _LOAD_ERRORS as exc:
-        raise DbcError(f"{path}: {_one_line(exc)}") from exc
-    if not isinstance(db, Database):
-        raise DbcError(f"{path}: not a CAN database")
-    return db
-
-
-def load_dbc_string(text: str, name: str = "<string>") -> Database:
-    """The CAN database parsed from DBC `text`; DbcError naming `name` if bad."""
-    try:
-        db = cantools.database.load_string(text, database_format="dbc", strict=True)
-    except _LOAD_ERRORS as exc:
-        raise DbcError(f"{name}: {_one_line(exc)}") from exc
-    if not isinstance(db, Database):
-        raise DbcError(f"{name}: not a CAN database")
-    return db
-
-
-# --------------------------------------------------------------------------- compiled layouts
-
-
-@dataclass(frozen=True, slots=True)
-class _Field:
-    """One signal of a message, compiled for shift-and-mask access to the payload integer."""
-
-    message: str
-    name: str
-    shift: int
-    mask: int
-    sign_bit: int  # 0 for unsigned signals
-    scale: float
-    divisor: float  # 1 / scale, rounded: raw / 1e7 is exact where raw * 1e-7 is not
-    offset: float
-    raw_min: int
-    raw_max: int
-
-    @property
-    def not_available(self) -> int:
-        """J1939 / NMEA 2000 "not available" raw value: all ones, or the largest positive."""
-        return self.sign_bit - 1 if self.sign_bit else self.mask
-
-    def to_raw(self, value: float) -> int:
-        """Raw value for physical `value` in the DBC unit; ValueError outside the DBC range."""
-        if not math.isfinite(value):
-            raise ValueError(f"{self.message}.{self.name}: {value} is not a finite number")
-        raw = round((value - self.offset) * self.divisor)
-        if not self.raw_min <= raw <= self.raw_max:
-            lo = self.raw_min / self.divisor + self.offset
-            hi = self.raw_max / self.divisor + self.offset
-            raise ValueError(f"{self.message}.{self.name}: {value} not in [{lo}, {hi}]")
-        return raw
-
-
-class _Layout:
-    """A DBC message compiled for fast packing and unpacking (Intel byte order only)."""
-
-    def __init__(self, message: Message, *, is_extended: bool | None = None) -> None:
-        self.name = message.name
-        self.frame_id = message.frame_id
-        self.length = message.length
-        self.is_extended = message.is_extended_frame
-        if is_extended is not None and message.is_extended_frame != is_extended:
-            kind = "29-bit" if is_extended else "11-bit"
-            raise DbcError(f"DBC message {self.name} must be a {kind} frame")
-        if message.is_multiplexed():
-            raise DbcError(f"DBC message {self.name}: multiplexing is not supported")
-        self.fields: dict[str, _Field] = {}
-        self.units: dict[str, str] = {}
-        for signal in message.signals:
-            if signal.byte_order != "little_endian":
-                raise DbcError(f"DBC message {self.name}.{signal.name}: byte order must be Intel (little-endian)")
-            if signal.is_float:
-                raise DbcError(f"DBC message {self.name}.{signal.name}: float signals are not supported")
-            if signal.start + signal.length > 8 * self.length:
-                raise DbcError(f"DBC message {self.name}.{signal.name}: does not fit in {self.length} bytes")
-            mask = (1 << signal.length) - 1
-            sign_bit = 1 << (signal.length - 1) if signal.is_signed else 0
-            lowest = -sign_bit if signal.is_signed else 0
-            highest = sign_bit - 1 if signal.is_signed else mask
-            scale = float(signal.scale)
-            offset = float(signal.offset)
-            raw_min, raw_max = lowest, highest
-            # The DBC range is the valid range; raw values past it are error / not-available codes.
-            if signal.minimum is not None:
-                raw_min = max(lowest, math.ceil((signal.minimum - offset) / scale - 1e-6))
-            if signal.maximum is not None:
-                raw_max = min(highest, math.floor((signal.maximum - offset) / scale + 1e-6))
-            divisor = float(f"{1.0 / scale:.12g}")
-            self.fields[signal.name] = _Field(
-                self.name, signal.name, signal.start, mask, sign_bit, scale, divisor, offset, raw_min, raw_max
-            )
-            self.units[signal.name] = signal.unit or ""
-
-    def field(self, name: str, unit: str = "") -> _Field:
-        """The compiled signal `name`; DbcError if missing or not in the `unit` the codec uses."""
-        found = self.fields.get(name)
-        if found is None:
-            raise DbcError(f"DBC message {self.name} has no signal {name}")
-        if self.units[name] != unit:
-            raise DbcError(f"DBC message {self.name}.{name}: unit must be {unit!r}, is {self.units[name]!r}")
-        return found
-
-    def reader(self, *names: tuple[str, str]) -> _Reader:
-        """A reader of the signals (name, unit), in that order."""
-        return _Reader(tuple(self.field(n, u) for n, u in names))
-
-    def writer(self, *names: tuple[str, str]) -> _Writer:
-        """A writer of the signals (name, unit); every other bit is sent as 1."""
-        return _Writer(self, tuple(self.field(n, u) for n, u in names))
-
-
-class _Reader:
-    __slots__ = ("fields", "_spec")
-
-    def __init__(self, fields: tuple[_Field, ...]) -> None:
-        self.fields = fields
-        self._spec = tuple((f.shift, f.mask, f.sign_bit) for f in fields)
-
-    def read(self, data: bytes) -> list[int]:
-        """Raw values of the reader's signals from `data`."""
-        word = int.from_bytes(data, "little")
-        out = []
-        for shift, mask, sign_bit in self._spec:
-            value = (word >> shift) & mask
-            if value & sign_bit:
-                value -= sign_bit << 1
-            out.append(value)
-        return out
-
-
-class _Writer:
-    __slots__ = ("fields", "_spec", "_fill", "_length")
-
-    def __init__(self, layout: _Layout, fields: tuple[_Field, ...]) -> None:
-        self.fields = fields
-        self._spec = tuple((f.shift, f.mask) for f in fields)
-        self._length = layout.length
-        fill = (1 << (8 * layout.length)) - 1
-        for f in fields:
-            fill &= ~(f.mask << f.shift)
-        self._fill = fill
-
-    def pack(self, *raws: int) -> bytes:
-        """Payload holding `raws` for the writer's signals, in order, and 1 in all other bits."""
-        word = self._fill
-        for (shift, mask), raw in zip(self._spec, raws, strict=True):
-            word |= (raw & mask) << shift
-        return word.to_bytes(self._length, "little")
-
-
 # --------------------------------------------------------------------------- the codec
 
 _AVC_MESSAGES = ("AuxValveCmd_Boom", "AuxValveCmd_Arm", "AuxValveCmd_Bucket", "AuxValveCmd_Swing")
@@ -673,11 +173,6 @@ _ENCODER_MESSAGES = {
     "bucket": ("EncBucket_TPDO1", "EncBucket_Heartbeat"),
     "swing": ("EncSwing_TPDO1", "EncSwing_Heartbeat"),
 }
-
-_HEARTBEAT_LAST = 250  # sequence numbers 0..250 cycle
-_HEARTBEAT_INITIAL = 251
-_HEARTBEAT_ERROR = 254
-_HEARTBEAT_SHUTDOWN = 255
 
 _Handler = Callable[[bytes, Any, float], "Reading | None"]
 
@@ -699,7 +194,9 @@ class Codec:
     """Encodes commands and decodes readings for the backhoe message set.
 
     Holds the small receive state the standards require (e-stop rolling counter, controller
-    heartbeat sequence, fast-packet reassembly) and the public `drops` counter.
+    heartbeat sequence, fast-packet reassembly), the public `drops` counter, and `periods_s`:
+    the period (s) of each kind of reading, by its type, read from the DBC's `GenMsgCycleTime`
+    (the messages of one kind share it; NMT commands, sent on demand, have none).
     """
 
     def __init__(
@@ -712,6 +209,7 @@ class Codec:
         self.db = load_dbc() if db is None else db
         self.addresses = addresses
         self.drops: Counter[str] = Counter()
+        self._periods_s: dict[type, float] = {}
         nodes = addresses.encoder_nodes
         unknown = sorted(set(encoders or {}) - set(nodes.values()))
         if unknown:
@@ -726,20 +224,30 @@ class Codec:
         self._by_cob_id: dict[int, tuple[int, _Handler, Any]] = {}
         self._canopen_functions: set[int] = set()
         self._build()
+        self.periods_s: Mapping[type, float] = MappingProxyType(self._periods_s)
 
     # ---------------------------------------------------------------- construction
 
-    def _layout(self, name: str, *, length: int, extended: bool) -> _Layout:
+    def _layout(self, name: str, kind: type | None, *, length: int, extended: bool) -> Layout:
+        """The DBC message `name` compiled; its period kept as that of the readings of `kind`
+        (None: a message sent on demand)."""
         try:
             message = self.db.get_message_by_name(name)
         except KeyError:
             raise DbcError(f"DBC has no message {name}") from None
-        layout = _Layout(message, is_extended=extended)
+        layout = Layout(message, is_extended=extended)
         if layout.length != length:
             raise DbcError(f"DBC message {name}: length must be {length}, is {layout.length}")
+        if kind is None:
+            return layout
+        if layout.period_s is None:
+            raise DbcError(f"DBC message {name}: no GenMsgCycleTime (period)")
+        period_s = self._periods_s.setdefault(kind, layout.period_s)
+        if layout.period_s != period_s:
+            raise DbcError(f"DBC message {name}: period {layout.period_s} s, other {kind.__name__} messages {period_s} s")
         return layout
 
-    def _route_pgn(self, layout: _Layout, sa: int, length: int, handler: _Handler, arg: Any) -> None:
+    def _route_pgn(self, layout: Layout, sa: int, length: int, handler: _Handler, arg: Any) -> None:
         pgn = _pgn(layout.frame_id)
         if (pgn >> 8) & 0xFF < 0xF0:
             raise DbcError(f"DBC message {layout.name}: PGN 0x{pgn:X} is not PDU2 (broadcast)")
@@ -755,16 +263,16 @@ class Codec:
     def _build(self) -> None:
         a = self.addresses
         fields: tuple[tuple[str, str], ...]  # (signal, unit) as the codec expects them
-        self._avc: dict[int, tuple[int, _Writer]] = {}
+        self._avc: dict[int, tuple[int, Writer]] = {}
         for valve, name in enumerate(_AVC_MESSAGES, start=1):
-            layout = self._layout(name, length=8, extended=True)
+            layout = self._layout(name, ValveCommandReading, length=8, extended=True)
             fields = (("PortFlowCommand", "%"), ("ValveState", ""), ("FailSafeMode", ""), ("ExtPortFlowCommand", "%"))
             self._avc[valve] = (_sa(layout.frame_id, a.controller), layout.writer(*fields))
             self._route_pgn(layout, a.controller, 8, self._decode_avc, (valve, layout.reader(*fields)))
 
-        self._avef: dict[int, tuple[int, _Writer]] = {}
+        self._avef: dict[int, tuple[int, Writer]] = {}
         for valve, name in enumerate(_AVEF_MESSAGES, start=1):
-            layout = self._layout(name, length=8, extended=True)
+            layout = self._layout(name, ValveFlowEstimate, length=8, extended=True)
             fields = (
                 ("ExtendPortEstFlow", "%"),
                 ("RetractPortEstFlow", "%"),
@@ -776,23 +284,23 @@ class Codec:
             self._avef[valve] = (_sa(layout.frame_id, a.valve_block), layout.writer(*fields))
             self._route_pgn(layout, a.valve_block, 8, self._decode_avef, (valve, layout.reader(*fields)))
 
-        layout = self._layout("ControllerHeartbeat", length=8, extended=True)
+        layout = self._layout("ControllerHeartbeat", ControllerHeartbeat, length=8, extended=True)
         self._heartbeat = (_sa(layout.frame_id, a.controller), layout.writer(("SequenceNumber", "")))
         self._route_pgn(layout, a.controller, 8, self._decode_heartbeat, layout.reader(("SequenceNumber", "")))
 
-        layout = self._layout("NMT_Command", length=2, extended=False)
+        layout = self._layout("NMT_Command", None, length=2, extended=False)
         if layout.frame_id != 0:
             raise DbcError(f"DBC message NMT_Command: COB-ID must be 0x000, is 0x{layout.frame_id:X}")
         fields = (("CommandSpecifier", ""), ("NodeId", ""))
         self._nmt = layout.writer(*fields)
         self._route_cob_id(0, 2, self._decode_nmt, layout.reader(*fields))
 
-        self._encoder: dict[int, tuple[int, _Writer, float, float, int]] = {}
-        self._encoder_heartbeat: dict[int, tuple[int, _Writer]] = {}
+        self._encoder: dict[int, tuple[int, Writer, float, float, int]] = {}
+        self._encoder_heartbeat: dict[int, tuple[int, Writer]] = {}
         for joint, (tpdo_name, heartbeat_name) in _ENCODER_MESSAGES.items():
             node = a.encoder_nodes[joint]
             scale = self.encoder_scales[node]
-            layout = self._layout(tpdo_name, length=6, extended=False)
+            layout = self._layout(tpdo_name, EncoderReading, length=6, extended=False)
             fields = (("Position", "counts"), ("Speed", "counts/100ms"))
             cob_id = (layout.frame_id & 0x780) | node
             rad_per_count = TAU / scale.counts_per_rev
@@ -800,13 +308,13 @@ class Codec:
             arg = (node, layout.reader(*fields), rad_per_count, scale.zero_offset_rad, scale.counts_per_rev)
             self._route_cob_id(cob_id, 6, self._decode_encoder, arg)
 
-            layout = self._layout(heartbeat_name, length=1, extended=False)
+            layout = self._layout(heartbeat_name, EncoderHeartbeat, length=1, extended=False)
             cob_id = (layout.frame_id & 0x780) | node
             reader = layout.reader(("NmtState", ""))
             self._encoder_heartbeat[node] = (cob_id, layout.writer(("NmtState", "")))
             self._route_cob_id(cob_id, 1, self._decode_encoder_heartbeat, (node, reader))
 
-        layout = self._layout("SSI2", length=8, extended=True)
+        layout = self._layout("SSI2", SlopeReading, length=8, extended=True)
         fields = (
             ("PitchAngle", "deg"),
             ("RollAngle", "deg"),
@@ -819,17 +327,17 @@ class Codec:
         self._ssi2 = (_sa(layout.frame_id, a.inclinometer), layout.writer(*fields))
         self._route_pgn(layout, a.inclinometer, 8, self._decode_ssi2, layout.reader(*fields))
 
-        layout = self._layout("N2K_PositionRapid", length=8, extended=True)
+        layout = self._layout("N2K_PositionRapid", GnssRapidPosition, length=8, extended=True)
         fields = (("Latitude", "deg"), ("Longitude", "deg"))
         self._rapid = (_sa(layout.frame_id, a.gnss), layout.writer(*fields))
         self._route_pgn(layout, a.gnss, 8, self._decode_rapid, layout.reader(*fields))
 
-        layout = self._layout("N2K_VesselHeading", length=8, extended=True)
+        layout = self._layout("N2K_VesselHeading", GnssHeading, length=8, extended=True)
         fields = (("SID", ""), ("Heading", "rad"), ("Deviation", "rad"), ("Variation", "rad"), ("Reference", ""))
         self._heading = (_sa(layout.frame_id, a.gnss), layout.writer(*fields))
         self._route_pgn(layout, a.gnss, 8, self._decode_heading, layout.reader(*fields))
 
-        layout = self._layout("N2K_GnssPositionData", length=47, extended=True)
+        layout = self._layout("N2K_GnssPositionData", GnssPositionData, length=47, extended=True)
         if _pgn(layout.frame_id) != PGN_POSITION_DATA:
             raise DbcError(f"DBC message N2K_GnssPositionData: PGN must be {PGN_POSITION_DATA}")
         fields = (
@@ -855,7 +363,7 @@ class Codec:
         self._position_data_reader = layout.reader(*fields)
         self._route_pgn(layout, a.gnss, 8, self._decode_position_data_frame, PGN_POSITION_DATA)
 
-        layout = self._layout("EstopStatus", length=8, extended=True)
+        layout = self._layout("EstopStatus", EstopStatus, length=8, extended=True)
         fields = (("StopState", ""), ("RadioLink", ""), ("RollingCounter", ""))
         self._estop = (_sa(layout.frame_id, a.estop), layout.writer(*fields))
         self._route_pgn(layout, a.estop, 8, self._decode_estop, (a.estop, layout.reader(*fields)))
@@ -900,7 +408,7 @@ class Codec:
     def _drop(self, reason: str) -> None:
         self.drops[reason] += 1
 
-    def _decode_avc(self, data: bytes, arg: tuple[int, _Reader], t: float) -> ValveCommandReading | None:
+    def _decode_avc(self, data: bytes, arg: tuple[int, Reader], t: float) -> ValveCommandReading | None:
         valve, reader = arg
         port, state_raw, fail_safe_raw, extended = reader.read(data)
         port_f, _, _, ext_f = reader.fields
@@ -918,7 +426,7 @@ class Codec:
             return None
         return ValveCommandReading(valve, flow_pct, state, fail_safe, t, t)
 
-    def _decode_avef(self, data: bytes, arg: tuple[int, _Reader], t: float) -> ValveFlowEstimate | None:
+    def _decode_avef(self, data: bytes, arg: tuple[int, Reader], t: float) -> ValveFlowEstimate | None:
         valve, reader = arg
         extend, retract, state_raw, fail_safe_raw, reason, limit_raw = reader.read(data)
         extend_f, retract_f = reader.fields[0], reader.fields[1]
@@ -932,20 +440,18 @@ class Codec:
         retract_pct = retract / retract_f.divisor + retract_f.offset if retract <= retract_f.raw_max else NAN
         return ValveFlowEstimate(valve, extend_pct, retract_pct, state, fail_safe, limit, reason, t, t)
 
-    def _decode_heartbeat(self, data: bytes, reader: _Reader, t: float) -> ControllerHeartbeat | None:
+    def _decode_heartbeat(self, data: bytes, reader: Reader, t: float) -> ControllerHeartbeat | None:
         (sequence,) = reader.read(data)
         sa = self.addresses.controller
-        if sequence <= _HEARTBEAT_LAST:
+        if sequence <= heartbeat.LAST:
             previous = self._heartbeat_sequence.get(sa)
             self._heartbeat_sequence[sa] = sequence
-            if previous is not None:
-                expected = 0 if previous == _HEARTBEAT_INITIAL else (previous + 1) % (_HEARTBEAT_LAST + 1)
-                if sequence != expected:
-                    self._drop(DROP_STALE_COUNTER)
-                    return None
-        elif sequence == _HEARTBEAT_INITIAL:
+            if previous is not None and sequence != heartbeat.next_sequence(previous):
+                self._drop(DROP_STALE_COUNTER)
+                return None
+        elif sequence == heartbeat.INITIAL:
             self._heartbeat_sequence[sa] = sequence
-        elif sequence in (_HEARTBEAT_ERROR, _HEARTBEAT_SHUTDOWN):
+        elif sequence in heartbeat.RESTARTS:
             # After an error or a shutdown the sender restarts its count: accept the next one.
             self._heartbeat_sequence.pop(sa, None)
         else:
@@ -953,7 +459,7 @@ class Codec:
             return None
         return ControllerHeartbeat(sequence, t, t)
 
-    def _decode_nmt(self, data: bytes, reader: _Reader, t: float) -> NmtCommandReading | None:
+    def _decode_nmt(self, data: bytes, reader: Reader, t: float) -> NmtCommandReading | None:
         command_raw, node_id = reader.read(data)
         command = _NMT_COMMANDS.get(command_raw)
         if command is None or node_id > 127:
@@ -961,7 +467,7 @@ class Codec:
             return None
         return NmtCommandReading(command, node_id, t, t)
 
-    def _decode_encoder(self, data: bytes, arg: tuple[int, _Reader, float, float, int], t: float) -> EncoderReading | None:
+    def _decode_encoder(self, data: bytes, arg: tuple[int, Reader, float, float, int], t: float) -> EncoderReading | None:
         node, reader, rad_per_count, zero_rad, counts_per_rev = arg
         position, speed = reader.read(data)
         if position >= counts_per_rev:
@@ -970,7 +476,7 @@ class Codec:
         angle = (position * rad_per_count - zero_rad + math.pi) % TAU - math.pi
         return EncoderReading(node, angle, speed * 10.0 * rad_per_count, position, t, t)
 
-    def _decode_encoder_heartbeat(self, data: bytes, arg: tuple[int, _Reader], t: float) -> EncoderHeartbeat | None:
+    def _decode_encoder_heartbeat(self, data: bytes, arg: tuple[int, Reader], t: float) -> EncoderHeartbeat | None:
         node, reader = arg
         (state_raw,) = reader.read(data)
         state = _NMT_STATES.get(state_raw)
@@ -979,7 +485,7 @@ class Codec:
             return None
         return EncoderHeartbeat(node, state, t, t)
 
-    def _decode_ssi2(self, data: bytes, reader: _Reader, t: float) -> SlopeReading | None:
+    def _decode_ssi2(self, data: bytes, reader: Reader, t: float) -> SlopeReading | None:
         pitch, roll, _, pitch_fom, _, roll_fom, latency = reader.read(data)
         if pitch_fom >= FigureOfMerit.ERROR or roll_fom >= FigureOfMerit.ERROR:
             self._drop(DROP_BAD_FOM)
@@ -1000,7 +506,7 @@ class Codec:
             t_sample = t
         return SlopeReading(pitch_rad, roll_rad, _FOMS[pitch_fom], _FOMS[roll_fom], latency_s, t_sample, t)
 
-    def _decode_rapid(self, data: bytes, reader: _Reader, t: float) -> GnssRapidPosition | None:
+    def _decode_rapid(self, data: bytes, reader: Reader, t: float) -> GnssRapidPosition | None:
         lat, lon = reader.read(data)
         lat_f, lon_f = reader.fields
         if lat == lat_f.not_available or lon == lon_f.not_available:
@@ -1011,7 +517,7 @@ class Codec:
             return None
         return GnssRapidPosition(lat / lat_f.divisor + lat_f.offset, lon / lon_f.divisor + lon_f.offset, t, t)
 
-    def _decode_heading(self, data: bytes, reader: _Reader, t: float) -> GnssHeading | None:
+    def _decode_heading(self, data: bytes, reader: Reader, t: float) -> GnssHeading | None:
         sid, heading, deviation, variation, reference_raw = reader.read(data)
         _, heading_f, deviation_f, variation_f, _ = reader.fields
         if heading == heading_f.not_available:
@@ -1085,7 +591,7 @@ class Codec:
             reference_station_type=station_type,
         )
 
-    def _decode_estop(self, data: bytes, arg: tuple[int, _Reader], t: float) -> EstopStatus | None:
+    def _decode_estop(self, data: bytes, arg: tuple[int, Reader], t: float) -> EstopStatus | None:
         sa, reader = arg
         state, link, counter = reader.read(data)
         previous = self._estop_counter.get(sa)
@@ -1134,7 +640,7 @@ class Codec:
 
     def encode_heartbeat(self, sequence: int) -> Frame:
         """Controller heartbeat: `sequence` 0..250 cycling, 251 first, 254 error, 255 shutdown."""
-        if not (0 <= sequence <= _HEARTBEAT_INITIAL or sequence in (_HEARTBEAT_ERROR, _HEARTBEAT_SHUTDOWN)):
+        if not heartbeat.is_sequence(sequence):
             raise ValueError(f"heartbeat sequence {sequence} not in 0..251, 254, 255")
         frame_id, writer = self._heartbeat
         return Frame(frame_id, writer.pack(sequence), True)
@@ -1268,14 +774,14 @@ class Codec:
         return Frame(frame_id, data, True)
 
 
-def _optional(raw: int, f: _Field) -> float:
+def _optional(raw: int, f: Field) -> float:
     """Physical value of `raw`, or NaN if it is outside the DBC range (not available / error)."""
     if f.raw_min <= raw <= f.raw_max:
         return raw / f.divisor + f.offset
     return NAN
 
 
-def _raw_or_na(value: float, f: _Field) -> int:
+def _raw_or_na(value: float, f: Field) -> int:
     return f.not_available if math.isnan(value) else f.to_raw(value)
 
 

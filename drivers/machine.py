@@ -8,7 +8,8 @@ from __future__ import annotations
 import functools
 from typing import Any
 
-from drivers.codec import Addresses, Codec, EncoderScale, load_dbc
+from drivers.codec import Addresses, Codec, EncoderScale
+from drivers.dbc import load_dbc
 
 
 @functools.cache

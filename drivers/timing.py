@@ -18,7 +18,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from drivers.codec import Codec, ControllerHeartbeat, EncoderReading, ValveCommandReading
+from drivers.codec import Codec
+from drivers.readings import ControllerHeartbeat, EncoderReading, ValveCommandReading
 from drivers.frames import Frame
 
 # An interval this many nominal periods long is a gap (the valve nodes' command timeout).

@@ -16,8 +16,8 @@ import numpy as np
 
 from daemon.geometry import frames, geodesy
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
-from drivers.codec import (
-    Codec,
+from drivers.codec import Codec
+from drivers.readings import (
     ControllerHeartbeat,
     FailSafeMode,
     FigureOfMerit,
@@ -216,7 +216,7 @@ class SimMachine:
             elif source in self._fault_silenced:
                 self.silenced.discard(source)
                 self._fault_silenced.discard(source)
-        from drivers.codec import EstopState
+        from drivers.readings import EstopState
 
         pressed = faults.find(t, "estop", "pressed") is not None
         if pressed:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drivers.codec import FailSafeMode, LimitStatus, ValveState
+from drivers.readings import FailSafeMode, LimitStatus, ValveState
 
 HEARTBEAT_INITIAL = 251
 HEARTBEAT_MAX = 250

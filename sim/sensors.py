@@ -14,14 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.codec import (
-    Codec,
-    EstopState,
-    GnssMethod,
-    NmtCommand,
-    NmtState,
-    RadioLink,
-)
+from drivers.codec import Codec
+from drivers.readings import EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
 from drivers.frames import Frame
 
 FIX_METHOD = {

@@ -222,7 +222,7 @@ class BusMonitor:
         import can
 
         from drivers.bus import from_message
-        from drivers.codec import EncoderReading, ValveCommandReading
+        from drivers.readings import EncoderReading, ValveCommandReading
         from drivers.machine import codec_for
 
         self._from_message = from_message

@@ -192,7 +192,7 @@ def _sources(settings: Any) -> dict[str, Heard]:
 
 
 def _key(reading: Any) -> str | None:
-    from drivers import codec as c
+    from drivers import readings as c
 
     if isinstance(reading, c.EncoderReading):
         return f"encoder:{reading.node_id}"
@@ -218,7 +218,7 @@ def listen(settings: Any, listen_s: float, start_encoders: bool,
     """Open the configured bus, listen `listen_s` seconds, decode everything heard."""
     from daemon.settings import can_bus_kwargs
     from drivers.bus import from_message, open_bus, to_message
-    from drivers.codec import NmtCommand
+    from drivers.readings import NmtCommand
     from drivers.errors import BusError
     from drivers.machine import codec_for
 
@@ -270,7 +270,7 @@ def listen(settings: Any, listen_s: float, start_encoders: bool,
 
 
 def rate_lines(sources: dict[str, Heard], listen_s: float) -> list[Line]:
-    from drivers.codec import NmtState
+    from drivers.readings import NmtState
 
     lines = []
     for key, heard in sources.items():
@@ -303,7 +303,7 @@ def state_lines(settings: Any, sources: dict[str, Heard], codec: Any) -> list[Li
     """GNSS fix, valve nodes, inclinometer quality, e-stop and encoder NMT state, drops."""
     from daemon.estimation.pose import FIX_RANK
     from daemon.settings import FIX_NAMES
-    from drivers.codec import (FailSafeMode, FigureOfMerit, LimitStatus, NmtState, RadioLink, EstopState, ValveState)
+    from drivers.readings import EstopState, FailSafeMode, FigureOfMerit, LimitStatus, NmtState, RadioLink, ValveState
 
     lines = []
     position = sources["gnss_position"].last

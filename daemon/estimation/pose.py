@@ -26,7 +26,7 @@ from filterpy.kalman import KalmanFilter
 
 from daemon.geometry import frames, geodesy
 from daemon.settings import FIX_NAMES, Settings, SiteSettings
-from drivers.codec import GnssHeading, GnssMethod, GnssPositionData, GnssRapidPosition
+from drivers.readings import GnssHeading, GnssMethod, GnssPositionData, GnssRapidPosition
 
 CHI2_3DOF_999 = 16.266
 CHI2_1DOF_999 = 10.828

@@ -21,7 +21,7 @@ from daemon.geometry import frames
 from daemon.geometry.frames import boom_plane_pitch_rad
 from daemon.geometry.kinematics import Pose, forward, front_points_body_many
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
-from drivers.codec import (
+from drivers.readings import (
     EncoderReading,
     FigureOfMerit,
     GnssHeading,

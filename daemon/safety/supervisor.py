@@ -27,7 +27,7 @@ import numpy as np
 
 from daemon.geometry.kinematics import FRONT_PARTS
 from daemon.settings import JOINT_NAMES, Settings
-from drivers.codec import EstopState, LimitStatus, NmtState, RadioLink, ValveState
+from drivers.readings import EstopState, LimitStatus, NmtState, RadioLink, ValveState
 
 
 class Reaction(enum.IntEnum):

@@ -17,7 +17,7 @@ import pytest
 
 from daemon.settings import HUB_TOLERANCE_OVERRIDES
 from drivers.bus import from_message
-from drivers.codec import ValveCommandReading, ValveState
+from drivers.readings import ValveCommandReading, ValveState
 from drivers.machine import codec_for
 from tests.e2e.conftest import backhoe
 
@@ -154,7 +154,7 @@ class OnsetWatch(ValveWatch):
         super().__init__(settings, transport)
 
     def _run(self):
-        from drivers.codec import EstopState, EstopStatus
+        from drivers.readings import EstopState, EstopStatus
 
         while not self._stop.is_set():
             msg = self.bus.recv(0.05)

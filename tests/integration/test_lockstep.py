@@ -11,7 +11,7 @@ from daemon.app import run_lockstep
 from daemon.loop import Controller
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.safety.lifecycle import Lifecycle
-from drivers.codec import ValveCommandReading
+from drivers.readings import ValveCommandReading
 from drivers.machine import codec_for
 from sim.machine import SimMachine
 

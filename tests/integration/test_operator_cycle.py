@@ -32,7 +32,7 @@ from daemon.product_model.asbuilt import AsBuiltStore
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.asbuilt_writer import AsBuiltWriter
 from daemon.settings import CONFIG_DIR, load_site_file
-from drivers.codec import ValveState
+from drivers.readings import ValveState
 from sim import settings as sim_config
 
 JOB = CONFIG_DIR / "demo-job.toml"

@@ -19,7 +19,7 @@ from daemon.app import run_lockstep
 from daemon.loop import Commands
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.safety.lifecycle import Lifecycle
-from drivers.codec import EstopState, FigureOfMerit, LimitStatus, NmtCommand
+from drivers.readings import EstopState, FigureOfMerit, LimitStatus, NmtCommand
 
 pytestmark = pytest.mark.safety
 

@@ -6,14 +6,7 @@ import dataclasses
 
 import pytest
 
-from drivers.codec import (
-    EncoderReading,
-    EstopState,
-    FailSafeMode,
-    NmtCommand,
-    ValveCommand,
-    ValveState,
-)
+from drivers.readings import EncoderReading, EstopState, FailSafeMode, NmtCommand, ValveCommand, ValveState
 from drivers.machine import codec_for
 from sim.faults import FaultError, parse_spec
 from sim.machine import SimMachine
@@ -132,7 +125,7 @@ def test_gnss_float_and_no_fix(settings, sim_settings):
 
 
 def test_estop_pressed_goes_out_on_the_bus(settings, sim_settings):
-    from drivers.codec import EstopStatus as EstopReading
+    from drivers.readings import EstopStatus as EstopReading
 
     m, codec = machine(settings, sim_settings, "estop.pressed@0.3")
     readings, _ = drive(m, codec, 0.6)

@@ -9,7 +9,7 @@ import pytest
 
 from daemon.cli import main
 from daemon.cli.can import bus_timing
-from drivers.codec import ValveCommand
+from drivers.readings import ValveCommand
 from drivers.machine import codec_for
 
 

@@ -13,13 +13,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.codec import (
-    Addresses,
-    Codec,
+from drivers.codec import Addresses, Codec, EncoderScale, wrap_to_pi
+from drivers.dbc import load_dbc
+from drivers.readings import (
     ControllerHeartbeat,
     EncoderHeartbeat,
     EncoderReading,
-    EncoderScale,
     EstopState,
     EstopStatus,
     FailSafeMode,
@@ -39,8 +38,6 @@ from drivers.codec import (
     ValveCommandReading,
     ValveFlowEstimate,
     ValveState,
-    load_dbc,
-    wrap_to_pi,
 )
 from drivers.frames import Frame, format_candump, parse_candump
 
@@ -906,7 +903,7 @@ def test_codec_frames_reencode_identically_in_cantools(valve: int, signed: float
 # ----------------------------------------------------------------------------- purity
 
 
-@pytest.mark.parametrize("module", ["frames.py", "codec.py", "fastpacket.py", "errors.py"])
+@pytest.mark.parametrize("module", ["frames.py", "codec.py", "dbc.py", "readings.py", "heartbeat.py", "fastpacket.py", "errors.py"])
 def test_pure_modules_import_no_bus_loop_or_zenoh(module: str) -> None:
     tree = ast.parse((DRIVERS / module).read_text())
     imported = set()

@@ -9,8 +9,9 @@ from pathlib import Path
 import cantools
 import pytest
 
-from drivers import codec as codec_module
-from drivers.codec import DEFAULT_DBC_PATH, Codec, load_dbc, load_dbc_string
+from drivers import readings
+from drivers.codec import Codec
+from drivers.dbc import DEFAULT_DBC_PATH, load_dbc, load_dbc_string
 from drivers.errors import DbcError, DriverError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -123,21 +124,21 @@ def test_fast_packet_comment_says_reassembled(db) -> None:
 
 
 ENUM_SIGNALS = [
-    ("AuxValveCmd_Boom", "ValveState", codec_module.ValveState),
-    ("AuxValveCmd_Boom", "FailSafeMode", codec_module.FailSafeMode),
-    ("AuxValveEstFlow_Swing", "ValveState", codec_module.ValveState),
-    ("AuxValveEstFlow_Swing", "FailSafeMode", codec_module.FailSafeMode),
-    ("AuxValveEstFlow_Swing", "LimitStatus", codec_module.LimitStatus),
-    ("NMT_Command", "CommandSpecifier", codec_module.NmtCommand),
-    ("EncSwing_Heartbeat", "NmtState", codec_module.NmtState),
-    ("SSI2", "PitchFigureOfMerit", codec_module.FigureOfMerit),
-    ("SSI2", "RollFigureOfMerit", codec_module.FigureOfMerit),
-    ("SSI2", "PitchCompensation", codec_module.SlopeCompensation),
-    ("N2K_GnssPositionData", "Method", codec_module.GnssMethod),
-    ("N2K_GnssPositionData", "GnssType", codec_module.GnssType),
-    ("N2K_GnssPositionData", "RefStationType", codec_module.GnssType),
-    ("EstopStatus", "StopState", codec_module.EstopState),
-    ("EstopStatus", "RadioLink", codec_module.RadioLink),
+    ("AuxValveCmd_Boom", "ValveState", readings.ValveState),
+    ("AuxValveCmd_Boom", "FailSafeMode", readings.FailSafeMode),
+    ("AuxValveEstFlow_Swing", "ValveState", readings.ValveState),
+    ("AuxValveEstFlow_Swing", "FailSafeMode", readings.FailSafeMode),
+    ("AuxValveEstFlow_Swing", "LimitStatus", readings.LimitStatus),
+    ("NMT_Command", "CommandSpecifier", readings.NmtCommand),
+    ("EncSwing_Heartbeat", "NmtState", readings.NmtState),
+    ("SSI2", "PitchFigureOfMerit", readings.FigureOfMerit),
+    ("SSI2", "RollFigureOfMerit", readings.FigureOfMerit),
+    ("SSI2", "PitchCompensation", readings.SlopeCompensation),
+    ("N2K_GnssPositionData", "Method", readings.GnssMethod),
+    ("N2K_GnssPositionData", "GnssType", readings.GnssType),
+    ("N2K_GnssPositionData", "RefStationType", readings.GnssType),
+    ("EstopStatus", "StopState", readings.EstopState),
+    ("EstopStatus", "RadioLink", readings.RadioLink),
 ]
 
 
@@ -150,7 +151,7 @@ def test_value_tables_match_the_codec_enums(db, message: str, signal: str, enum)
 
 def test_heading_reference_table_covers_codec_enum(db) -> None:
     choices = db.get_message_by_name("N2K_VesselHeading").get_signal_by_name("Reference").choices
-    assert {m.value for m in codec_module.HeadingReference} <= set(choices)
+    assert {m.value for m in readings.HeadingReference} <= set(choices)
 
 
 def test_named_value_tables_are_declared(db) -> None:
@@ -297,5 +298,5 @@ def test_codec_follows_the_dbc_layout() -> None:
             ' SG_ RollingCounter : 16|4@1+ (1,0) [0|15] "" Controller',
         )
     )
-    frame = Codec(db).encode_estop(codec_module.EstopState.RELEASED, codec_module.RadioLink.OK, 3)
+    frame = Codec(db).encode_estop(readings.EstopState.RELEASED, readings.RadioLink.OK, 3)
     assert frame.data == bytes.fromhex("F4FFF3FFFFFFFFFF")

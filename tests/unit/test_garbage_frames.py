@@ -11,7 +11,7 @@ from daemon.app import run_lockstep
 from daemon.loop import Controller, HoldStill
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.settings import load_file
-from drivers.codec import ValveState
+from drivers.readings import ValveState
 from drivers.frames import Frame
 from drivers.machine import codec_for
 

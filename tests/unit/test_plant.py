@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from drivers.codec import FailSafeMode, ValveState
+from drivers.readings import FailSafeMode, ValveState
 from sim.hydraulics import flow_share
 from sim.machine import make_plant
 from sim.nodes import ValveNode
