@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 
@@ -22,18 +22,10 @@ from daemon.control.reference import RampReference
 from daemon.estimation.state import Estimator, MachineState
 from daemon.geometry.frames import boom_plane_pitch_rad
 from daemon.safety.lifecycle import Lifecycle
-from daemon.safety.supervisor import (
-    ENCODER_HEARTBEAT_PERIOD_S,
-    ENCODER_PERIOD_S,
-    SOURCE_PERIODS_S,
-    VALVE_FLOW_PERIOD_S,
-    Alarm,
-    BusHealth,
-    Reaction,
-    Supervisor,
-)
+from daemon.safety.supervisor import Alarm, BusHealth, Reaction, Supervisor
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.codec import Codec
+from drivers.frames import Frame
 from drivers.readings import (
     EncoderHeartbeat,
     EncoderReading,
@@ -48,7 +40,6 @@ from drivers.readings import (
     ValveFlowEstimate,
     ValveState,
 )
-from drivers.frames import Frame
 
 HEARTBEAT_INITIAL = 251
 HEARTBEAT_SHUTDOWN = 255
@@ -61,10 +52,23 @@ RAMP_LEAD_SHARE = 0.5
 # Inputs
 
 
-class SensorCache:
-    """The latest reading of every source, by joint where a reading belongs to one."""
+# The sources other than the joints' and the valves', by the attribute of the sensor cache that
+# holds their latest reading, and the kind of reading each sends.
+SOURCES: dict[str, type] = {
+    "slope": SlopeReading,
+    "gnss_rapid": GnssRapidPosition,
+    "gnss_heading": GnssHeading,
+    "gnss_position": GnssPositionData,
+    "estop": EstopStatus,
+}
 
-    def __init__(self, settings: Settings):
+
+class SensorCache:
+    """The latest reading of every source, by joint where a reading belongs to one, and the
+    period each kind of reading is sent at (`Codec.periods_s`: the DBC's)."""
+
+    def __init__(self, settings: Settings, periods_s: Mapping[type, float]):
+        self.periods_s = periods_s
         self.joint_of_node = {joint.encoder_node: name for name, joint in settings.joints.items()}
         self.valve_flows_expected = {joint.valve for _, joint in settings.joints.items()}
         self.encoders: dict[str, EncoderReading] = {}
@@ -79,17 +83,18 @@ class SensorCache:
     def ages(self, t_s: float) -> dict[str, tuple[float | None, float]]:
         """Per source: (seconds since its last frame or None if never heard, its period)."""
         out: dict[str, tuple[float | None, float]] = {}
+        periods = self.periods_s
         for name in self.joint_of_node.values():
             r = self.encoders.get(name)
-            out[f"{name} encoder"] = (None if r is None else t_s - r.t_rx_s, ENCODER_PERIOD_S)
+            out[f"{name} encoder"] = (None if r is None else t_s - r.t_rx_s, periods[EncoderReading])
             h = self.encoder_states.get(name)
-            out[f"{name} encoder heartbeat"] = (None if h is None else t_s - h.t_rx_s, ENCODER_HEARTBEAT_PERIOD_S)
-        for name, period in SOURCE_PERIODS_S.items():
+            out[f"{name} encoder heartbeat"] = (None if h is None else t_s - h.t_rx_s, periods[EncoderHeartbeat])
+        for name, kind in SOURCES.items():
             r = getattr(self, name)
-            out[name] = (None if r is None else t_s - r.t_rx_s, period)
+            out[name] = (None if r is None else t_s - r.t_rx_s, periods[kind])
         for valve in sorted(self.valve_flows_expected):
             r = self.valve_flows.get(valve)
-            out[f"valve {valve} flow"] = (None if r is None else t_s - r.t_rx_s, VALVE_FLOW_PERIOD_S)
+            out[f"valve {valve} flow"] = (None if r is None else t_s - r.t_rx_s, periods[ValveFlowEstimate])
         return out
 
     def stale(self, t_s: float, periods: int, t_start_s: float = -math.inf) -> list[str]:
@@ -355,7 +360,7 @@ class Controller:
         self.cycle = cycle
         self.codec = codec
         self.operator = operator or HoldStill()
-        self.sensors = SensorCache(settings)
+        self.sensors = SensorCache(settings, codec.periods_s)
         self.estimator = Estimator(settings, site or SiteSettings(), protection)
         self.overdig_max_m = 0.0  # deepest the bucket has been below the design
         self.bus = BusHealth()  # the service updates it

@@ -19,8 +19,8 @@ from typing import Any, Iterable
 import numpy as np
 
 from drivers.codec import Codec
-from drivers.readings import ControllerHeartbeat, EncoderReading, ValveCommandReading
 from drivers.frames import Frame
+from drivers.readings import ControllerHeartbeat, EncoderReading, ValveCommandReading
 
 # An interval this many nominal periods long is a gap (the valve nodes' command timeout).
 GAP_PERIODS = 3

@@ -17,15 +17,22 @@ import numpy as np
 from daemon.geometry import frames, geodesy
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.codec import Codec
+from drivers.frames import Frame
 from drivers.readings import (
     ControllerHeartbeat,
+    EncoderHeartbeat,
+    EncoderReading,
+    EstopStatus,
     FailSafeMode,
     FigureOfMerit,
+    GnssHeading,
     GnssPositionData,
+    GnssRapidPosition,
     NmtCommandReading,
+    SlopeReading,
     ValveCommandReading,
+    ValveFlowEstimate,
 )
-from drivers.frames import Frame
 from sim.faults import FaultSet, parse_specs
 from sim.hydraulics import L_MIN, MPA, Figures
 from sim.nodes import ValveNode
@@ -36,18 +43,17 @@ from sim.soil import SoilModel, soil_class
 from sim.terrain import Terrain
 from sim.truck import TruckBed
 
-# Transmission periods of DESIGN.md's message set, in seconds.
-PERIODS_S = {
-    "encoder": 0.010,
-    "encoder_heartbeat": 0.100,
-    "slope": 0.010,
-    "gnss_rapid": 0.100,
-    "gnss_heading": 0.100,
-    "gnss_position": 1.000,
-    "valve_flow": 0.020,
-    "estop": 0.050,
-}
-
+# What the simulated nodes send, each by the kind of reading it decodes to.
+SENT = (
+    EncoderReading,
+    EncoderHeartbeat,
+    SlopeReading,
+    GnssRapidPosition,
+    GnssHeading,
+    GnssPositionData,
+    ValveFlowEstimate,
+    EstopStatus,
+)
 SLOPE_LATENCY_S = 0.005
 SECONDS_PER_DAY = 86400.0
 
@@ -123,7 +129,8 @@ class SimMachine:
             heartbeat_timeout_s=machine.valves.heartbeat_timeout_s,
         )
         self.estop = EstopNode()
-        self.period_steps = {name: max(1, round(period / self.step_s)) for name, period in PERIODS_S.items()}
+        # Each kind of frame the nodes send, every so many physics steps: its period is the DBC's.
+        self.period_steps = {kind: max(1, round(codec.periods_s[kind] / self.step_s)) for kind in SENT}
         # no source is due on a step that is not a multiple of all their periods' divisor
         self._emit_every = math.gcd(*self.period_steps.values())
         self.outbox: list[Frame] = []
@@ -229,7 +236,7 @@ class SimMachine:
         """Put on the outbox what the nodes send at physics step `step` (advance_to calls it
         only on steps that are a multiple of `_emit_every`)."""
         codec, out, periods = self.codec, self.outbox, self.period_steps
-        if step % periods["encoder"] == 0:
+        if step % periods[EncoderReading] == 0:
             sent = False
             faults = self.faults if self.faults.faults else None
             gauss = self.noise.gauss
@@ -254,24 +261,24 @@ class SimMachine:
                 out.extend(frames)
             if sent:
                 self.latency.burst(self.t_s)
-        if step % periods["encoder_heartbeat"] == 0:
+        if step % periods[EncoderHeartbeat] == 0:
             for _, node in self.encoders.values():
                 out.extend(node.heartbeat(codec))
         silenced = self.silenced
-        if step % periods["slope"] == 0 and "slope" not in silenced:
+        if step % periods[SlopeReading] == 0 and "slope" not in silenced:
             out.append(self._slope_frame())
-        if step % periods["valve_flow"] == 0 and "valve_flow" not in silenced:
+        if step % periods[ValveFlowEstimate] == 0 and "valve_flow" not in silenced:
             for valve, name in self.valve_of.items():
                 joint = self.joints[name]
                 extend, retract, state, fail_safe, limit = self.valves.status(valve, joint.spool, joint.at_end_stop)
                 out.append(codec.encode_valve_flow(valve, extend, retract, state, fail_safe, limit))
-        if step % periods["estop"] == 0 and "estop" not in silenced:
+        if step % periods[EstopStatus] == 0 and "estop" not in silenced:
             out.append(self.estop.frame(codec))
         if "gnss" in silenced:
             return
-        rapid = step % periods["gnss_rapid"] == 0
-        heading_due = step % periods["gnss_heading"] == 0
-        position = step % periods["gnss_position"] == 0
+        rapid = step % periods[GnssRapidPosition] == 0
+        heading_due = step % periods[GnssHeading] == 0
+        position = step % periods[GnssPositionData] == 0
         if rapid or heading_due or position:
             lat, lon, h, azimuth = self._antenna()
             no_fix = self.fix() == "none"

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.codec import Codec
-from drivers.readings import EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
 from drivers.frames import Frame
+from drivers.readings import EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
 
 FIX_METHOD = {
     "none": GnssMethod.NO_GNSS,

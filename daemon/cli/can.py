@@ -71,14 +71,15 @@ def serve_hub(host: str, port: int, interface: str = "virtual", channel: str = "
 def bus_timing(settings, records) -> dict:
     """`drivers.timing.message_periods` of captured (time, frame) records, with the machine's
     nominal periods and names."""
-    from daemon.safety.supervisor import ENCODER_PERIOD_S
     from drivers.machine import codec_for
+    from drivers.readings import EncoderReading
     from drivers.timing import message_periods
 
+    codec = codec_for(settings)
     nominal = {"valve command": settings.control.period_s, "heartbeat": settings.valves.heartbeat_period_s,
-               "encoder": ENCODER_PERIOD_S}
+               "encoder": codec.periods_s[EncoderReading]}
     joints = settings.joints.items()
-    return message_periods(records, codec_for(settings), nominal, {j.encoder_node: n for n, j in joints},
+    return message_periods(records, codec, nominal, {j.encoder_node: n for n, j in joints},
                            {j.valve: n for n, j in joints})
 
 

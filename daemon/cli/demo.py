@@ -222,8 +222,8 @@ class BusMonitor:
         import can
 
         from drivers.bus import from_message
-        from drivers.readings import EncoderReading, ValveCommandReading
         from drivers.machine import codec_for
+        from drivers.readings import EncoderReading, ValveCommandReading
 
         self._from_message = from_message
         self._types = (EncoderReading, ValveCommandReading)

@@ -167,25 +167,28 @@ class Heard:
     last: Any = None
 
 
-def _sources(settings: Any) -> dict[str, Heard]:
+def _sources(settings: Any, periods_s: Any) -> dict[str, Heard]:
+    """What the doctor listens for, each with its period (`Codec.periods_s`: the DBC's)."""
+    from drivers import readings as r
+
     a = settings.can.addresses
     out: dict[str, Heard] = {}
     for name, joint in settings.joints.items():
         node = joint.encoder_node
         hint = f"check the encoder's power, wiring and node id (machine file [joints.{name}] encoder_node = {node:#04x})"
-        out[f"encoder:{node}"] = Heard(f"{name} encoder position (node {node:#04x}, TPDO1)", 0.010, hint)
-        out[f"encoder_hb:{node}"] = Heard(f"{name} encoder heartbeat (node {node:#04x})", 0.100, hint)
-    out["slope"] = Heard(f"inclinometer SSI2 (SA {a.inclinometer:#04x})", 0.010,
+        out[f"encoder:{node}"] = Heard(f"{name} encoder position (node {node:#04x}, TPDO1)", periods_s[r.EncoderReading], hint)
+        out[f"encoder_hb:{node}"] = Heard(f"{name} encoder heartbeat (node {node:#04x})", periods_s[r.EncoderHeartbeat], hint)
+    out["slope"] = Heard(f"inclinometer SSI2 (SA {a.inclinometer:#04x})", periods_s[r.SlopeReading],
                          f"check the inclinometer's power, wiring and source address ([can.addresses] inclinometer = {a.inclinometer:#04x})")
     gnss_hint = f"check the GNSS receiver's NMEA 2000 output and source address ([can.addresses] gnss = {a.gnss:#04x})"
-    out["gnss_rapid"] = Heard(f"GNSS position rapid update 129025 (SA {a.gnss:#04x})", 0.100, gnss_hint)
-    out["gnss_heading"] = Heard(f"GNSS heading 127250 (SA {a.gnss:#04x})", 0.100, gnss_hint)
-    out["gnss_position"] = Heard(f"GNSS position data 129029 (SA {a.gnss:#04x})", 1.000, gnss_hint)
-    out["estop"] = Heard(f"remote e-stop receiver (SA {a.estop:#04x})", 0.050,
+    out["gnss_rapid"] = Heard(f"GNSS position rapid update 129025 (SA {a.gnss:#04x})", periods_s[r.GnssRapidPosition], gnss_hint)
+    out["gnss_heading"] = Heard(f"GNSS heading 127250 (SA {a.gnss:#04x})", periods_s[r.GnssHeading], gnss_hint)
+    out["gnss_position"] = Heard(f"GNSS position data 129029 (SA {a.gnss:#04x})", periods_s[r.GnssPositionData], gnss_hint)
+    out["estop"] = Heard(f"remote e-stop receiver (SA {a.estop:#04x})", periods_s[r.EstopStatus],
                          f"check the e-stop receiver's power and source address ([can.addresses] estop = {a.estop:#04x})")
     for name, joint in settings.joints.items():
         out[f"valve:{joint.valve}"] = Heard(
-            f"valve {joint.valve} ({name}) estimated flow (SA {a.valve_block:#04x})", 0.020,
+            f"valve {joint.valve} ({name}) estimated flow (SA {a.valve_block:#04x})", periods_s[r.ValveFlowEstimate],
             f"check the valve block's power and source address ([can.addresses] valve_block = {a.valve_block:#04x}) "
             f"and [joints.{name}] valve = {joint.valve}")
     return out
@@ -218,12 +221,12 @@ def listen(settings: Any, listen_s: float, start_encoders: bool,
     """Open the configured bus, listen `listen_s` seconds, decode everything heard."""
     from daemon.settings import can_bus_kwargs
     from drivers.bus import from_message, open_bus, to_message
-    from drivers.readings import NmtCommand
     from drivers.errors import BusError
     from drivers.machine import codec_for
+    from drivers.readings import NmtCommand
 
     codec = codec_for(settings)
-    sources = _sources(settings)
+    sources = _sources(settings, codec.periods_s)
     try:
         bus = open_bus(can_bus_kwargs(settings.can))
     except BusError as exc:
@@ -476,10 +479,12 @@ def check_design_allowance(settings: Any) -> list[Line]:
     settled: the tolerance less `design_height_sigmas` of the pose filter's settled height
     deviation. At zero or less the bucket is held above the design and a job never reaches it."""
     from daemon.estimation.pose import settled_height_std_m
-    from daemon.safety.supervisor import SOURCE_PERIODS_S, design_allowance_m
+    from daemon.safety.supervisor import design_allowance_m
+    from drivers.machine import codec_for
+    from drivers.readings import GnssPositionData
 
     s = settings.safety
-    std = settled_height_std_m(settings, SOURCE_PERIODS_S["gnss_position"])
+    std = settled_height_std_m(settings, codec_for(settings).periods_s[GnssPositionData])
     allowance = design_allowance_m(s, std)
     figures = (f"[safety] design_tolerance_m {s.design_tolerance_m:g} m less {s.design_height_sigmas:g} x the settled GNSS "
                f"height deviation {1000 * std:.1f} mm ([estimation] gnss_vertical_noise_m "

@@ -27,7 +27,7 @@ import numpy as np
 
 from daemon.geometry.kinematics import FRONT_PARTS
 from daemon.settings import JOINT_NAMES, Settings
-from drivers.readings import EstopState, LimitStatus, NmtState, RadioLink, ValveState
+from drivers.readings import EncoderHeartbeat, EncoderReading, EstopState, LimitStatus, NmtState, RadioLink, SlopeReading, ValveState
 
 
 class Reaction(enum.IntEnum):
@@ -84,21 +84,6 @@ DESIGN_JOINTS = ("boom", "arm", "bucket", "swing")
 # Below the design allowance, a joint whose own motion brings the bucket this much closer to
 # (deeper under) the design in the lookahead is stopped (m; a rounding floor, not a margin).
 DEEPER_M = 1e-4
-# Transmission periods of the message set (DESIGN.md); the one place the daemon keeps them
-# (the simulator, which may not import the daemon's runtime, has its own for sending).
-ENCODER_PERIOD_S = 0.010
-ENCODER_HEARTBEAT_PERIOD_S = 0.100
-SLOPE_PERIOD_S = 0.010
-VALVE_FLOW_PERIOD_S = 0.020
-ESTOP_PERIOD_S = 0.050
-# Sources other than the joints' and valves', by the SensorCache attribute that holds them.
-SOURCE_PERIODS_S = {
-    "slope": SLOPE_PERIOD_S,
-    "gnss_rapid": 0.100,
-    "gnss_heading": 0.100,
-    "gnss_position": 1.000,
-    "estop": ESTOP_PERIOD_S,
-}
 
 
 def design_allowance_m(safety: Any, std_h_m: float) -> float:
@@ -152,18 +137,20 @@ class Supervisor:
         alarms: list[Alarm] = []
         add = alarms.append
         s = self.safety
+        # the sources' periods are the DBC's, which the sensor cache has from the codec
+        encoder_period_s, heartbeat_period_s = sensors.periods_s[EncoderReading], sensors.periods_s[EncoderHeartbeat]
         for name, joint in self.settings.joints.items():
             node = f"{name} encoder (node {joint.encoder_node:#04x})"
             reading = sensors.encoders.get(name)
             if reading is None:
                 add(Alarm("SENSOR_MISSING", Reaction.FAULT, f"{node}: no reading yet", t_s))
-            elif t_s - reading.t_rx_s > self.periods * ENCODER_PERIOD_S:
+            elif t_s - reading.t_rx_s > self.periods * encoder_period_s:
                 add(Alarm("SENSOR_SILENT", Reaction.FAULT, f"{node}: silent for {1e3 * (t_s - reading.t_rx_s):.0f} ms", t_s,
                           {"last_angle_rad": reading.angle_rad, "last_rx_s": reading.t_rx_s}))
             heartbeat = sensors.encoder_states.get(name)
             if heartbeat is None:
                 add(Alarm("SENSOR_MISSING", Reaction.FAULT, f"{node}: no heartbeat yet", t_s))
-            elif t_s - heartbeat.t_rx_s > self.periods * ENCODER_HEARTBEAT_PERIOD_S:
+            elif t_s - heartbeat.t_rx_s > self.periods * heartbeat_period_s:
                 add(Alarm("SENSOR_SILENT", Reaction.FAULT, f"{node}: heartbeat silent for {1e3 * (t_s - heartbeat.t_rx_s):.0f} ms", t_s))
             elif heartbeat.state != NmtState.OPERATIONAL:
                 add(Alarm("SENSOR_NOT_OPERATIONAL", Reaction.FAULT, f"{node}: NMT state {heartbeat.state.name}, not OPERATIONAL", t_s))
@@ -175,7 +162,7 @@ class Supervisor:
         slope = sensors.slope
         if slope is None:
             add(Alarm("SENSOR_MISSING", Reaction.FAULT, "inclinometer (SSI2): no reading yet", t_s))
-        elif t_s - slope.t_rx_s > self.periods * SLOPE_PERIOD_S:
+        elif t_s - slope.t_rx_s > self.periods * sensors.periods_s[SlopeReading]:
             add(Alarm("SENSOR_SILENT", Reaction.FAULT, f"inclinometer (SSI2): silent for {1e3 * (t_s - slope.t_rx_s):.0f} ms (or its figure of merit is bad)", t_s))
         for valve in sorted(sensors.valve_flows_expected):
             flow = sensors.valve_flows.get(valve)

@@ -17,8 +17,8 @@ import pytest
 
 from daemon.settings import HUB_TOLERANCE_OVERRIDES
 from drivers.bus import from_message
-from drivers.readings import ValveCommandReading, ValveState
 from drivers.machine import codec_for
+from drivers.readings import ValveCommandReading, ValveState
 from tests.e2e.conftest import backhoe
 
 pytestmark = [pytest.mark.e2e, pytest.mark.safety]

@@ -11,8 +11,8 @@ from daemon.app import run_lockstep
 from daemon.loop import Controller
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.safety.lifecycle import Lifecycle
-from drivers.readings import ValveCommandReading
 from drivers.machine import codec_for
+from drivers.readings import ValveCommandReading
 from sim.machine import SimMachine
 
 SETPOINTS = {"boom": 0.55, "arm": -1.10, "bucket": -0.40, "swing": -1.20}
@@ -152,7 +152,7 @@ def test_a_silent_encoder_faults_the_controller_and_blocks_every_valve(settings,
 def test_source_staleness_counts_a_never_heard_source_from_the_start(settings, sim_settings):
     from daemon.loop import SensorCache
 
-    cache = SensorCache(settings)
+    cache = SensorCache(settings, codec_for(settings).periods_s)
     assert cache.stale(0.5, 3, t_start_s=0.0) == [
         name for name in cache.ages(0.5) if name != "gnss_position"
     ]  # a 1 Hz source is not stale half a second after start

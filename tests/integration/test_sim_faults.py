@@ -6,8 +6,8 @@ import dataclasses
 
 import pytest
 
-from drivers.readings import EncoderReading, EstopState, FailSafeMode, NmtCommand, ValveCommand, ValveState
 from drivers.machine import codec_for
+from drivers.readings import EncoderReading, EstopState, FailSafeMode, NmtCommand, ValveCommand, ValveState
 from sim.faults import FaultError, parse_spec
 from sim.machine import SimMachine
 

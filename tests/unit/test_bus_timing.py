@@ -9,8 +9,8 @@ import pytest
 
 from daemon.cli import main
 from daemon.cli.can import bus_timing
-from drivers.readings import ValveCommand
 from drivers.machine import codec_for
+from drivers.readings import ValveCommand
 
 
 def frames(settings, gap_at: int | None = None):

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from drivers.codec import Addresses, Codec, EncoderScale, wrap_to_pi
 from drivers.dbc import load_dbc
+from drivers.frames import Frame, format_candump, parse_candump
 from drivers.readings import (
     ControllerHeartbeat,
     EncoderHeartbeat,
@@ -39,7 +40,6 @@ from drivers.readings import (
     ValveFlowEstimate,
     ValveState,
 )
-from drivers.frames import Frame, format_candump, parse_candump
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 DRIVERS = Path(__file__).resolve().parents[2] / "drivers"

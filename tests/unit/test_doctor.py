@@ -180,19 +180,20 @@ def test_the_settled_height_deviation_is_the_pose_filter_s_steady_state():
     from filterpy.kalman import KalmanFilter
 
     from daemon.estimation.pose import settled_height_std_m
-    from daemon.safety.supervisor import SOURCE_PERIODS_S
     from daemon.settings import load_file
+    from drivers.readings import GnssPositionData
 
     settings = load_file()
+    fix_period_s = codec_for(settings).periods_s[GnssPositionData]
     est = settings.estimation
     kf = KalmanFilter(dim_x=1, dim_z=1)
     kf.x, kf.F, kf.H = np.zeros(1), np.eye(1), np.eye(1)
     kf.P, kf.R = np.eye(1) * est.gnss_vertical_noise_m ** 2, np.eye(1) * est.gnss_vertical_noise_m ** 2
-    kf.Q = np.eye(1) * est.pose_drift_m_per_sqrt_s ** 2 * SOURCE_PERIODS_S["gnss_position"]
+    kf.Q = np.eye(1) * est.pose_drift_m_per_sqrt_s ** 2 * fix_period_s
     for _ in range(200):
         kf.predict()
         prior = float(kf.P[0, 0])
         kf.update(np.zeros(1))
-    std = settled_height_std_m(settings, SOURCE_PERIODS_S["gnss_position"])
+    std = settled_height_std_m(settings, fix_period_s)
     assert std == pytest.approx(math.sqrt(prior), rel=1e-6)
     assert 0.006 < std < 0.007  # the lockstep runs' median: 6.4 mm

@@ -11,9 +11,9 @@ from daemon.app import run_lockstep
 from daemon.loop import Controller, HoldStill
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.settings import load_file
-from drivers.readings import ValveState
 from drivers.frames import Frame
 from drivers.machine import codec_for
+from drivers.readings import ValveState
 
 KNOWN_IDS = [0x000, 0x191, 0x192, 0x193, 0x194, 0x711, 0x712, 0x713, 0x714]
 KNOWN_EXT = [0x0CF029E2, 0x09F8011C, 0x09F1121C, 0x0DF8051C, 0x04FF10E0, 0x0CFE1190, 0x0CFE1290, 0x0CF0E480, 0x0CFE3180]
