@@ -24,6 +24,7 @@ from daemon.geometry.frames import boom_plane_pitch_rad
 from daemon.safety.lifecycle import Lifecycle
 from daemon.safety.supervisor import Alarm, BusHealth, Reaction, Supervisor
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
+from drivers import heartbeat
 from drivers.codec import Codec
 from drivers.frames import Frame
 from drivers.readings import (
@@ -41,8 +42,6 @@ from drivers.readings import (
     ValveState,
 )
 
-HEARTBEAT_INITIAL = 251
-HEARTBEAT_SHUTDOWN = 255
 NMT_RETRY_S = 1.0
 # A joint-move ramp runs at most this share of safety.tracking_error_rad ahead of its joint.
 RAMP_LEAD_SHARE = 0.5
@@ -368,7 +367,7 @@ class Controller:
         self.valves = [joint.valve for _, joint in settings.joints.items()]
         self.fresh: set[str] = set()
         self.t_heartbeat_due_s: float | None = None  # when the next heartbeat is due (its own 100 ms schedule)
-        self.heartbeat_sequence = HEARTBEAT_INITIAL
+        self.heartbeat_sequence = heartbeat.INITIAL
         self.nmt_sent_s: dict[int, float] = {}
         self.last: TickResult | None = None
         self.ticks = 0
@@ -449,7 +448,7 @@ class Controller:
         """Block on every valve (and, when `final`, the heartbeat's shutdown value)."""
         frames = self._block_frames()
         if final:
-            frames.append(self.codec.encode_heartbeat(HEARTBEAT_SHUTDOWN))
+            frames.append(self.codec.encode_heartbeat(heartbeat.SHUTDOWN))
         else:
             frames.extend(self._heartbeat(t_s))
         return frames
@@ -469,16 +468,16 @@ class Controller:
         due = t_s + period if force or due is None else due + period
         self.t_heartbeat_due_s = due if due > t_s else t_s + period
         frame = self.codec.encode_heartbeat(self.heartbeat_sequence)
-        self.heartbeat_sequence = 0 if self.heartbeat_sequence >= 250 else self.heartbeat_sequence + 1
+        self.heartbeat_sequence = heartbeat.next_sequence(self.heartbeat_sequence)
         return [frame]
 
     def _nmt_restarts(self, t_s: float) -> list[Frame]:
         """Start an encoder that reports itself not operational (after a reboot, say)."""
         frames = []
-        for name, heartbeat in self.sensors.encoder_states.items():
-            if heartbeat.state == NmtState.OPERATIONAL:
+        for name, status in self.sensors.encoder_states.items():
+            if status.state == NmtState.OPERATIONAL:
                 continue
-            node = heartbeat.node_id
+            node = status.node_id
             if t_s - self.nmt_sent_s.get(node, -math.inf) >= NMT_RETRY_S:
                 self.nmt_sent_s[node] = t_s
                 frames.append(self.codec.encode_nmt(NmtCommand.START, node))

@@ -14,12 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from drivers import heartbeat
 from drivers.readings import FailSafeMode, LimitStatus, ValveState
-
-HEARTBEAT_INITIAL = 251
-HEARTBEAT_MAX = 250
-HEARTBEAT_ERROR = 254
-HEARTBEAT_SHUTDOWN = 255
 
 # The members the node compares with on every command and status, looked up once (an enum
 # member's lookup through its class costs more than the rest of the comparison).
@@ -48,9 +44,9 @@ class ValveNode:
         self.fail_safe_events = 0  # transitions into fail-safe Block after having been live
 
     def on_heartbeat(self, sequence: int, t_s: float) -> None:
-        if sequence in (HEARTBEAT_ERROR, HEARTBEAT_SHUTDOWN):
+        if sequence in heartbeat.RESTARTS:
             self.t_heartbeat_s = None
-        elif sequence == HEARTBEAT_INITIAL or self.heartbeat_sequence is None or sequence != self.heartbeat_sequence:
+        elif sequence == heartbeat.INITIAL or self.heartbeat_sequence is None or sequence != self.heartbeat_sequence:
             self.t_heartbeat_s = t_s
         self.heartbeat_sequence = sequence
 
