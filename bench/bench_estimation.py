@@ -39,12 +39,14 @@ def run(quick: bool) -> list[Figure]:
     def on_step(t, ctl, sim):
         if not wrapped:
             estimator = ctl.estimator
-            update, state_at = estimator.update, estimator.state_at
+            state_at = estimator.state_at
 
-            def timed_update(reading):
-                t0 = time.perf_counter()
-                update(reading)
-                cost["update_s"] += time.perf_counter() - t0
+            def timed(update):
+                def timed_update(*args):
+                    t0 = time.perf_counter()
+                    update(*args)
+                    cost["update_s"] += time.perf_counter() - t0
+                return timed_update
 
             def timed_state(t_s):
                 t0 = time.perf_counter()
@@ -53,7 +55,9 @@ def run(quick: bool) -> list[Figure]:
                 cost["ticks"] += 1
                 return out
 
-            estimator.update, estimator.state_at = timed_update, timed_state
+            for name in ("on_encoder", "on_slope", "on_gnss_rapid", "on_gnss_position", "on_gnss_heading"):
+                setattr(estimator, name, timed(getattr(estimator, name)))
+            estimator.state_at = timed_state
             wrapped["done"] = True
         body = sim.body_angles()
         truth_t.append(t)

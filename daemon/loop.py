@@ -3,8 +3,9 @@
 `ControlTick.step(sensors, commands, t_s)` is the tick itself: a plain function of the
 latest readings, the operator's commands and the time, returning the four valve commands,
 the lifecycle state and the alarms. `Controller` adds the CAN side around it without touching
-a bus: it decodes frames into the sensor cache, says when a complete set of joint readings
-has arrived (the tick's trigger), and encodes the tick's output, the ISO 11783-7 heartbeat
+a bus: it decodes frames and hands each reading, by one lookup of its type, to the sensor
+cache and the estimator, says when a complete set of joint readings has arrived (the tick's
+trigger), and encodes the tick's output, the ISO 11783-7 heartbeat
 and the CANopen NMT commands as frames. The asyncio service (`daemon.app`) and the lockstep
 runner both drive this same code, with the monotonic clock or with simulated time.
 """
@@ -105,32 +106,6 @@ class SensorCache:
             if silent > periods * period:
                 out.append(name)
         return out
-
-    def update(self, reading: object) -> str | None:
-        """Store a decoded reading; return the joint name when it is a joint encoder sample."""
-        if isinstance(reading, EncoderReading):
-            name = self.joint_of_node.get(reading.node_id)
-            if name is not None:
-                self.encoders[name] = reading
-            return name
-        if isinstance(reading, EncoderHeartbeat):
-            name = self.joint_of_node.get(reading.node_id)
-            if name is not None:
-                self.encoder_states[name] = reading
-        elif isinstance(reading, SlopeReading):
-            self.slope = reading
-        elif isinstance(reading, GnssRapidPosition):
-            self.gnss_rapid = reading
-        elif isinstance(reading, GnssHeading):
-            self.gnss_heading = reading
-        elif isinstance(reading, GnssPositionData):
-            self.gnss_position = reading
-        elif isinstance(reading, ValveFlowEstimate):
-            self.valve_flows[reading.valve] = reading
-        elif isinstance(reading, EstopStatus):
-            self.estop = reading
-        return None
-
 
 @dataclass
 class Commands:
@@ -361,6 +336,7 @@ class Controller:
         self.operator = operator or HoldStill()
         self.sensors = SensorCache(settings, codec.periods_s)
         self.estimator = Estimator(settings, site or SiteSettings(), protection)
+        self._take = self._dispatch()
         self.overdig_max_m = 0.0  # deepest the bucket has been below the design
         self.bus = BusHealth()  # the service updates it
         self.tick_fn = ControlTick(settings)
@@ -378,13 +354,66 @@ class Controller:
         self.stage_clock: Callable[[], float] | None = None
         self.stages_s: dict[str, float] = {}
 
+    def _dispatch(self) -> dict[type, Callable[[Any], str | None]]:
+        """What takes each kind of reading, looked up once per reading by its type: the sensor
+        cache keeps the latest of every kind (what the supervisor judges and the ages), the
+        estimator filters those the state is estimated from. An encoder sample of a configured
+        joint gives the joint's name, every other reading None. The controller's own frames
+        (valve commands, heartbeat, NMT), heard back on the bus, are not in it."""
+        s, e = self.sensors, self.estimator
+
+        def encoder(r: EncoderReading) -> str | None:
+            name = s.joint_of_node.get(r.node_id)
+            if name is not None:
+                e.on_encoder(name, r)
+                s.encoders[name] = r
+            return name
+
+        def encoder_state(r: EncoderHeartbeat) -> None:
+            name = s.joint_of_node.get(r.node_id)
+            if name is not None:
+                s.encoder_states[name] = r
+
+        def slope(r: SlopeReading) -> None:
+            e.on_slope(r)
+            s.slope = r
+
+        def gnss_rapid(r: GnssRapidPosition) -> None:
+            e.on_gnss_rapid(r)
+            s.gnss_rapid = r
+
+        def gnss_position(r: GnssPositionData) -> None:
+            e.on_gnss_position(r)
+            s.gnss_position = r
+
+        def gnss_heading(r: GnssHeading) -> None:
+            e.on_gnss_heading(r)
+            s.gnss_heading = r
+
+        def valve_flow(r: ValveFlowEstimate) -> None:
+            s.valve_flows[r.valve] = r
+
+        def estop(r: EstopStatus) -> None:
+            s.estop = r
+
+        return {
+            EncoderReading: encoder,
+            EncoderHeartbeat: encoder_state,
+            SlopeReading: slope,
+            GnssRapidPosition: gnss_rapid,
+            GnssPositionData: gnss_position,
+            GnssHeading: gnss_heading,
+            ValveFlowEstimate: valve_flow,
+            EstopStatus: estop,
+        }
+
     def on_frame(self, frame: Frame, t_rx_s: float) -> bool:
         """Take a received frame; True when it completes a fresh set of joint readings."""
         reading = self.codec.decode(frame, t_rx_s)
         if reading is None:
             return False
-        self.estimator.update(reading)
-        joint = self.sensors.update(reading)
+        take = self._take.get(type(reading))
+        joint = take(reading) if take is not None else None
         if joint is None:
             return False
         self.fresh.add(joint)

@@ -56,7 +56,6 @@ class Estimator:
         self._machine = None  # the machine pose of the last estimate, for fronts_after
         self._joints: dict[str, JointEstimate] = {}
         est = settings.estimation
-        self.joint_of_node = {j.encoder_node: n for n, j in settings.joints.items()}
         self.filters = {
             name: JointFilter(
                 accel_noise_rad_s2=est.joint_accel_noise_rad_s2,
@@ -79,25 +78,28 @@ class Estimator:
         swing_rad = swing.estimate_at(t_s).angle_rad if swing.initialised else 0.0
         return swing_rad, self.pitch.angle_rad, self.roll.angle_rad
 
-    def update(self, reading: object) -> str | None:
-        """Take one reading; returns the joint name for a joint encoder sample."""
-        if isinstance(reading, EncoderReading):
-            name = self.joint_of_node.get(reading.node_id)
-            if name is not None:
-                self.filters[name].update(reading.angle_rad, reading.rate_rad_s, reading.t_sample_s)
-            return name
-        if isinstance(reading, SlopeReading):
-            if reading.pitch_fom in (FigureOfMerit.FULLY_FUNCTIONAL, FigureOfMerit.DEGRADED):
-                self.pitch.update(reading.pitch_rad, reading.t_sample_s)
-            if reading.roll_fom in (FigureOfMerit.FULLY_FUNCTIONAL, FigureOfMerit.DEGRADED):
-                self.roll.update(reading.roll_rad, reading.t_sample_s)
-        elif isinstance(reading, GnssRapidPosition):
-            self.pose.on_rapid(reading, *self._attitude_at(reading.t_sample_s))
-        elif isinstance(reading, GnssPositionData):
-            self.pose.on_position(reading, *self._attitude_at(reading.t_sample_s))
-        elif isinstance(reading, GnssHeading):
-            self.pose.on_heading(reading, self._attitude_at(reading.t_sample_s)[0])
-        return None
+    # One method per kind of reading the estimate is made from; the controller's dispatch of
+    # each reading by its type (`daemon.loop.Controller`) calls them.
+
+    def on_encoder(self, joint: str, reading: EncoderReading) -> None:
+        """A sample of `joint`'s encoder."""
+        self.filters[joint].update(reading.angle_rad, reading.rate_rad_s, reading.t_sample_s)
+
+    def on_slope(self, reading: SlopeReading) -> None:
+        """The inclinometer's pitch and roll, each where its figure of merit allows."""
+        if reading.pitch_fom in (FigureOfMerit.FULLY_FUNCTIONAL, FigureOfMerit.DEGRADED):
+            self.pitch.update(reading.pitch_rad, reading.t_sample_s)
+        if reading.roll_fom in (FigureOfMerit.FULLY_FUNCTIONAL, FigureOfMerit.DEGRADED):
+            self.roll.update(reading.roll_rad, reading.t_sample_s)
+
+    def on_gnss_rapid(self, reading: GnssRapidPosition) -> None:
+        self.pose.on_rapid(reading, *self._attitude_at(reading.t_sample_s))
+
+    def on_gnss_position(self, reading: GnssPositionData) -> None:
+        self.pose.on_position(reading, *self._attitude_at(reading.t_sample_s))
+
+    def on_gnss_heading(self, reading: GnssHeading) -> None:
+        self.pose.on_heading(reading, self._attitude_at(reading.t_sample_s)[0])
 
     def state_at(self, t_s: float) -> MachineState:
         pitch = self.pitch.angle_rad if self.pitch.t_s is not None else 0.0
