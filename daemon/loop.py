@@ -5,9 +5,9 @@ latest readings, the operator's commands and the time, returning the four valve 
 the lifecycle state and the alarms. `Controller` adds the CAN side around it without touching
 a bus: it decodes frames and hands each reading, by one lookup of its type, to the sensor
 cache and the estimator, says when a complete set of joint readings has arrived (the tick's
-trigger), and encodes the tick's output, the ISO 11783-7 heartbeat
-and the CANopen NMT commands as frames. The asyncio service (`daemon.app`) and the lockstep
-runner both drive this same code, with the monotonic clock or with simulated time.
+trigger), and encodes the tick's output, the ISO 11783-7 heartbeat and the CANopen NMT
+commands as frames. The asyncio service (`daemon.app`) and the lockstep runner both drive
+this same code, with the monotonic clock or with simulated time.
 """
 
 from __future__ import annotations
