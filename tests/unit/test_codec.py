@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from drivers import heartbeat
 from drivers.codec import Addresses, Codec, EncoderScale, wrap_to_pi
 from drivers.dbc import load_dbc
 from drivers.frames import Frame, format_candump, parse_candump
@@ -395,6 +396,11 @@ def test_heartbeat_sequence(codec: Codec) -> None:
     readings = [codec.decode(codec.encode_heartbeat(s), i * 0.1) for i, s in enumerate(sequence)]
     assert [r.sequence for r in readings if r is not None] == sequence
     assert not codec.drops
+
+
+def test_heartbeat_sequence_rules() -> None:
+    assert [heartbeat.next_sequence(s) for s in (251, 0, 249, 250)] == [0, 1, 250, 0]
+    assert [s for s in range(256) if not heartbeat.is_sequence(s)] == [252, 253]
 
 
 def test_heartbeat_repeat_or_jump_is_stale_then_resyncs(codec: Codec) -> None:

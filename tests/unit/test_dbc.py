@@ -300,3 +300,31 @@ def test_codec_follows_the_dbc_layout() -> None:
     )
     frame = Codec(db).encode_estop(readings.EstopState.RELEASED, readings.RadioLink.OK, 3)
     assert frame.data == bytes.fromhex("F4FFF3FFFFFFFFFF")
+
+
+def test_codec_periods_are_the_dbc_cycle_times() -> None:
+    r = readings
+    assert dict(Codec(load_dbc()).periods_s) == {
+        r.ValveCommandReading: 0.010,
+        r.ValveFlowEstimate: 0.020,
+        r.ControllerHeartbeat: 0.100,
+        r.EncoderReading: 0.010,
+        r.EncoderHeartbeat: 0.100,
+        r.SlopeReading: 0.010,
+        r.GnssRapidPosition: 0.100,
+        r.GnssHeading: 0.100,
+        r.GnssPositionData: 1.000,
+        r.EstopStatus: 0.050,
+    }
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "complaint"),
+    [
+        ('BA_ "GenMsgCycleTime" BO_ 2364549602 10;\n', "", "SSI2: no GenMsgCycleTime"),
+        ('BA_ "GenMsgCycleTime" BO_ 402 10;', 'BA_ "GenMsgCycleTime" BO_ 402 20;', "EncArm_TPDO1: period 0.02 s, other EncoderReading"),
+    ],
+)
+def test_codec_rejects_a_dbc_whose_periods_it_cannot_honour(old: str, new: str, complaint: str) -> None:
+    with pytest.raises(DbcError, match=complaint):
+        Codec(load_dbc_string(_edited(old, new)))
