@@ -3,17 +3,18 @@
 `ControlTick.step(sensors, commands, t_s)` is the tick itself: a plain function of the
 latest readings, the operator's commands and the time, returning the four valve commands,
 the lifecycle state and the alarms. `Controller` adds the CAN side around it without touching
-a bus: it decodes frames into the sensor cache, says when a complete set of joint readings
-has arrived (the tick's trigger), and encodes the tick's output, the ISO 11783-7 heartbeat
-and the CANopen NMT commands as frames. The asyncio service (`daemon.service.field`) and
-the lockstep runner (`daemon.lockstep`) both drive this same code, with the monotonic clock or with simulated time.
+a bus: it decodes frames and hands each reading, by one lookup of its type, to the sensor
+cache and the estimator, says when a complete set of joint readings has arrived (the tick's
+trigger), and encodes the tick's output, the ISO 11783-7 heartbeat and the CANopen NMT
+commands as frames. The asyncio service (`daemon.service.field`) and the lockstep runner
+(`daemon.lockstep`) both drive this same code, with the monotonic clock or with simulated time.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 
@@ -22,19 +23,12 @@ from daemon.control.reference import RampReference
 from daemon.estimation.state import Estimator, MachineState
 from daemon.geometry.frames import boom_plane_pitch_rad
 from daemon.safety.lifecycle import Lifecycle
-from daemon.safety.supervisor import (
-    ENCODER_HEARTBEAT_PERIOD_S,
-    ENCODER_PERIOD_S,
-    SOURCE_PERIODS_S,
-    VALVE_FLOW_PERIOD_S,
-    Alarm,
-    BusHealth,
-    Reaction,
-    Supervisor,
-)
+from daemon.safety.supervisor import Alarm, BusHealth, Reaction, Supervisor
 from daemon.settings import JOINT_NAMES, Settings, SiteSettings
-from drivers.codec import (
-    Codec,
+from drivers import heartbeat
+from drivers.codec import Codec
+from drivers.frames import Frame
+from drivers.readings import (
     EncoderHeartbeat,
     EncoderReading,
     EstopStatus,
@@ -48,10 +42,7 @@ from drivers.codec import (
     ValveFlowEstimate,
     ValveState,
 )
-from drivers.frames import Frame
 
-HEARTBEAT_INITIAL = 251
-HEARTBEAT_SHUTDOWN = 255
 NMT_RETRY_S = 1.0
 # A joint-move ramp runs at most this share of safety.tracking_error_rad ahead of its joint.
 RAMP_LEAD_SHARE = 0.5
@@ -61,10 +52,23 @@ RAMP_LEAD_SHARE = 0.5
 # Inputs
 
 
-class SensorCache:
-    """The latest reading of every source, by joint where a reading belongs to one."""
+# The sources other than the joints' and the valves', by the attribute of the sensor cache that
+# holds their latest reading, and the kind of reading each sends.
+SOURCES: dict[str, type] = {
+    "slope": SlopeReading,
+    "gnss_rapid": GnssRapidPosition,
+    "gnss_heading": GnssHeading,
+    "gnss_position": GnssPositionData,
+    "estop": EstopStatus,
+}
 
-    def __init__(self, settings: Settings):
+
+class SensorCache:
+    """The latest reading of every source, by joint where a reading belongs to one, and the
+    period each kind of reading is sent at (`Codec.periods_s`: the DBC's)."""
+
+    def __init__(self, settings: Settings, periods_s: Mapping[type, float]):
+        self.periods_s = periods_s
         self.joint_of_node = {joint.encoder_node: name for name, joint in settings.joints.items()}
         self.valve_flows_expected = {joint.valve for _, joint in settings.joints.items()}
         self.encoders: dict[str, EncoderReading] = {}
@@ -79,17 +83,18 @@ class SensorCache:
     def ages(self, t_s: float) -> dict[str, tuple[float | None, float]]:
         """Per source: (seconds since its last frame or None if never heard, its period)."""
         out: dict[str, tuple[float | None, float]] = {}
+        periods = self.periods_s
         for name in self.joint_of_node.values():
             r = self.encoders.get(name)
-            out[f"{name} encoder"] = (None if r is None else t_s - r.t_rx_s, ENCODER_PERIOD_S)
+            out[f"{name} encoder"] = (None if r is None else t_s - r.t_rx_s, periods[EncoderReading])
             h = self.encoder_states.get(name)
-            out[f"{name} encoder heartbeat"] = (None if h is None else t_s - h.t_rx_s, ENCODER_HEARTBEAT_PERIOD_S)
-        for name, period in SOURCE_PERIODS_S.items():
+            out[f"{name} encoder heartbeat"] = (None if h is None else t_s - h.t_rx_s, periods[EncoderHeartbeat])
+        for name, kind in SOURCES.items():
             r = getattr(self, name)
-            out[name] = (None if r is None else t_s - r.t_rx_s, period)
+            out[name] = (None if r is None else t_s - r.t_rx_s, periods[kind])
         for valve in sorted(self.valve_flows_expected):
             r = self.valve_flows.get(valve)
-            out[f"valve {valve} flow"] = (None if r is None else t_s - r.t_rx_s, VALVE_FLOW_PERIOD_S)
+            out[f"valve {valve} flow"] = (None if r is None else t_s - r.t_rx_s, periods[ValveFlowEstimate])
         return out
 
     def stale(self, t_s: float, periods: int, t_start_s: float = -math.inf) -> list[str]:
@@ -101,32 +106,6 @@ class SensorCache:
             if silent > periods * period:
                 out.append(name)
         return out
-
-    def update(self, reading: object) -> str | None:
-        """Store a decoded reading; return the joint name when it is a joint encoder sample."""
-        if isinstance(reading, EncoderReading):
-            name = self.joint_of_node.get(reading.node_id)
-            if name is not None:
-                self.encoders[name] = reading
-            return name
-        if isinstance(reading, EncoderHeartbeat):
-            name = self.joint_of_node.get(reading.node_id)
-            if name is not None:
-                self.encoder_states[name] = reading
-        elif isinstance(reading, SlopeReading):
-            self.slope = reading
-        elif isinstance(reading, GnssRapidPosition):
-            self.gnss_rapid = reading
-        elif isinstance(reading, GnssHeading):
-            self.gnss_heading = reading
-        elif isinstance(reading, GnssPositionData):
-            self.gnss_position = reading
-        elif isinstance(reading, ValveFlowEstimate):
-            self.valve_flows[reading.valve] = reading
-        elif isinstance(reading, EstopStatus):
-            self.estop = reading
-        return None
-
 
 @dataclass
 class Commands:
@@ -355,15 +334,16 @@ class Controller:
         self.cycle = cycle
         self.codec = codec
         self.operator = operator or HoldStill()
-        self.sensors = SensorCache(settings)
+        self.sensors = SensorCache(settings, codec.periods_s)
         self.estimator = Estimator(settings, site or SiteSettings(), protection)
+        self._take = self._dispatch()
         self.overdig_max_m = 0.0  # deepest the bucket has been below the design
         self.bus = BusHealth()  # the service updates it
         self.tick_fn = ControlTick(settings)
         self.valves = [joint.valve for _, joint in settings.joints.items()]
         self.fresh: set[str] = set()
         self.t_heartbeat_due_s: float | None = None  # when the next heartbeat is due (its own 100 ms schedule)
-        self.heartbeat_sequence = HEARTBEAT_INITIAL
+        self.heartbeat_sequence = heartbeat.INITIAL
         self.nmt_sent_s: dict[int, float] = {}
         self.last: TickResult | None = None
         self.ticks = 0
@@ -374,13 +354,66 @@ class Controller:
         self.stage_clock: Callable[[], float] | None = None
         self.stages_s: dict[str, float] = {}
 
+    def _dispatch(self) -> dict[type, Callable[[Any], str | None]]:
+        """What takes each kind of reading, looked up once per reading by its type: the sensor
+        cache keeps the latest of every kind (what the supervisor judges and the ages), the
+        estimator filters those the state is estimated from. An encoder sample of a configured
+        joint gives the joint's name, every other reading None. The controller's own frames
+        (valve commands, heartbeat, NMT), heard back on the bus, are not in it."""
+        s, e = self.sensors, self.estimator
+
+        def encoder(r: EncoderReading) -> str | None:
+            name = s.joint_of_node.get(r.node_id)
+            if name is not None:
+                e.on_encoder(name, r)
+                s.encoders[name] = r
+            return name
+
+        def encoder_state(r: EncoderHeartbeat) -> None:
+            name = s.joint_of_node.get(r.node_id)
+            if name is not None:
+                s.encoder_states[name] = r
+
+        def slope(r: SlopeReading) -> None:
+            e.on_slope(r)
+            s.slope = r
+
+        def gnss_rapid(r: GnssRapidPosition) -> None:
+            e.on_gnss_rapid(r)
+            s.gnss_rapid = r
+
+        def gnss_position(r: GnssPositionData) -> None:
+            e.on_gnss_position(r)
+            s.gnss_position = r
+
+        def gnss_heading(r: GnssHeading) -> None:
+            e.on_gnss_heading(r)
+            s.gnss_heading = r
+
+        def valve_flow(r: ValveFlowEstimate) -> None:
+            s.valve_flows[r.valve] = r
+
+        def estop(r: EstopStatus) -> None:
+            s.estop = r
+
+        return {
+            EncoderReading: encoder,
+            EncoderHeartbeat: encoder_state,
+            SlopeReading: slope,
+            GnssRapidPosition: gnss_rapid,
+            GnssPositionData: gnss_position,
+            GnssHeading: gnss_heading,
+            ValveFlowEstimate: valve_flow,
+            EstopStatus: estop,
+        }
+
     def on_frame(self, frame: Frame, t_rx_s: float) -> bool:
         """Take a received frame; True when it completes a fresh set of joint readings."""
         reading = self.codec.decode(frame, t_rx_s)
         if reading is None:
             return False
-        self.estimator.update(reading)
-        joint = self.sensors.update(reading)
+        take = self._take.get(type(reading))
+        joint = take(reading) if take is not None else None
         if joint is None:
             return False
         self.fresh.add(joint)
@@ -444,7 +477,7 @@ class Controller:
         """Block on every valve (and, when `final`, the heartbeat's shutdown value)."""
         frames = self._block_frames()
         if final:
-            frames.append(self.codec.encode_heartbeat(HEARTBEAT_SHUTDOWN))
+            frames.append(self.codec.encode_heartbeat(heartbeat.SHUTDOWN))
         else:
             frames.extend(self._heartbeat(t_s))
         return frames
@@ -464,16 +497,16 @@ class Controller:
         due = t_s + period if force or due is None else due + period
         self.t_heartbeat_due_s = due if due > t_s else t_s + period
         frame = self.codec.encode_heartbeat(self.heartbeat_sequence)
-        self.heartbeat_sequence = 0 if self.heartbeat_sequence >= 250 else self.heartbeat_sequence + 1
+        self.heartbeat_sequence = heartbeat.next_sequence(self.heartbeat_sequence)
         return [frame]
 
     def _nmt_restarts(self, t_s: float) -> list[Frame]:
         """Start an encoder that reports itself not operational (after a reboot, say)."""
         frames = []
-        for name, heartbeat in self.sensors.encoder_states.items():
-            if heartbeat.state == NmtState.OPERATIONAL:
+        for name, status in self.sensors.encoder_states.items():
+            if status.state == NmtState.OPERATIONAL:
                 continue
-            node = heartbeat.node_id
+            node = status.node_id
             if t_s - self.nmt_sent_s.get(node, -math.inf) >= NMT_RETRY_S:
                 self.nmt_sent_s[node] = t_s
                 frames.append(self.codec.encode_nmt(NmtCommand.START, node))

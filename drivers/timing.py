@@ -18,8 +18,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from drivers.codec import Codec, ControllerHeartbeat, EncoderReading, ValveCommandReading
+from drivers.codec import Codec
 from drivers.frames import Frame
+from drivers.readings import ControllerHeartbeat, EncoderReading, ValveCommandReading
 
 # An interval this many nominal periods long is a gap (the valve nodes' command timeout).
 GAP_PERIODS = 3

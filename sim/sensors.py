@@ -14,15 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.codec import (
-    Codec,
-    EstopState,
-    GnssMethod,
-    NmtCommand,
-    NmtState,
-    RadioLink,
-)
+from drivers.codec import Codec
 from drivers.frames import Frame
+from drivers.readings import EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
 
 FIX_METHOD = {
     "none": GnssMethod.NO_GNSS,
