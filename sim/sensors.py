@@ -15,15 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from daemon.settings import FIX_NAMES
-from drivers.codec import (
-    Codec,
-    EstopState,
-    GnssMethod,
-    NmtCommand,
-    NmtState,
-    RadioLink,
-)
+from drivers.codec import Codec
 from drivers.frames import Frame
+from drivers.readings import EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
 
 # The fix method the receiver reports for each of the settings' fix names, in their order.
 FIX_METHOD = dict(zip(FIX_NAMES, (GnssMethod.NO_GNSS, GnssMethod.GNSS_FIX, GnssMethod.DGNSS, GnssMethod.RTK_FLOAT,

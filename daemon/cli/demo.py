@@ -222,8 +222,8 @@ class BusMonitor:
         import can
 
         from drivers.bus import from_message
-        from drivers.codec import EncoderReading, ValveCommandReading
         from drivers.machine import codec_for
+        from drivers.readings import EncoderReading, ValveCommandReading
 
         self._from_message = from_message
         self._types = (EncoderReading, ValveCommandReading)
@@ -392,7 +392,7 @@ def _demo_moves(args: argparse.Namespace) -> int:
 
 
 def _demo_lockstep(settings, moves, out: Path, args: argparse.Namespace) -> int:
-    from daemon.app import run_lockstep
+    from daemon.lockstep import run_lockstep
     from daemon.operator.script import ScriptedOperator
     from sim import settings as sim_config
 

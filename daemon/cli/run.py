@@ -71,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from daemon.app import write_report
+    from daemon.service.field import write_report
     from daemon.errors import UsageError
     from daemon.loop import HoldStill
     from daemon.operator.script import ScriptedOperator, load_moves, parse_setpoint
@@ -169,7 +169,8 @@ def _run(args: argparse.Namespace) -> int:
     zenoh_operator = None
     try:
         if args.zenoh:
-            from daemon.operator.zenoh_iface import ZenohOperator, session_config
+            from daemon.operator.server import ZenohOperator
+            from daemon.operator.session import session_config
 
             motion = operator if not isinstance(operator, HoldStill) else None
             conf = session_config(mode=None, config_file=args.zenoh, listen=args.zenoh_listen or ())

@@ -57,6 +57,7 @@ from daemon.control.reference import RampReference
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobError, JobRequest, check_request, check_value
 from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.planner import InlinePlanner, Planner, PlanTicket
+from daemon.cycle.settings import CycleSettings
 from daemon.cycle.site import SiteModel
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
@@ -66,7 +67,7 @@ from daemon.planning.loading import Truck
 from daemon.product_model.protection import cutting_edge_site
 from daemon.safety.lifecycle import Lifecycle
 from daemon.safety.supervisor import ExclusionZone
-from daemon.settings import CycleSettings, Settings, stopping_times_s
+from daemon.settings import Settings, stopping_times_s
 
 ARM_JOINTS = ("boom", "arm", "bucket")
 SHAPING_NEAR_DESIGN_M = 0.03  # a planned tip this close above the design is shaping it

@@ -19,13 +19,13 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from daemon.cycle.settings import CycleSettings
 from daemon.errors import BackhoeError
 from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
 from daemon.geometry.truck import TruckSpec
 from daemon.planning import MODES, SOIL_CLASSES
 from daemon.planning.soil import TIP_ANGLE_MAX_RAD, TIP_ANGLE_MIN_RAD
-# CycleSettings from daemon.settings: daemon.cycle.settings imported before it is an import circle
-from daemon.settings import CycleSettings, field_problems, like, load_schema, read_toml, setting, value_problems
+from daemon.settings_schema import field_problems, like, load_schema, read_toml, setting, value_problems
 
 LOADING_MODE = "loading"
 DIG_MODES = tuple(m for m in MODES if m != LOADING_MODE)

@@ -20,7 +20,7 @@ from daemon.cycle.job import JobError, JobRequest
 from daemon.geometry.truck import TruckSpec
 from daemon.loop import Commands, TickResult
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import closed_range
+from daemon.settings_schema import closed_range
 
 
 WAIT_FOR_POSE_S = 15.0

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 
 from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
-from daemon.settings import setting
+from daemon.settings_schema import setting
 
 # The cab of a 10 t class dump truck ahead of its bed [E]: 1.75 m long, 2.3 m wide, its roof
 # 2.9 m above the ground, 0.2 m between the bed's front board and the cab.

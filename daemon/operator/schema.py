@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobRequest
+from daemon.cycle.settings import CycleSettings
 from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
 from daemon.geometry.truck import TruckSpec
 from daemon.planning.soil import soil_names
-from daemon.settings import CycleSettings, closed_range
+from daemon.settings_schema import closed_range
 
 VERSION = 1
 # Backward-compatible additions within "v": 1 (docs/operator-api.md "Revisions"): a client

@@ -19,20 +19,24 @@ from dataclasses import replace
 
 import pytest
 
-from daemon.app import build_work_cycle, load_design, load_protection, run_lockstep
+from daemon.app import build_work_cycle, load_design, load_protection
 from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import load_job_file
 from daemon.cycle.site import SiteModel
+from daemon.lockstep import run_lockstep
 from daemon.operator import schema
-from daemon.operator.schema import CommandError
+from daemon.operator.client import OperatorClient
+from daemon.operator.inbox import APPLY_TIMEOUT_S
 from daemon.operator.queries import product_model_queries, unpacked
+from daemon.operator.schema import CommandError
+from daemon.operator.server import ZenohOperator
+from daemon.operator.session import session_config
 from daemon.operator.work import select_pattern_args, set_truck_args
-from daemon.operator.zenoh_iface import APPLY_TIMEOUT_S, OperatorClient, ZenohOperator, session_config
 from daemon.product_model.asbuilt import AsBuiltStore
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.asbuilt_writer import AsBuiltWriter
 from daemon.settings import CONFIG_DIR, load_site_file
-from drivers.codec import ValveState
+from drivers.readings import ValveState
 from sim import settings as sim_config
 
 JOB = CONFIG_DIR / "demo-job.toml"

@@ -7,8 +7,10 @@ import socket
 
 import pytest
 
-from daemon.app import run_lockstep
-from daemon.operator.zenoh_iface import OperatorClient, ZenohOperator, session_config
+from daemon.lockstep import run_lockstep
+from daemon.operator.client import OperatorClient
+from daemon.operator.server import ZenohOperator
+from daemon.operator.session import session_config
 from daemon.safety.lifecycle import Lifecycle
 
 

@@ -15,11 +15,11 @@ import re
 
 import pytest
 
-from daemon.app import run_lockstep
+from daemon.lockstep import run_lockstep
 from daemon.loop import Commands
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.safety.lifecycle import Lifecycle
-from drivers.codec import EstopState, FigureOfMerit, LimitStatus, NmtCommand
+from drivers.readings import EstopState, FigureOfMerit, LimitStatus, NmtCommand
 
 pytestmark = pytest.mark.safety
 

@@ -13,13 +13,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.codec import (
-    Addresses,
-    Codec,
+from drivers import heartbeat
+from drivers.codec import Addresses, Codec, EncoderScale, wrap_to_pi
+from drivers.dbc import load_dbc
+from drivers.frames import Frame, format_candump, parse_candump
+from drivers.readings import (
     ControllerHeartbeat,
     EncoderHeartbeat,
     EncoderReading,
-    EncoderScale,
     EstopState,
     EstopStatus,
     FailSafeMode,
@@ -39,10 +40,7 @@ from drivers.codec import (
     ValveCommandReading,
     ValveFlowEstimate,
     ValveState,
-    load_dbc,
-    wrap_to_pi,
 )
-from drivers.frames import Frame, format_candump, parse_candump
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 DRIVERS = Path(__file__).resolve().parents[2] / "drivers"
@@ -398,6 +396,11 @@ def test_heartbeat_sequence(codec: Codec) -> None:
     readings = [codec.decode(codec.encode_heartbeat(s), i * 0.1) for i, s in enumerate(sequence)]
     assert [r.sequence for r in readings if r is not None] == sequence
     assert not codec.drops
+
+
+def test_heartbeat_sequence_rules() -> None:
+    assert [heartbeat.next_sequence(s) for s in (251, 0, 249, 250)] == [0, 1, 250, 0]
+    assert [s for s in range(256) if not heartbeat.is_sequence(s)] == [252, 253]
 
 
 def test_heartbeat_repeat_or_jump_is_stale_then_resyncs(codec: Codec) -> None:
@@ -906,7 +909,7 @@ def test_codec_frames_reencode_identically_in_cantools(valve: int, signed: float
 # ----------------------------------------------------------------------------- purity
 
 
-@pytest.mark.parametrize("module", ["frames.py", "codec.py", "fastpacket.py", "errors.py"])
+@pytest.mark.parametrize("module", ["frames.py", "codec.py", "dbc.py", "readings.py", "heartbeat.py", "fastpacket.py", "errors.py"])
 def test_pure_modules_import_no_bus_loop_or_zenoh(module: str) -> None:
     tree = ast.parse((DRIVERS / module).read_text())
     imported = set()
