@@ -79,9 +79,11 @@ def _where(source: str, table: str, key: str) -> str:
     return f"{source}: [{table}] {key}" if table else f"{source}: {key}"
 
 
-def _problem(value: Any, tp: Any, meta: dict) -> tuple[str, str, Any]:
-    """("", "", the value converted to `tp`) or (kind, why, None): kind "type" for a value of
-    the wrong type or not finite, "range" for one outside its bounds, choices or pattern."""
+def scalar_problem(value: Any, tp: Any, meta: dict) -> tuple[str, str, Any]:
+    """One value checked against a type and a field's metadata (`setting`'s unit, bounds,
+    choices, pattern): ("", "", the value converted to `tp`) or (kind, why, None), kind "type"
+    for a value of the wrong type or not finite, "range" for one outside its bounds, choices
+    or pattern."""
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return "type", f"expected {_type_name(tp)}, got {value!r}", None
@@ -120,7 +122,7 @@ def _problem(value: Any, tp: Any, meta: dict) -> tuple[str, str, Any]:
 
 def _check_scalar(value: Any, tp: Any, meta: dict, where: str, problems: list[str]) -> Any:
     """Return the value converted to `tp`, or append a problem and return None."""
-    kind, why, value = _problem(value, tp, meta)
+    kind, why, value = scalar_problem(value, tp, meta)
     if kind:
         problems.append(f"{where}: {why}")
         return None
@@ -133,7 +135,7 @@ def _value_problem(f: dataclasses.Field, tp: Any, value: Any, prefix: str, none_
         if value is None and none_ok:
             return None
         tp = next(a for a in args if a is not type(None))
-    kind, why, _ = _problem(value, tp, dict(f.metadata))
+    kind, why, _ = scalar_problem(value, tp, dict(f.metadata))
     return (f.name, kind, f"{prefix}{f.name}: {why}") if kind else None
 
 

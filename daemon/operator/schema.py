@@ -23,7 +23,7 @@ from daemon.cycle.settings import CycleSettings
 from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
 from daemon.geometry.truck import TruckSpec
 from daemon.planning.soil import soil_names
-from daemon.settings_schema import closed_range
+from daemon.settings_schema import closed_range, scalar_problem
 
 VERSION = 1
 # Backward-compatible additions within "v": 1 (docs/operator-api.md "Revisions"): a client
@@ -201,14 +201,10 @@ def _number(obj: dict, key: str, verb: str, lo: float, hi: float, unit: str, req
         if required:
             raise CommandError(E_INVALID, f"{_where(verb, key)} is required ({unit})")
         return None
-    value = obj[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise CommandError(E_INVALID, f"{_where(verb, key)} must be a number ({unit}), not {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise CommandError(E_INVALID, f"{_where(verb, key)} must be finite")
-    if not lo <= value <= hi:
-        raise CommandError(E_INVALID, f"{_where(verb, key)} = {value:g} {unit} is outside [{lo:g}, {hi:g}] {unit}")
+    # the configuration schema's check of a value, as a file's (daemon.settings_schema)
+    kind, why, value = scalar_problem(obj[key], float, {"ge": lo, "le": hi, "unit": unit})
+    if kind:
+        raise CommandError(E_INVALID, f"{_where(verb, key)}: {why} (a number in [{lo:g}, {hi:g}] {unit})")
     return value
 
 
