@@ -76,7 +76,9 @@ class TerrainSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class Truck:
-    """A dump truck bed standing by (sim/truck.py), placed relative to the machine at swing 0."""
+    """A dump truck bed standing by (sim/truck.py), placed relative to the machine at swing 0;
+    the bed's figures, their defaults and bounds are the controller's truck description's
+    (`daemon.geometry.truck.TruckSpec`)."""
 
     enabled: bool = setting(True)
     forward_m: float = setting(0.0, unit="m", doc="bed centre ahead of the swing axis", ge=-30.0, le=30.0)
