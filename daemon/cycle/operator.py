@@ -15,8 +15,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from daemon.cycle.cycle import PLANNING, WorkCycle
+from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
+from daemon.cycle.planner import PLANNING
 from daemon.loop import Commands, TickResult
 from daemon.safety.lifecycle import Lifecycle
 

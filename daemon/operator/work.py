@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from daemon.cycle.cycle import PLANNING
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
+from daemon.cycle.planner import PLANNING
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
 

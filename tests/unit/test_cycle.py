@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 
 from daemon.control.pid import JointPid
-from daemon.cycle.cycle import WorkCycle, rotate_tilt
+from daemon.cycle.clock import PlanClock
+from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import JobError, JobRequest, TruckSpec, load_job_file
+from daemon.cycle.loading import TruckApproach
+from daemon.cycle.machine import rotate_tilt
 from daemon.cycle.phases import OPERATOR_DECISIONS, PHASE_NUMBERS, ROLES, Phase
 from daemon.cycle.site import SiteModel
 from daemon.product_model.terrain import TerrainGrid
@@ -112,20 +115,19 @@ def test_tilt_turns_with_the_swing():
 
 def test_plan_clock_slows_with_the_tracking_error_and_stops():
     settings = load_file()
-    cycle = WorkCycle(settings, _flat_site())
+    clock = PlanClock(settings.cycle, settings.geometry)
     cfg = settings.cycle
-    cycle.refs = {"swing": (0.0, 0.0)}
-    state = SimpleNamespace(tip_body=None)
-    assert cycle._clock_speed({"swing": 0.0}, state)[0] == 1.0
+    refs = {"swing": (0.0, 0.0)}
+    assert clock.speed({"swing": 0.0}, None, refs, {}, None)[0] == 1.0
     half = 0.5 * (cfg.slow_error_rad + cfg.stop_error_rad)
-    assert cycle._clock_speed({"swing": half}, state) == (pytest.approx(0.5), "swing")
-    assert cycle._clock_speed({"swing": cfg.stop_error_rad + 0.01}, state)[0] == 0.0
+    assert clock.speed({"swing": half}, None, refs, {}, None) == (pytest.approx(0.5), "swing")
+    assert clock.speed({"swing": cfg.stop_error_rad + 0.01}, None, refs, {}, None)[0] == 0.0
 
 
-def _tip_state(cycle, angles):
+def _tip(geometry, angles):
     from daemon.geometry import kinematics as kin
 
-    return SimpleNamespace(tip_body=kin.forward(angles["boom"], angles["arm"], angles["bucket"], cycle.geometry))
+    return kin.forward(angles["boom"], angles["arm"], angles["bucket"], geometry)
 
 
 def test_in_free_air_the_plan_clock_waits_for_a_joint_behind_not_for_one_ahead():
@@ -133,49 +135,46 @@ def test_in_free_air_the_plan_clock_waits_for_a_joint_behind_not_for_one_ahead()
     clock goes on; waiting for it held the front still (the PID pulling back against the
     reference's rate) and the clock ran stop-and-go. In the pass a joint ahead still counts."""
     settings = load_file()
-    cycle = WorkCycle(settings, _flat_site())
+    clock, geometry = PlanClock(settings.cycle, settings.geometry), settings.geometry
     cfg = settings.cycle
     refs = {"boom": -0.2, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
-    cycle.refs = {n: (a, 0.0) for n, a in refs.items()}
-    cycle.ref_ways = {"boom": 0.0, "arm": -0.4, "bucket": 0.0, "swing": 0.0}  # the arm reference is going down
+    references = {n: (a, 0.0) for n, a in refs.items()}
+    ways = {"boom": 0.0, "arm": -0.4, "bucket": 0.0, "swing": 0.0}  # the arm reference is going down
     half = 0.5 * (cfg.slow_error_rad + cfg.stop_error_rad)
-    cycle.plan = SimpleNamespace(segment_at=lambda t: "approach")
     ahead = dict(refs, arm=refs["arm"] - half)  # further down than its reference
     behind = dict(refs, arm=refs["arm"] + half)
-    assert cycle._clock_speed(ahead, _tip_state(cycle, ahead))[0] == 1.0
-    speed, cause = cycle._clock_speed(behind, _tip_state(cycle, behind))
+    assert clock.speed(ahead, _tip(geometry, ahead), references, ways, "approach")[0] == 1.0
+    speed, cause = clock.speed(behind, _tip(geometry, behind), references, ways, "approach")
     assert speed < 0.5 and cause in ("arm", "tip")  # the tip lags by the arm's error times its reach
-    cycle.plan = None  # no plan (a joint move, a swing): the whole error counts
-    assert cycle._clock_speed(ahead, _tip_state(cycle, ahead))[0] < 0.5
+    # no plan (a joint move, a swing): the whole error counts
+    assert clock.speed(ahead, _tip(geometry, ahead), references, ways, None)[0] < 0.5
     for segment in ("cutting", "to_loading"):  # in the pass, and with the load on the way to the truck
-        cycle.plan = SimpleNamespace(segment_at=lambda t: segment)
-        assert cycle._clock_speed(ahead, _tip_state(cycle, ahead))[0] < 0.5
+        assert clock.speed(ahead, _tip(geometry, ahead), references, ways, segment)[0] < 0.5
 
 
 def test_in_free_air_the_tip_off_the_plan_s_path_slows_the_clock_whichever_way_it_is_ahead():
     from daemon.geometry import kinematics as kin
 
     settings = load_file()
-    cycle = WorkCycle(settings, _flat_site())
+    clock, geometry = PlanClock(settings.cycle, settings.geometry), settings.geometry
     cfg = settings.cycle
     refs = {"boom": -0.2, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
-    cycle.refs = {n: (a, 0.0) for n, a in refs.items()}
-    cycle.ref_ways = {"boom": 0.3, "arm": 0.0, "bucket": 0.0, "swing": 0.0}  # the boom rising: the tip goes up and round
-    cycle.plan = SimpleNamespace(segment_at=lambda t: "to_standby")
-    want = kin.forward(refs["boom"], refs["arm"], refs["bucket"], cycle.geometry)
-    step = kin.forward(refs["boom"] + 1e-4, refs["arm"], refs["bucket"], cycle.geometry)
+    references = {n: (a, 0.0) for n, a in refs.items()}
+    ways = {"boom": 0.3, "arm": 0.0, "bucket": 0.0, "swing": 0.0}  # the boom rising: the tip goes up and round
+    want = kin.forward(refs["boom"], refs["arm"], refs["bucket"], geometry)
+    step = kin.forward(refs["boom"] + 1e-4, refs["arm"], refs["bucket"], geometry)
     tx, tz = step.x_m - want.x_m, step.z_m - want.z_m
     norm = math.hypot(tx, tz)
     tx, tz = tx / norm, tz / norm
     off = 0.5 * (cfg.slow_error_m + cfg.stop_error_m)
     joints_ok = dict(refs)  # the joints' own errors are not what is judged here
 
-    def at(dx, dz):
-        return SimpleNamespace(tip_body=SimpleNamespace(x_m=want.x_m + dx, z_m=want.z_m + dz))
+    def speed_at(dx, dz):  # the tip off the plan's tip by (dx, dz), on the way to the standby pose
+        return clock.speed(joints_ok, SimpleNamespace(x_m=want.x_m + dx, z_m=want.z_m + dz), references, ways, "to_standby")
 
-    assert cycle._clock_speed(joints_ok, at(off * tx, off * tz))[0] == 1.0  # ahead along the path
-    assert cycle._clock_speed(joints_ok, at(-off * tx, -off * tz)) == (pytest.approx(0.5, abs=1e-4), "tip")  # behind
-    assert cycle._clock_speed(joints_ok, at(-off * tz, off * tx)) == (pytest.approx(0.5, abs=1e-4), "tip")  # beside the path
+    assert speed_at(off * tx, off * tz)[0] == 1.0  # ahead along the path
+    assert speed_at(-off * tx, -off * tz) == (pytest.approx(0.5, abs=1e-4), "tip")  # behind
+    assert speed_at(-off * tz, off * tx) == (pytest.approx(0.5, abs=1e-4), "tip")  # beside the path
 
 
 def test_a_plan_held_at_a_limit_gives_references_that_stand_still():
@@ -188,7 +187,7 @@ def test_a_plan_held_at_a_limit_gives_references_that_stand_still():
     plan = SimpleNamespace(duration_s=3.0, segments=lambda: segments, segment_at=lambda t: "approach" if t <= 1.0 else "cutting",
                            joints_and_rates_at=lambda t: (q, r), mode="trench", request=None)
     cycle.plan, cycle.phase = plan, Phase.TRAVEL
-    cycle.swing_target, cycle.swing_gate_z, cycle.truck_sector = 0.5, None, None  # still swinging back
+    cycle.swing_target, cycle.swing_gate_z, cycle.loading.sector = 0.5, None, None  # still swinging back
     cycle.swing_ref.reset(0.0)
     state = SimpleNamespace(tip_body=None, joints={"swing": SimpleNamespace(rate_rad_s=0.0, angle_rad=0.0)})
     measured = {"boom": -0.2, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
@@ -278,17 +277,17 @@ def test_over_dig_is_measured_normal_to_the_design():
 
 
 def test_below_the_truck_sides_the_swing_stops_at_the_edge_of_the_truck_sector():
-    cycle = WorkCycle(load_file(), _flat_site())
-    cycle.truck_swing, cycle.truck_sector = 1.5, (-0.3, 0.2)
-    assert cycle._truck_fence(0.0) == pytest.approx(1.2)  # coming from below: the low edge
-    assert cycle._truck_fence(2.5) == pytest.approx(1.7)  # from above: the high edge
-    assert cycle._truck_fence(1.4) is None  # already over the truck: it waits where it is
-    cycle.truck_sector = None
-    assert cycle._truck_fence(0.0) is None
+    approach = TruckApproach(load_file(), _flat_site())
+    approach.swing, approach.sector = 1.5, (-0.3, 0.2)
+    assert approach.fence(0.0) == pytest.approx(1.2)  # coming from below: the low edge
+    assert approach.fence(2.5) == pytest.approx(1.7)  # from above: the high edge
+    assert approach.fence(1.4) is None  # already over the truck: it waits where it is
+    approach.sector = None
+    assert approach.fence(0.0) is None
 
 
 def test_the_contour_error_is_the_distance_to_the_planned_path_not_the_lag_along_it():
-    from daemon.cycle.cycle import path_distance_m
+    from daemon.cycle.records import path_distance_m
 
     path = SimpleNamespace(x_m=np.linspace(6.0, 4.0, 201), z_m=np.full(201, -2.0))  # a level pull
     assert path_distance_m(path, 100, 5.5, -2.0) == pytest.approx(0.0)  # on the path, 0.5 m behind the clock
@@ -300,7 +299,7 @@ def test_a_swing_that_coasts_past_the_truck_fence_keeps_its_ramp_held_to_it():
     from daemon.cycle.cycle import SWING_LEAD_SHARE
 
     cycle = WorkCycle(load_file(), _flat_site())
-    cycle.truck_swing, cycle.truck_sector = 1.5, (-0.3, 0.2)
+    cycle.loading.swing, cycle.loading.sector = 1.5, (-0.3, 0.2)
     cycle.swing_target, cycle.swing_gate_z = 1.5, 10.0  # gate shut: the bucket is below the truck's sides
     cycle.swing_ref.reset(1.2)  # the ramp stopped at the fence ...
     state = SimpleNamespace(tip_body=SimpleNamespace(z_m=0.0), joints={"swing": SimpleNamespace(rate_rad_s=0.8)})
@@ -315,7 +314,7 @@ def test_a_swing_held_fast_low_down_backs_out_the_way_it_came_and_goes_round_abo
 
     cycle = WorkCycle(load_file(), _flat_site())
     cycle.phase, cycle.plan = Phase.SWING_TO_TRUCK, None
-    cycle.dig_swing, cycle.truck_swing, cycle.truck_sector = 0.0, 1.5, (-0.3, 0.2)
+    cycle.dig_swing, cycle.loading.swing, cycle.loading.sector = 0.0, 1.5, (-0.3, 0.2)
     cycle.swing_target, cycle.swing_gate_z = 1.5, 2.0  # the truck's sides 2 m up (body z)
     cycle.backing_off = True  # the stall branch of `step` set it: held fast at 0.8 rad
     cycle.swing_ref.reset(0.8)
@@ -334,21 +333,21 @@ def test_a_swing_held_fast_low_down_backs_out_the_way_it_came_and_goes_round_abo
 def test_over_the_truck_the_way_back_goes_on_only_while_the_bucket_stays_above_its_sides():
     from daemon.geometry import kinematics as kin
 
-    cycle = WorkCycle(load_file(), _flat_site())
+    approach = TruckApproach(load_file(), _flat_site())
     n = 31
     path = SimpleNamespace(x_m=np.full(n, 6.0), z_m=np.linspace(3.0, 0.0, n), phi_rad=np.full(n, -1.2))
     plan = SimpleNamespace(path=path, t_s=np.linspace(0.0, 3.0, n), duration_s=3.0)
-    cycle.truck_top_z = 1.5
-    until = cycle._above_truck_until(plan)
-    _, oz = kin.bucket_outline_array(path.x_m, path.z_m, path.phi_rad, cycle.geometry)
+    approach.top_z = 1.5
+    until = approach.above_until(plan)
+    _, oz = kin.bucket_outline_array(path.x_m, path.z_m, path.phi_rad, approach.geometry)
     bottom = oz.min(axis=1)
     i = int(np.searchsorted(plan.t_s, until))
     assert 0.0 < until < 3.0
     assert bottom[i] >= 1.5 and bottom[i + 1] < 1.5  # up to the last sample above the sides
     path.z_m = np.linspace(6.0, 5.0, n)  # a way back that stays high: no limit
-    assert cycle._above_truck_until(SimpleNamespace(path=path, t_s=plan.t_s, duration_s=3.0)) == 3.0
-    cycle.truck_top_z = None  # no truck height known: nothing moves over the truck
-    assert cycle._above_truck_until(plan) == 0.0
+    assert approach.above_until(SimpleNamespace(path=path, t_s=plan.t_s, duration_s=3.0)) == 3.0
+    approach.top_z = None  # no truck height known: nothing moves over the truck
+    assert approach.above_until(plan) == 0.0
 
 
 def test_the_dump_begins_once_the_bucket_is_over_the_bed_while_the_swing_still_brakes_into_place():
@@ -360,13 +359,13 @@ def test_the_dump_begins_once_the_bucket_is_over_the_bed_while_the_swing_still_b
 
     def at_dump_pose(over_bed: bool, swing_now: float):
         cycle = WorkCycle(load_file(), _flat_site())
-        cycle.truck = truck
+        cycle.loading.truck = truck
         segments = [("to_loading", 0.0, 1.0), ("dumping", 1.0, 3.0), ("to_standby", 3.0, 5.0)]
         cycle.plan = SimpleNamespace(duration_s=5.0, segments=lambda: segments, segment_at=lambda t: "dumping")
         cycle.phase, cycle.plan_t = Phase.SWING_TO_TRUCK, 1.0  # the bucket is at the dump pose
-        cycle.swing_target, cycle.swing_gate_z, cycle.truck_sector = 1.5, None, None
+        cycle.swing_target, cycle.swing_gate_z, cycle.loading.sector = 1.5, None, None
         cycle.swing_ref.reset(swing_now)
-        cycle._over_bed = lambda state: over_bed
+        cycle.loading.over_bed = lambda state: over_bed
         state = SimpleNamespace(tip_body=SimpleNamespace(z_m=2.0), joints={"swing": SimpleNamespace(rate_rad_s=0.4, angle_rad=swing_now)})
         cycle._advance(state, {"swing": swing_now}, 0.01, 1.0, 0.0)
         return cycle
@@ -381,6 +380,7 @@ def test_the_dump_begins_once_the_bucket_is_over_the_bed_while_the_swing_still_b
 def test_a_job_that_can_plan_no_further_pass_says_where_the_soil_left_lies():
     """The operator chooses the next pattern and start point (Table 1): when no pass along the
     design can be planned from here, the job's end says where the soil above the design is."""
+    from daemon.cycle.start import search_next_pass, why_no_pass
     from daemon.geometry import frames
     from daemon.planning import PlanningError
 
@@ -389,24 +389,22 @@ def test_a_job_that_can_plan_no_further_pass_says_where_the_soil_left_lies():
     site.terrain.h_m[:, :] = 9.5 + 0.01  # done, but for one deep patch
     site.terrain.h_m[60:64, 40:60] = 10.0  # 0.5 m above the design at X 6.0-6.4 m
     cycle = WorkCycle(settings, site)
-    pose = SimpleNamespace(x_m=0.0, y_m=5.0, h_m=10.0, heading_rad=0.0)
     machine = frames.MachinePose(0.0, 5.0, 10.0, 0.0, 0.0, 0.0, 0.0)
-    cycle._frame = lambda state, swing: frames.BodyFrame(machine, settings.geometry)
+    frame = frames.BodyFrame(machine, settings.geometry)  # the dig line along grid north from (0, 5)
 
-    def refuse(*args, **kwargs):
+    def refuse(x):
         raise PlanningError("the design rises across the pull")
 
-    cycle._plan_at = refuse
-    cycle.job, cycle.depth_m, cycle.dig_swing = SimpleNamespace(), 0.3, 0.0
-    found, cycle.refused, cycle.left_at = cycle._search_next_pass(SimpleNamespace(pose=pose))
+    candidates = site.start_candidates(frame, settings.cycle.min_cut_m, layer_m=0.3)  # a pass 0.3 m deep
+    found, refused, left_at = search_next_pass(frame, candidates, refuse)
     assert found is None
-    assert cycle.left_at, cycle.refused
-    deepest = max(cycle.left_at, key=lambda c: c["excess_m"])
+    assert left_at, refused
+    deepest = max(left_at, key=lambda c: c["excess_m"])
     assert deepest["excess_m"] == pytest.approx(0.5, abs=0.005)
     assert 6.0 - 0.15 <= deepest["x_m"] <= 6.4 + 0.15 and deepest["y_m"] == pytest.approx(5.0, abs=0.01)
-    why = cycle._why_no_pass()
+    why = why_no_pass(refused, left_at, cycle.remaining_m3, settings.cycle.min_cut_m)
     assert why.startswith("no further pass can be planned from here") and "the design rises across the pull" in why
     assert f"X={deepest['x_m']:.2f} Y={deepest['y_m']:.2f}" in why
-    cycle._end_job(1.0, why, cycle.left_at)
+    cycle._end_job(1.0, why, left_at)
     done = [e for e in cycle.events if e["event"] == "job_done"]
-    assert done and done[-1]["left_at"] == cycle.left_at
+    assert done and done[-1]["left_at"] == left_at

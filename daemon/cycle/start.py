@@ -1,0 +1,90 @@
+"""Where a pass starts: the job's pass planned from a start point on the dig line
+(`StartPoints.plan_at`), the search for the next start point along the design when the
+operator asked for ``advance`` (`StartPoints.next_pass`, `search_next_pass`), and, when none
+can be planned, where the soil left above the design lies (`left_at`) and why the job ends
+there (`why_no_pass`). Pure: no clock, no bus; the searches run in the planner."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from daemon.cycle.job import JobRequest
+from daemon.cycle.machine import body_frame, scaled_machine
+from daemon.cycle.site import SiteModel
+from daemon.geometry import frames
+from daemon.geometry import kinematics as kin
+from daemon.planning import Plan, PlanningError, plan_pass
+from daemon.settings import Settings
+
+
+class StartPoints:
+    """The job's passes from a start point, and the search for the next one along the design."""
+
+    def __init__(self, settings: Settings, site: SiteModel):
+        self.cfg = settings.cycle
+        self.geometry = settings.geometry
+        self.site = site
+        self.machine = scaled_machine(settings, self.cfg.plan_rate_share)
+
+    def plan_at(self, state, job: JobRequest, x: float, z: float | None, depth, swing: float) -> Plan:
+        """The job's pass (its pattern, soil and tip angle) from body x (and z) at `swing`."""
+        frame = body_frame(state, swing, self.geometry)
+        terrain, design = self.site.section(frame)
+        start = (x, z) if z is not None else x
+        return plan_pass(job.mode, start, depth, job.soil, terrain, design, self.machine, from_pose=state.tip_body,
+                         clearance_m=self.cfg.clearance_m, tip_angle_rad=job.tip_angle_rad)
+
+    def candidates(self, state, dig_swing: float, layer_m: float):
+        """The dig line's body frame and where a next pass may start on it, best first
+        (`SiteModel.start_candidates`, a pass's depth `layer_m` counted as one layer)."""
+        frame = body_frame(state, dig_swing, self.geometry)
+        return frame, self.site.start_candidates(frame, self.cfg.min_cut_m, layer_m=layer_m)
+
+    def next_pass(self, state, job: JobRequest, depth, dig_swing: float, layer_m: float):
+        """The next pass along the design from the machine in `state`: `search_next_pass` over
+        the region's start candidates on the dig line at `dig_swing`."""
+        frame, candidates = self.candidates(state, dig_swing, layer_m)
+        return search_next_pass(frame, candidates, lambda x: self.plan_at(state, job, x, None, depth, dig_swing))
+
+
+def search_next_pass(frame: frames.BodyFrame, candidates: list[tuple[float, float]], plan_at: Callable[[float], Plan]):
+    """The next pass along the design (the operator asked for ``advance``): the start
+    candidates (body x, height above the design) on the dig line of `frame`, best first; the
+    first that `plan_at(x)` can plan, as (plan, 0.0, x), or None when none can; with why each
+    was refused, and where the soil left lies when none can."""
+    refused: list[str] = []
+    for x, excess in candidates:
+        try:
+            plan = plan_at(x)
+        except (PlanningError, kin.KinematicsError) as exc:
+            refused.append(f"x={x:.2f} m: {exc}")
+            continue
+        if plan.area_m2 < 0.02:
+            refused.append(f"x={x:.2f} m: the pass would sweep only {plan.area_m2:.3f} m2")
+            continue
+        return (plan, 0.0, x), refused, []
+    return None, refused, left_at(frame, candidates)
+
+
+def left_at(frame: frames.BodyFrame, candidates: list[tuple[float, float]]) -> list[dict]:
+    """Where the soil still above the design lies (the start candidates along the dig
+    line), in site coordinates, for the operator when no pass can be planned from here."""
+    out = []
+    for x, excess in candidates:
+        p = frame.to_site(frames.BodyPoint(x, 0.0, 0.0))
+        out.append({"x_m": round(p.x_m, 3), "y_m": round(p.y_m, 3), "excess_m": round(excess, 3)})
+    return out
+
+
+def why_no_pass(refused: list[str], left: list[dict], remaining_m3: float | None, min_cut_m: float) -> str:
+    """Why the search found no next pass: the region reached the design (nothing `refused`),
+    or the first refusal and where the soil `left` above the design is deepest."""
+    remaining = remaining_m3 or 0.0
+    if not refused:
+        return f"the region reached the design ({remaining:.2f} m3 above it, none deeper than {min_cut_m:g} m)"
+    where = ""
+    if left:
+        deepest = max(left, key=lambda c: c["excess_m"])
+        where = (f"; the soil left is up to {deepest['excess_m']:.2f} m above the design, deepest at X={deepest['x_m']:.2f} "
+                 f"Y={deepest['y_m']:.2f} (`left_at`): another pattern or start point may take it")
+    return f"no further pass can be planned from here ({remaining:.2f} m3 remain above the design): {refused[0]}{where}"
