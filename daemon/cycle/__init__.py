@@ -8,7 +8,16 @@ the machine's, run by a phase machine on the control tick.
   the region dug from this standing point, volumes and the next start point;
 - `cycle`: `WorkCycle`, the phase machine: plans each pass (`daemon.planning`), swings in the
   site frame (seed 3.1), follows the plan on a clock that slows when the joints fall behind,
-  and hands the control tick a joint reference (angle and rate) per joint;
+  and hands the control tick a joint reference (angle and rate) per joint; it composes:
+  - `clock`: the plan's clock and the stall watch;
+  - `loading`: the truck, its exclusion zones, the way to the dump kept clear of them, and
+    where the swing may turn near the truck;
+  - `start`: the passes planned from a start point and the search for the next one;
+  - `records`: the cycles done, the passes as planned, the tracking error, the swept cutting
+    edge and the finished passes handed to the as-built record;
+  - `machine`: the body frame at another swing and the joints the plans are timed for;
+- `planner`: planning beside the tick: the planners, the ticket, and the cycle's side of the
+  hand-off (`PlanAsker`, `PLANNING`);
 - `operator`: `CycleOperator`, the command source that puts an operator's commands and the
   work cycle's references together for `daemon.loop.Controller`, and `JobScript`, the demo's
   scripted operator for a whole job;

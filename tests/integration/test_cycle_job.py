@@ -374,7 +374,7 @@ def test_a_plan_that_comes_late_holds_the_joints_and_is_not_a_fault():
     late = [e for e in cycle.events if e["event"] == "plan_late"]
     kinds = {e["plan"] for e in late}
     assert {"select_pattern", "set_depth", "loading", "next_pass"} <= kinds, kinds
-    assert len([e for e in cycle.events if e["event"] == "plan_made"]) == len(late) == cycle.plans_late
+    assert len([e for e in cycle.events if e["event"] == "plan_made"]) == len(late) == cycle.asker.plans_late
     assert all(e["waited_s"] >= cycle.cfg.plan_late_s for e in late)
     # the depth change: asked in the cut, with the front moving; the phase stays, the front stops
     depth_wait = [w for w in waits if w[1] == "set_depth"]
@@ -397,7 +397,7 @@ def test_the_whole_demo_job_in_lockstep_reaches_its_end():
     run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=900.0)
     s, cycle = run.summary, run.cycle
     assert s["state"] == "done", (s["state"], s["reason"], s["sim_seconds"])
-    assert s["alarms"] == [] and cycle.plans_late == 0 and cycle.planning is None
+    assert s["alarms"] == [] and cycle.asker.plans_late == 0 and cycle.planning is None
     assert s["cycles"] >= 10 and s["volume_m3"] > 4.0 and s["truck_m3"] > 3.0
     assert s["overdig_bucket_m"] <= 0.03
     assert (s["remaining_m3"] or 0.0) < 1.5
