@@ -10,6 +10,8 @@ the machine's, run by a phase machine on the control tick.
   site frame (seed 3.1), follows the plan on a clock that slows when the joints fall behind,
   and hands the control tick a joint reference (angle and rate) per joint; it composes:
   - `clock`: the plan's clock and the stall watch;
+  - `swing`: the swing's target, its ramp toward it and the gate it waits behind near the
+    truck;
   - `loading`: the truck, its exclusion zones, the way to the dump kept clear of them, and
     where the swing may turn near the truck;
   - `start`: the passes planned from a start point and the search for the next one;

@@ -7,7 +7,7 @@ bucket tip follow their references; it slows linearly from `cycle.slow_error_rad
 instead of tripping the supervisor's tracking-error fault. `PlanClock` works out that speed
 (`speed`), keeps its account per moving phase (`run`, `report`) and says when a pass has
 stalled: a clock creeping below `STALL_SPEED` of real time, or a swing standing still short of
-its target (`swing_stuck`), for `cycle.stall_s` (`watch`). Pure: no clock, no bus; times come
+its target, for `cycle.stall_s` (`watch`). Pure: no clock, no bus; times come
 in as arguments.
 """
 
@@ -18,10 +18,9 @@ import math
 from daemon.cycle.machine import ARM_JOINTS
 from daemon.geometry import kinematics as kin
 
-# The plan's clock slower than this share of real time counts toward a stall.
+# The plan's clock slower than this share of real time counts toward a stall (and so does a
+# swing standing still short of its target: `daemon.cycle.swing.SwingMotion.stuck`).
 STALL_SPEED = 0.05
-# ... and so does a swing slower than this that should be turning (rad/s).
-SWING_STILL_RAD_S = 0.02
 # The plan's clock in free air with an empty bucket (the segments below) waits for a joint
 # behind its reference, not for one ahead of it in the way the reference is going. In the pass
 # every error counts, and on the way to the truck too: a loaded bucket whose joints are off in
@@ -33,20 +32,6 @@ MOVING_RATE_RAD_S = 1e-3
 # of travel is found over this step of the plan's joint rates.
 MOVING_TIP_M_S = 1e-3
 DIRECTION_STEP_S = 0.01
-
-
-def swing_stuck(swing_target: float | None, swing_gate_z: float | None, ramp_angle_rad: float | None, swing,
-                arrive_tolerance_rad: float) -> bool:
-    """The swing should be turning (a target not reached, its gate open, its ramp set) and
-    stands still (`swing`: its estimate, or None): held fast, or stopped by the supervisor (an
-    exclusion zone, the design), while the front waits for it at the end of its way. Counted
-    toward a stall like a stopped clock."""
-    if swing_target is None or swing_gate_z is not None or ramp_angle_rad is None:
-        return False
-    if swing is None:
-        return False
-    far = abs(math.remainder(swing.angle_rad - swing_target, 2 * math.pi)) > 2.0 * arrive_tolerance_rad
-    return far and abs(swing.rate_rad_s) < SWING_STILL_RAD_S
 
 
 class PlanClock:

@@ -32,7 +32,7 @@ Anything but ACTIVE or READY (HOLD keeps the plan; FAULT, ESTOP or INACTIVE drop
 to SELECT, to be started again by the operator) freezes the clock: the cycle never moves a
 machine the lifecycle has stopped.
 
-Planning is never done in `step` (`daemon.cycle.planner`, `PlanAsker`): a pass plan takes milliseconds, a
+Planning is never done in `step` (`daemon.cycle.planner`): a pass plan takes milliseconds, a
 search along the design several of them. The cycle hands the work (a function of what it knew
 when it asked) to its planner and, while the plan is being made, holds the joints where their
 references stand (the plan's clock and the swing's ramp wait, their rates fed forward as 0)
@@ -43,13 +43,14 @@ The operator's verbs that plan (`select_pattern`, `set_depth` under way, `end_pa
 `on_reply` when it is; with the inline planner of the lockstep runs they return at once, and
 the cycle does exactly what it did when it planned in the tick.
 
-The phase machine holds the phases, the operator's decisions, the swing's ramp and the
-references; each part keeps its own state: the plan's clock and the stall watch
-(`clock.PlanClock`), the truck, its exclusion zones and the way to the dump
-(`loading.TruckApproach`), the passes planned from a start point and the search for the next
-one (`start.StartPoints`), the records of the passes and cycles (`records.CycleRecords`), the
-plan asked for beside the tick (`planner.PlanAsker`); `machine` has the frames and the joints
-the plans are made for. Pure: no clock, no bus, no thread; times come in as arguments.
+The phase machine holds the phases, the operator's decisions, the plan under way and the
+references; each part it composes keeps its own state: the plan's clock and the stall watch
+(`clock.PlanClock`), the swing's target and ramp (`swing.SwingMotion`), the truck, its
+exclusion zones and the way to the dump (`loading.TruckApproach`), the passes planned from a
+start point and the search for the next one (`start.StartPoints`), the records of the passes
+and cycles (`records.CycleRecords`), the plan asked for beside the tick (`planner.PlanAsker`);
+`machine` has the body frame at another swing and the joints the plans are timed for. Pure: no
+clock, no bus, no thread; times come in as arguments.
 """
 
 from __future__ import annotations
@@ -58,25 +59,22 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from daemon.control.reference import RampReference
-from daemon.cycle.clock import STALL_SPEED, PlanClock, swing_stuck
+from daemon.cycle.clock import STALL_SPEED, PlanClock
 from daemon.cycle.job import JobError, JobRequest, TruckSpec
 from daemon.cycle.loading import TruckApproach
 from daemon.cycle.machine import ARM_JOINTS, body_frame, swing_for
 from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.planner import Asked, InlinePlanner, PlanAsker, Planner, PlanTicket, Reply
-from daemon.cycle.records import CycleRecord, CycleRecords, PassDone
+from daemon.cycle.records import CycleRecord, CycleRecords, PassDone, Tracking
 from daemon.cycle.site import REACH_M, SiteModel
 from daemon.cycle.start import StartPoints, left_at, why_no_pass
+from daemon.cycle.swing import SwingMotion
 from daemon.geometry import frames
 from daemon.geometry import kinematics as kin
 from daemon.planning import Plan, PlanningError, finish_here, regenerate
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import Settings, stopping_times_s
+from daemon.settings import Settings
 
-# The swing reference runs at most this share of the stop error ahead of the swing (between
-# the slow and the stop error: the plan's clock slows with it, and never stops for it).
-SWING_LEAD_SHARE = 0.6
 # A bucket whose mouth (top face) is more than this from level pours its heaped load out once
 # it is out of the ground (rad; 20 deg, the heap's slope [E]): a pass the operator ends in the
 # scooping with the bucket still that open curls it on the way up first (`end_pass`).
@@ -104,13 +102,7 @@ class WorkCycle:
         self.records = CycleRecords(site, self.geometry)
         self.asker = PlanAsker(planner if planner is not None else InlinePlanner(), self.cfg.plan_late_s, self._event,
                                self._plan_late)
-        swing = settings.joints.swing
-        self.swing_joint = swing
-        self.swing_ref = RampReference(self.cfg.swing_rate_share * swing.max_rate_rad_s, swing.max_accel_rad_s2, continuous=True)
-        # how long the supervisor's stopping judgement lets a joint run on before it brakes
-        # (the lookahead at the commanded rate, the valve's response; the loaded swing's rate
-        # is both)
-        self.zone_latency_s = sum(stopping_times_s(settings))
+        self.swing = SwingMotion(settings)
         self.phase = Phase.SELECT
         self.job: JobRequest | None = None
         self.depth_m: float | None = None
@@ -120,11 +112,6 @@ class WorkCycle:
         self.plan_t = 0.0
         self.parking = False  # moving back to the dig azimuth after the last dump, nothing to dig
         self.dig_swing: float | None = None
-        self.swing_target: float | None = None
-        self.swing_gate_z: float | None = None  # the swing waits for the tip to be this high (body z)
-        # the way round to the truck was held fast: back to the dig azimuth, round again only
-        # once the tip is above the truck's sides (swing_gate_z)
-        self.backing_off = False
         self.hold: dict[str, float] = {}
         self.refs: dict[str, tuple[float, float]] = {}
         # the way each reference is going (rad/s): the plan's own rate, not slowed by the
@@ -175,10 +162,12 @@ class WorkCycle:
 
     @property
     def cycles(self) -> list[CycleRecord]:
+        """The cycles completed, in order."""
         return self.records.cycles
 
     @property
-    def tracking(self):
+    def tracking(self) -> Tracking:
+        """The tip's tracking error per segment."""
         return self.records.tracking
 
     @property
@@ -188,14 +177,17 @@ class WorkCycle:
 
     @property
     def stalled(self) -> bool:
+        """The pass under way has stalled (the operator is told to change the depth)."""
         return self.clock.stalled
 
     @property
     def stalls(self) -> int:
+        """How many passes stalled."""
         return self.clock.stalls
 
     @property
     def slowed_s(self) -> float:
+        """How long the plan's clock ran slower than real time."""
         return self.clock.slowed_s
 
     def clock_report(self) -> dict[str, dict]:
@@ -391,7 +383,7 @@ class WorkCycle:
 
     @property
     def finished(self) -> bool:
-        return self.phase is Phase.DONE and self.plan is None and self.swing_target is None and self.asker.asked is None
+        return self.phase is Phase.DONE and self.plan is None and self.swing.target is None and self.asker.asked is None
 
     # -- the tick --------------------------------------------------------------------------
     def step(self, state, lifecycle: Lifecycle, t_s: float) -> CycleOutput:
@@ -429,8 +421,7 @@ class WorkCycle:
         speed, cause = self.clock.speed(measured, state.tip_body, self.refs, self.ref_ways, segment)
         self.clock.run(dt, speed, cause, self.phase.value if self.plan is not None and self.phase in MOVING_PHASES else None)
         moving = self.plan is not None and not self.parking and self.phase in MOVING_PHASES
-        stuck = swing_stuck(self.swing_target, self.swing_gate_z, self.swing_ref.angle_rad, state.joints.get("swing"),
-                            self.cfg.arrive_tolerance_rad)
+        stuck = self.swing.stuck(state.joints.get("swing"))
         if self.clock.watch(dt, (speed < STALL_SPEED or stuck) and moving):
             seg = self.plan.segment_at(self.plan_t)
             self._event("stalled", segment=seg, phase=self.phase.value, depth_m=self.current_depth_m())
@@ -439,7 +430,7 @@ class WorkCycle:
             elif self.phase is Phase.TRAVEL and stuck:
                 # the swing back to the dig stands still short of it: the pass cannot start here
                 self._abort(t_s, f"the swing back to the dig is held at {measured['swing']:.2f} rad (target "
-                                 f"{self.swing_target:.2f} rad): something the terrain model does not know is in the "
+                                 f"{self.swing.target:.2f} rad): something the terrain model does not know is in the "
                                  "way, or the supervisor stopped it (an exclusion zone such as the truck's cab)")
                 self._hold_at(measured)
                 return CycleOutput({}, None, self.phase)
@@ -449,12 +440,12 @@ class WorkCycle:
                     return self._waiting_output(measured)
                 if self.plan is None:
                     return CycleOutput({}, None, self.phase)
-            elif self.phase is Phase.SWING_TO_TRUCK and not self.backing_off and self.swing_gate_z is not None:
+            elif self.phase is Phase.SWING_TO_TRUCK and not self.swing.backing_off and self.swing.gate_z is not None:
                 # Held fast on the way round below the truck's sides: the bucket swung into
                 # ground the terrain model does not have (a trench's wall, spill beside the
                 # cut). It goes back the way it came, to the dig azimuth, while the lift goes
                 # on, and round again only above the truck's sides, where nothing is in the way.
-                self.backing_off = True
+                self.swing.backing_off = True
                 self.clock.clear()
                 self.message = "the swing to the truck was held fast low down: back, up, and round above the truck's sides"
                 self._event("swing_backed_off", segment=seg, swing_rad=measured["swing"])
@@ -477,58 +468,18 @@ class WorkCycle:
     def _begin_travel(self, t_s: float) -> None:
         self.cycle_start_s = t_s
         self.cycle_index += 1
-        self._aim_swing(self.dig_swing)
+        self.swing.aim(self.dig_swing)
         self._set_phase(Phase.TRAVEL, t_s)
-
-    def _aim_swing(self, target: float | None, loaded: bool = False) -> None:
-        """The swing's next target; a loaded swing brakes less hard (`loaded_brake_share`)
-        and, toward a truck with an exclusion zone (its cab), starts braking as early as the
-        supervisor's judgement of the zones asks for (`RampReference.latency_s`: its lookahead
-        and the valve's response): else the supervisor sees the swing unable to stop short of
-        the dump azimuth, into the cab beyond it, and stops it in mid-swing."""
-        self.swing_target = target
-        rated = self.swing_joint.max_accel_rad_s2
-        self.swing_ref.brake = self.cfg.loaded_brake_share * rated if loaded else rated
-        zoned = loaded and bool(self.loading.zones)
-        self.swing_ref.latency_s = self.zone_latency_s if zoned else 0.0
-        self.swing_ref.latency_slack_rad = self.loading.zone_slack_rad if zoned else 0.0
 
     def _advance(self, state, measured, dt: float, speed: float, t_s: float) -> None:
         swing_now = measured["swing"]
         plan = self.plan
-        # the swing: toward its target once its gate opens
-        if self.swing_target is not None:
-            gate_open = self.swing_gate_z is None or (state.tip_body is not None and state.tip_body.z_m >= self.swing_gate_z)
-            target = self.swing_target
-            if gate_open:
-                self.swing_gate_z = None
-                self.backing_off = False
-            elif self.backing_off and self.dig_swing is not None:
-                target = self.dig_swing  # back out the way it came while the bucket rises
-            else:
-                # Below the truck's sides: the swing may turn up to the edge of the sector over
-                # the truck while the bucket rises (a fence it stops at, not the truck), and on
-                # to the truck once the bucket is above them.
-                target = self.loading.fence(swing_now)
-                if target is None and self.swing_ref.angle_rad is not None:
-                    # over the sector's edge already (the swing coasted past the fence): the
-                    # ramp stays where it is, still held within its lead of the swing
-                    target = self.swing_ref.angle_rad
-            if target is not None:
-                # The swing has its own loop: its ramp goes on while the plan's clock waits for
-                # the front (an upper structure turning at 1 rad/s cannot stop at once; a frozen
-                # reference would make it overshoot and turn back), and a swing slower than the
-                # ramp (a loaded bucket) holds the ramp back instead.
-                self.swing_ref.step(target, dt)
-                self.swing_ref.hold_within(swing_now, state.joints["swing"].rate_rad_s, SWING_LEAD_SHARE * self.cfg.stop_error_rad)
-        swing_arrived = self.swing_target is None or (
-            abs(math.remainder(swing_now - self.swing_target, 2 * math.pi)) < self.cfg.arrive_tolerance_rad
-            and self.swing_ref.angle_rad is not None
-            and abs(math.remainder(self.swing_ref.angle_rad - self.swing_target, 2 * math.pi)) < 1e-6)
+        self.swing.step(state, swing_now, dt, self.dig_swing, self.loading.fence)
+        swing_arrived = self.swing.arrived(swing_now)
         if plan is None:
             if self.parking and swing_arrived:
                 self.parking = False
-                self.swing_target = None
+                self.swing.target = None
             return
         # the plan's clock
         limit = plan.duration_s
@@ -561,14 +512,14 @@ class WorkCycle:
             if at_end and swing_arrived and self.plan_t >= plan.duration_s - 1e-9:
                 self.parking = False
                 self.plan = None
-                self.swing_target = None
+                self.swing.target = None
                 if self.phase is not Phase.DONE:
                     self.message = "waiting for the operator: next start point"
             return
         if phase is Phase.TRAVEL:
             if swing_arrived and self.plan_t >= self._segment_end(plan, "approach") - 1e-9:
                 self.loading.sector = None
-                self.swing_target = None
+                self.swing.target = None
                 self._set_phase(Phase.EXCAVATE, t_s)
         elif phase is Phase.EXCAVATE:
             if self.plan_t >= plan.duration_s - 1e-9:
@@ -584,7 +535,7 @@ class WorkCycle:
                 self._set_phase(Phase.UNLOAD, t_s)
         elif phase is Phase.UNLOAD:
             if swing_arrived:
-                self.swing_target = None
+                self.swing.target = None
             if at_end:
                 self._finish_cycle(state, t_s)
 
@@ -629,9 +580,9 @@ class WorkCycle:
             self._event("unloading_moved", load=self.loads, u_m=u, moved_m=u - u0, zone=zone)
         gate_z = self.loading.dump_at(state, position, u0, u, zone, swing, top)
         self.plan, self.plan_t = plan, 0.0
-        self._aim_swing(swing, loaded=True)
-        self.swing_gate_z = gate_z
-        self.backing_off = False
+        self.swing.aim(swing, loaded=True, zoned=bool(self.loading.zones), slack_rad=self.loading.zone_slack_rad)
+        self.swing.gate_z = gate_z
+        self.swing.backing_off = False
         self._set_phase(Phase.SWING_TO_TRUCK, t_s)
 
     def _finish_cycle(self, state, t_s: float) -> None:
@@ -658,7 +609,7 @@ class WorkCycle:
             self.plan, self.plan_t, self.plan_start_x_m = found
             self.cycle_start_s = t_s
             self.cycle_index += 1
-            self._aim_swing(self.dig_swing)
+            self.swing.aim(self.dig_swing)
             self._set_phase(Phase.TRAVEL, t_s)
             return
         self._end_cycles(self.job, t_s, why_no_pass(refused, left_at, self.remaining_m3, self.cfg.min_cut_m), left_at)
@@ -693,13 +644,13 @@ class WorkCycle:
             end = self._segment_end(self.plan, "dumping")
             self.plan_t = end
         self.parking = True
-        self._aim_swing(self.dig_swing)
+        self.swing.aim(self.dig_swing)
 
     # -- planning --------------------------------------------------------------------------
     def _plan_dig(self, state, job: JobRequest, depth):
         pose = state.pose
         azimuth = math.atan2(job.y_m - pose.y_m, job.x_m - pose.x_m) % (2 * math.pi)
-        swing = swing_for(azimuth, state.joints["swing"].angle_rad, pose, self.swing_joint)
+        swing = swing_for(azimuth, state.joints["swing"].angle_rad, pose, self.swing.joint)
         frame = body_frame(state, swing, self.geometry)
         h = job.h_m if job.h_m is not None else self.site.terrain.height_at(job.x_m, job.y_m)
         if not math.isfinite(h):
@@ -743,9 +694,9 @@ class WorkCycle:
         else:
             for name in ARM_JOINTS:
                 refs[name] = (self.hold[name], 0.0)
-        if self.swing_ref.angle_rad is not None and (self.swing_target is not None or "swing" in self.refs):
-            refs["swing"] = (self.swing_ref.angle_rad, self.swing_ref.rate_rad_s)
-            ways["swing"] = self.swing_ref.rate_rad_s
+        if self.swing.ref.angle_rad is not None and (self.swing.target is not None or "swing" in self.refs):
+            refs["swing"] = (self.swing.ref.angle_rad, self.swing.ref.rate_rad_s)
+            ways["swing"] = self.swing.ref.rate_rad_s
         else:
             refs["swing"] = (self.hold["swing"], 0.0)
         self.refs, self.ref_ways = refs, ways
@@ -766,7 +717,7 @@ class WorkCycle:
         self.hold = dict(measured)
         self.refs, self.ref_ways = {}, {}
         if "swing" in measured:  # nothing heard yet (a deadline tick before the first frames): nothing to hold
-            self.swing_ref.reset(measured["swing"])
+            self.swing.ref.reset(measured["swing"])
 
     # -- a pass held on its approach -------------------------------------------------------
     def _start_here(self, state, t_s: float) -> None:
@@ -793,7 +744,7 @@ class WorkCycle:
                 # what is left is where the machine cannot dig it from here: lift out and end
                 self.plan = None
                 self._park()
-                self.swing_target, self.parking = None, False
+                self.swing.target, self.parking = None, False
                 self._end_job(t_s, f"no further pass can be planned from here ({self.remaining_m3 or 0.0:.2f} m3 remain above the design): {why}",
                               left)
             else:
@@ -809,7 +760,7 @@ class WorkCycle:
         self.plan = None
         self.started = False
         self.parking = False
-        self.swing_target = None
+        self.swing.target = None
         self.loading.sector = None
         self.message = why + "; select_pattern and start again"
         self._event("cycle_aborted", reason=why)

@@ -187,8 +187,8 @@ def test_a_plan_held_at_a_limit_gives_references_that_stand_still():
     plan = SimpleNamespace(duration_s=3.0, segments=lambda: segments, segment_at=lambda t: "approach" if t <= 1.0 else "cutting",
                            joints_and_rates_at=lambda t: (q, r), mode="trench", request=None)
     cycle.plan, cycle.phase = plan, Phase.TRAVEL
-    cycle.swing_target, cycle.swing_gate_z, cycle.loading.sector = 0.5, None, None  # still swinging back
-    cycle.swing_ref.reset(0.0)
+    cycle.swing.target, cycle.swing.gate_z, cycle.loading.sector = 0.5, None, None  # still swinging back
+    cycle.swing.ref.reset(0.0)
     state = SimpleNamespace(tip_body=None, joints={"swing": SimpleNamespace(rate_rad_s=0.0, angle_rad=0.0)})
     measured = {"boom": -0.2, "arm": -1.5, "bucket": -1.0, "swing": 0.0}
     cycle.plan_t = 0.5
@@ -296,38 +296,41 @@ def test_the_contour_error_is_the_distance_to_the_planned_path_not_the_lag_along
 
 
 def test_a_swing_that_coasts_past_the_truck_fence_keeps_its_ramp_held_to_it():
-    from daemon.cycle.cycle import SWING_LEAD_SHARE
+    from daemon.cycle.swing import SWING_LEAD_SHARE, SwingMotion
 
-    cycle = WorkCycle(load_file(), _flat_site())
-    cycle.loading.swing, cycle.loading.sector = 1.5, (-0.3, 0.2)
-    cycle.swing_target, cycle.swing_gate_z = 1.5, 10.0  # gate shut: the bucket is below the truck's sides
-    cycle.swing_ref.reset(1.2)  # the ramp stopped at the fence ...
+    settings = load_file()
+    approach = TruckApproach(settings, _flat_site())
+    approach.swing, approach.sector = 1.5, (-0.3, 0.2)
+    swing = SwingMotion(settings)
+    swing.target, swing.gate_z = 1.5, 10.0  # gate shut: the bucket is below the truck's sides
+    swing.ref.reset(1.2)  # the ramp stopped at the fence ...
     state = SimpleNamespace(tip_body=SimpleNamespace(z_m=0.0), joints={"swing": SimpleNamespace(rate_rad_s=0.8)})
-    cycle.plan = None
-    cycle._advance(state, {"swing": 1.45}, 0.01, 1.0, 0.0)  # ... and the swing coasted into the sector
-    lead = SWING_LEAD_SHARE * cycle.cfg.stop_error_rad
-    assert abs(cycle.swing_ref.angle_rad - 1.45) <= lead + 1e-9  # not left 0.25 rad behind (TRACKING_ERROR)
+    swing.step(state, 1.45, 0.01, None, approach.fence)  # ... and the swing coasted into the sector
+    lead = SWING_LEAD_SHARE * settings.cycle.stop_error_rad
+    assert abs(swing.ref.angle_rad - 1.45) <= lead + 1e-9  # not left 0.25 rad behind (TRACKING_ERROR)
 
 
 def test_a_swing_held_fast_low_down_backs_out_the_way_it_came_and_goes_round_above_the_truck():
-    from daemon.cycle.phases import Phase
+    from daemon.cycle.swing import SwingMotion
 
-    cycle = WorkCycle(load_file(), _flat_site())
-    cycle.phase, cycle.plan = Phase.SWING_TO_TRUCK, None
-    cycle.dig_swing, cycle.loading.swing, cycle.loading.sector = 0.0, 1.5, (-0.3, 0.2)
-    cycle.swing_target, cycle.swing_gate_z = 1.5, 2.0  # the truck's sides 2 m up (body z)
-    cycle.backing_off = True  # the stall branch of `step` set it: held fast at 0.8 rad
-    cycle.swing_ref.reset(0.8)
+    settings = load_file()
+    approach = TruckApproach(settings, _flat_site())
+    approach.swing, approach.sector = 1.5, (-0.3, 0.2)
+    dig_swing = 0.0
+    swing = SwingMotion(settings)
+    swing.target, swing.gate_z = 1.5, 2.0  # the truck's sides 2 m up (body z)
+    swing.backing_off = True  # the stall branch of `WorkCycle.step` set it: held fast at 0.8 rad
+    swing.ref.reset(0.8)
     low = SimpleNamespace(tip_body=SimpleNamespace(z_m=-1.0), joints={"swing": SimpleNamespace(rate_rad_s=0.0)})
     for _ in range(50):
-        cycle._advance(low, {"swing": cycle.swing_ref.angle_rad}, 0.01, 1.0, 0.0)
-    assert cycle.swing_ref.angle_rad < 0.8 - 0.01 and cycle.backing_off  # back toward the dig azimuth
-    back = cycle.swing_ref.angle_rad
+        swing.step(low, swing.ref.angle_rad, 0.01, dig_swing, approach.fence)
+    assert swing.ref.angle_rad < 0.8 - 0.01 and swing.backing_off  # back toward the dig azimuth
+    back = swing.ref.angle_rad
     high = SimpleNamespace(tip_body=SimpleNamespace(z_m=2.5), joints={"swing": SimpleNamespace(rate_rad_s=0.0)})
     for _ in range(200):
-        cycle._advance(high, {"swing": cycle.swing_ref.angle_rad}, 0.01, 1.0, 0.0)
-    assert not cycle.backing_off and cycle.swing_gate_z is None
-    assert cycle.swing_ref.angle_rad > back + 0.3  # above the sides: round to the truck
+        swing.step(high, swing.ref.angle_rad, 0.01, dig_swing, approach.fence)
+    assert not swing.backing_off and swing.gate_z is None
+    assert swing.ref.angle_rad > back + 0.3  # above the sides: round to the truck
 
 
 def test_over_the_truck_the_way_back_goes_on_only_while_the_bucket_stays_above_its_sides():
@@ -363,15 +366,15 @@ def test_the_dump_begins_once_the_bucket_is_over_the_bed_while_the_swing_still_b
         segments = [("to_loading", 0.0, 1.0), ("dumping", 1.0, 3.0), ("to_standby", 3.0, 5.0)]
         cycle.plan = SimpleNamespace(duration_s=5.0, segments=lambda: segments, segment_at=lambda t: "dumping")
         cycle.phase, cycle.plan_t = Phase.SWING_TO_TRUCK, 1.0  # the bucket is at the dump pose
-        cycle.swing_target, cycle.swing_gate_z, cycle.loading.sector = 1.5, None, None
-        cycle.swing_ref.reset(swing_now)
+        cycle.swing.target, cycle.swing.gate_z, cycle.loading.sector = 1.5, None, None
+        cycle.swing.ref.reset(swing_now)
         cycle.loading.over_bed = lambda state: over_bed
         state = SimpleNamespace(tip_body=SimpleNamespace(z_m=2.0), joints={"swing": SimpleNamespace(rate_rad_s=0.4, angle_rad=swing_now)})
         cycle._advance(state, {"swing": swing_now}, 0.01, 1.0, 0.0)
         return cycle
 
     early = at_dump_pose(True, 1.3)
-    assert early.phase is Phase.UNLOAD and early.swing_target == 1.5  # dumping; the swing goes on to its place
+    assert early.phase is Phase.UNLOAD and early.swing.target == 1.5  # dumping; the swing goes on to its place
     assert [e["phase"] for e in early.events if e["event"] == "phase"] == ["to_unload", "unload"]
     assert at_dump_pose(False, 1.3).phase is Phase.SWING_TO_TRUCK  # not over the bed yet: no dump
     assert at_dump_pose(False, 1.5).phase is Phase.UNLOAD  # arrived: the dump begins as it did
