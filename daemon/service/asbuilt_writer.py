@@ -70,7 +70,7 @@ class _FileGone(Exception):
 
 
 class AsBuiltWriter:
-    """Writes a work cycle's finished passes (`daemon.cycle.cycle.PassDone`) to an
+    """Writes a work cycle's finished passes (`daemon.cycle.records.PassDone`) to an
     `AsBuiltStore`: `start` (or `for_cycle`), `submit` from the tick, `close` at the end."""
 
     def __init__(self, path: str | Path, machine_id: str, zone: int, *, threaded: bool = True, t_offset_s: float = 0.0):

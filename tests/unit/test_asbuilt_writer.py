@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from daemon.cycle.cycle import PassDone
+from daemon.cycle.records import PassDone
 from daemon.errors import ConfigError
 from daemon.product_model.asbuilt import AsBuiltStore
 from daemon.product_model.terrain import Cut, TerrainGrid
