@@ -20,9 +20,7 @@ from __future__ import annotations
 import asyncio
 import json
 import dataclasses
-import signal
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -95,35 +93,26 @@ def bench_virtual(duration_s: float) -> list[Figure]:
 def bench_hub(duration_s: float) -> list[Figure]:
     from daemon import settings as machine
 
-    exe = [str(Path(sys.executable).with_name("backhoe"))]
-    tmp = Path(tempfile.mkdtemp(prefix="bench-loop-"))
-    hub = subprocess.Popen(exe + ["can", "hub", "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    procs = [hub]
-    try:
-        url = hub.stdout.readline().strip()
-        from daemon.settings import HUB_TOLERANCE_OVERRIDES
+    from daemon.cli._processes import Child, backhoe_command
+    from daemon.settings import HUB_TOLERANCE_OVERRIDES
 
+    exe = backhoe_command()
+    tmp = Path(tempfile.mkdtemp(prefix="bench-loop-"))
+    with Child("hub", exe + ["can", "hub", "--port", "0"], tmp / "hub.log", stdout=subprocess.PIPE) as hub:
+        url = hub.ready_line()
         bus_args = ["--set", "can.interface=remote", "--set", f"can.channel={url}", "--set", f"service.recording_dir={tmp / 'can'}", "--set", f"service.state_dir={tmp / 'state'}"]
         bus_args += [x for o in HUB_TOLERANCE_OVERRIDES for x in ("--set", o)]
-        sim = subprocess.Popen(exe + ["sim"] + bus_args + ["--report", str(tmp / "sim.json")], stderr=subprocess.DEVNULL)
-        procs.append(sim)
-        run = subprocess.run(
-            exe + ["run"] + bus_args + ["--setpoint", "boom=0.35,arm=-1.5,bucket=-1.2,swing=0.3",
-                                         "--duration", str(duration_s), "--report", str(tmp / "run.json")],
-            stderr=subprocess.DEVNULL, timeout=duration_s + 30,
-        )
-        sim.send_signal(signal.SIGTERM)
-        sim.wait(10)
+        with Child("sim", exe + ["sim"] + bus_args + ["--report", str(tmp / "sim.json")], tmp / "sim.log") as sim:
+            run = subprocess.run(
+                exe + ["run"] + bus_args + ["--setpoint", "boom=0.35,arm=-1.5,bucket=-1.2,swing=0.3",
+                                             "--duration", str(duration_s), "--report", str(tmp / "run.json")],
+                stderr=subprocess.DEVNULL, timeout=duration_s + 30,
+            )
+            sim.stop(10.0)
         if run.returncode != 0:
             raise RuntimeError(f"backhoe run exited {run.returncode}")
         data = json.loads((tmp / "run.json").read_text())
         sim_data = json.loads((tmp / "sim.json").read_text())
-    finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.terminate()
-                p.wait(5)
-        hub.stdout.close()
     period = machine.load_file().control.period_s
     fps, load, load_stuffed = traffic(data, sim_data, sim_data["sim_seconds"])
     figures = _figures("hub, 3 processes", data, fps, load, load_stuffed, period)

@@ -10,7 +10,6 @@ receives (target 20 Hz).
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
@@ -19,19 +18,14 @@ import numpy as np
 from bench import Figure
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _measure(settings, n: int, hold_s: float, cycle=None):
     """Round trips (ms) of n set_depth commands and the telemetry rate received meanwhile,
     with a control loop calling commands() every 10 ms (and, with `cycle`, applying the job
     verbs to the work cycle in that tick, as the service does)."""
+    from daemon.cli._processes import free_port
     from daemon.operator.zenoh_iface import OperatorClient, ZenohOperator, session_config
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     daemon = ZenohOperator(settings, session_config("router", listen=[endpoint]), cycle=cycle)
     daemon.start()
     stop = threading.Event()

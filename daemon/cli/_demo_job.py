@@ -10,16 +10,18 @@ import sys
 from pathlib import Path
 
 from daemon.cli._common import load_settings
+from daemon.cli._demo_processes import DemoProcesses, print_bus_timing, run_dir, tick_figures
+from daemon.cli._processes import free_port
 from daemon.cycle.phases import MOVING_PHASES
 
 # The summary's keys (docs/work-cycle.md): what `--report` writes at least.
 SUMMARY_KEYS = ("cycles", "mean_cycle_s", "best_cycle_s", "volume_m3", "m3_per_h", "grade_rms_m", "grade_max_m",
                 "overdig_max_m", "run_dir")
 ASBUILT_FILE = "asbuilt.sqlite"  # in the run directory: the as-built store of the demo's passes
+DEFAULT_JOB = "demo-job.toml"
 
 
 def _job_path(args: argparse.Namespace) -> Path:
-    from daemon.cli.demo import DEFAULT_JOB
     from daemon.settings import CONFIG_DIR
 
     return Path(args.job) if args.job else CONFIG_DIR / DEFAULT_JOB
@@ -88,11 +90,9 @@ def _write(summary: dict, out: Path, report: str | None) -> None:
 
 
 def demo_job(args: argparse.Namespace) -> int:
-    from daemon.cli.demo import _run_dir
-
     settings = load_settings(args)
     job_path = _job_path(args)
-    out = _run_dir(args)
+    out = run_dir(args)
     if args.timeout is None:
         args.timeout = 1800.0
     if args.lockstep:
@@ -135,7 +135,6 @@ CONNECT_TIMEOUT_S = 60.0  # for the daemon to load the job and open its operator
 
 
 def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace) -> int:
-    from daemon.cli.demo import DemoProcesses, free_port, print_bus_timing, tick_figures
     from daemon.cycle.job import load_job_file
     from daemon.errors import BackhoeError
     from daemon.operator.job_client import JobClient, connect_when_up

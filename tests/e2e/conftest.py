@@ -6,22 +6,18 @@ kernel has it (the same tests run on both); the test report says which ones ran.
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+from daemon.cli._processes import Child, backhoe_command
+
 TRANSPORTS_USED: list[str] = []
 # The processes' state directory: never the user's, so no earlier run's design is recovered.
 STATE_DIR = tempfile.mkdtemp(prefix="backhoe-e2e-state-")
-
-
-def backhoe() -> list[str]:
-    return [str(Path(sys.executable).with_name("backhoe"))]
 
 
 def has_vcan0() -> bool:
@@ -57,18 +53,11 @@ def transport(request, tmp_path):
         TRANSPORTS_USED.append("socketcan vcan0")
         yield Transport("vcan0", "socketcan", "vcan0")
         return
-    log = open(tmp_path / "hub.log", "w")
-    proc = subprocess.Popen(backhoe() + ["can", "hub", "--port", "0"], stdout=subprocess.PIPE, stderr=log, text=True)
-    try:
-        url = proc.stdout.readline().strip()
-        assert url.startswith("ws://127.0.0.1:"), f"hub did not start: {url!r}"
+    with Child("hub", backhoe_command() + ["can", "hub", "--port", "0"], tmp_path / "hub.log", stdout=subprocess.PIPE) as hub:
+        url = hub.ready_line()
+        assert url.startswith("ws://127.0.0.1:"), f"hub did not start: {url!r}; {hub.tail()}"
         TRANSPORTS_USED.append(f"python-can-remote hub {url}")
         yield Transport("hub", "remote", url)
-    finally:
-        proc.terminate()
-        proc.wait(5)
-        proc.stdout.close()
-        log.close()
 
 
 def pytest_terminal_summary(terminalreporter):

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ import time
 import pytest
 import zenoh
 
+from daemon.cli._processes import Child, free_port
 from daemon.operator import schema
 from daemon.operator.zenoh_iface import ZenohOperator, session_config
 
@@ -31,13 +31,7 @@ time.sleep(120)
 """
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def hold_after(op: ZenohOperator, proc: subprocess.Popen, sig: int, limit_s: float = 5.0) -> float:
+def hold_after(op: ZenohOperator, proc: Child, sig: int, limit_s: float = 5.0) -> float:
     """Seconds from sending `sig` to the first commands() asking for HOLD."""
     t0 = time.monotonic()
     os.kill(proc.pid, sig)
@@ -49,21 +43,16 @@ def hold_after(op: ZenohOperator, proc: subprocess.Popen, sig: int, limit_s: flo
     return float("inf")
 
 
-def run_operator(endpoint: str, tmp_path) -> subprocess.Popen:
-    log = open(tmp_path / "operator.log", "w")
-    proc = subprocess.Popen([sys.executable, "-c", OPERATOR, endpoint], stdout=subprocess.PIPE, stderr=log, text=True)
-    log.close()
-    line = proc.stdout.readline().strip()
-    assert line == "ready", f"operator did not start: {line!r}; {(tmp_path / 'operator.log').read_text()[-2000:]}"
+def run_operator(endpoint: str, tmp_path) -> Child:
+    """The operator process, once it is connected and in control; stopped with SIGKILL
+    (which ends it stopped or not)."""
+    proc = Child("operator", [sys.executable, "-c", OPERATOR, endpoint], tmp_path / "operator.log", stdout=subprocess.PIPE,
+                 stop_signal=signal.SIGKILL)
+    line = proc.ready_line(60.0)
+    if line != "ready":
+        proc.stop()
+        raise AssertionError(f"operator did not start: {line!r}; {proc.tail(40)}")
     return proc
-
-
-def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGCONT)
-        proc.kill()
-    proc.wait(10)
-    proc.stdout.close()
 
 
 @pytest.fixture
@@ -107,7 +96,7 @@ def test_operator_gone_asks_for_hold_within_half_a_second(request, arrangement, 
         status = op.status()
         assert status["hold"] and status["deadman"]["lost"] and "deadman" in status["hold_reason"]
     finally:
-        stop(proc)
+        proc.stop(10.0)
     # The hold stays when the token is gone for good: nothing resumes by itself.
     time.sleep(0.2)
     assert op.commands(None, time.monotonic()).hold

@@ -9,33 +9,18 @@ import time
 
 import pytest
 
-from daemon.cli.demo import BusMonitor
-from tests.e2e.conftest import backhoe
+from daemon.cli._demo_processes import BusMonitor
+from daemon.cli._processes import Child, backhoe_command
 
 pytestmark = pytest.mark.e2e
 
 SETPOINT = {"boom": 0.40, "arm": -1.40, "bucket": -1.00, "swing": 0.60}
 
 
-def start(args, log_path):
-    log = open(log_path, "w")
-    proc = subprocess.Popen(backhoe() + args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    proc.log_file = log
-    return proc
+def stop(child: Child) -> int:
+    """SIGTERM, and a stack dump into the log (for the failure message) before SIGKILL."""
+    return child.stop(5.0, before_kill=signal.SIGUSR1)
 
-
-def stop(proc, timeout=5.0):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGUSR1)  # stack dump into the log, for the failure message
-            time.sleep(0.5)
-            proc.kill()
-            proc.wait()
-    proc.log_file.close()
-    return proc.returncode
 
 
 def wait_for(predicate, timeout_s, what):
@@ -48,13 +33,13 @@ def wait_for(predicate, timeout_s, what):
 
 
 def test_joints_move_to_a_setpoint_and_everything_shuts_down_cleanly(transport, settings, tmp_path):
-    sim = start(["sim"] + transport.set_args() + ["--report", str(tmp_path / "sim.json")], tmp_path / "sim.log")
+    sim = Child("sim", backhoe_command() + ["sim"] + transport.set_args() + ["--report", str(tmp_path / "sim.json")], tmp_path / "sim.log")
     monitor = run = None
     try:
         monitor = BusMonitor(settings, transport.channel, transport.interface)
         setpoint = ",".join(f"{k}={v}" for k, v in SETPOINT.items())
-        run = start(["run"] + transport.set_args() + ["--setpoint", setpoint, "--report", str(tmp_path / "run.json")],
-                    tmp_path / "run.log")
+        run = Child("run", backhoe_command() + ["run"] + transport.set_args() + ["--setpoint", setpoint, "--report",
+                                                                           str(tmp_path / "run.json")], tmp_path / "run.log")
 
         def reached():
             # encoder angles on the bus: the boom's is relative to the tilted upper structure,
@@ -64,7 +49,7 @@ def test_joints_move_to_a_setpoint_and_everything_shuts_down_cleanly(transport, 
         wait_for(reached, 20.0, lambda: f"the joints to reach {SETPOINT} (seen: {monitor.angles}); run.log: {(tmp_path / 'run.log').read_text()[-600:]}")
         time.sleep(1.0)  # held
         assert reached(), monitor.angles
-        assert all(p.poll() is None for p in (sim, run))
+        assert sim.running and run.running
 
         t0 = time.monotonic()
         run_rc = stop(run)
@@ -97,14 +82,14 @@ def test_run_refuses_a_bad_machine_file_before_touching_the_bus(tmp_path):
     from daemon.settings import DEFAULT_MACHINE_FILE
 
     bad.write_text(DEFAULT_MACHINE_FILE.read_text().replace("bitrate = 500000", "bitrate = 0"))
-    proc = subprocess.run(backhoe() + ["run", "--machine", str(bad)], capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(backhoe_command() + ["run", "--machine", str(bad)], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"backhoe: error: {bad}: [can] bitrate: must be >= 10000 bit/s, got 0"
 
 
 def test_run_reports_an_unreachable_bus_in_one_line(tmp_path):
     proc = subprocess.run(
-        backhoe() + ["run", "--set", "can.interface=remote", "--set", "can.channel=ws://127.0.0.1:9/",
+        backhoe_command() + ["run", "--set", "can.interface=remote", "--set", "can.channel=ws://127.0.0.1:9/",
                      "--set", f"service.state_dir={tmp_path}", "--set", "service.recording=false"],
         capture_output=True, text=True, timeout=30,
     )

@@ -8,18 +8,17 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import threading
 import time
 
 import can
 import pytest
 
+from daemon.cli._processes import Child, backhoe_command
 from daemon.settings import HUB_TOLERANCE_OVERRIDES
 from drivers.bus import from_message
 from drivers.codec import ValveCommandReading, ValveState
 from drivers.machine import codec_for
-from tests.e2e.conftest import backhoe
 
 pytestmark = [pytest.mark.e2e, pytest.mark.safety]
 
@@ -60,20 +59,6 @@ class ValveWatch:
         self.bus.shutdown()
 
 
-def start(args, log):
-    return subprocess.Popen(backhoe() + args, stdout=open(log, "w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def wait_until(predicate, timeout_s, what):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -84,11 +69,11 @@ def wait_until(predicate, timeout_s, what):
 
 
 def test_silent_machine_blocks_the_controllers_valve_commands(transport, settings, tmp_path):
-    sim = start(["sim"] + transport.set_args(), tmp_path / "sim.log")
+    sim = Child("sim", backhoe_command() + ["sim"] + transport.set_args(), tmp_path / "sim.log")
     watch = run = None
     try:
         watch = ValveWatch(settings, transport)
-        run = start(["run"] + transport.set_args() + ["--setpoint", "boom=0.9,swing=1.5", "--report", str(tmp_path / "run.json")], tmp_path / "run.log")
+        run = Child("run", backhoe_command() + ["run"] + transport.set_args() + ["--setpoint", "boom=0.9,swing=1.5", "--report", str(tmp_path / "run.json")], tmp_path / "run.log")
         wait_until(lambda: watch.open_seen, 20.0, "the controller to open a valve")
         time.sleep(0.3)
         watch.mark = time.monotonic()
@@ -96,16 +81,16 @@ def test_silent_machine_blocks_the_controllers_valve_commands(transport, setting
         wait_until(lambda: watch.blocked_at is not None, 5.0, "Block on every valve")
         reaction = watch.blocked_at - watch.mark
         os.kill(sim.pid, signal.SIGCONT)
-        stop(run)
+        run.stop(5.0)
         report = json.loads((tmp_path / "run.json").read_text())
     finally:
         if watch is not None:
             watch.close()
         for p in (run, sim):
             if p is not None:
-                if p.poll() is None:
+                if p.running:
                     os.kill(p.pid, signal.SIGCONT)
-                stop(p)
+                p.stop(5.0)
     # staleness window (over the hub, HUB_TOLERANCE_OVERRIDES' periods) plus a tick plus the hub's delay
     bound = (HUB_STALE_S if transport.interface == "remote" else 3 * settings.control.period_s) + 0.06
     assert reaction <= bound, reaction
@@ -120,24 +105,24 @@ def test_silent_machine_blocks_the_controllers_valve_commands(transport, setting
 
 
 def test_valve_node_blocks_when_the_controller_is_killed(transport, settings, tmp_path):
-    sim = start(["sim"] + transport.set_args() + ["--report", str(tmp_path / "sim.json")], tmp_path / "sim.log")
+    sim = Child("sim", backhoe_command() + ["sim"] + transport.set_args() + ["--report", str(tmp_path / "sim.json")], tmp_path / "sim.log")
     watch = run = None
     try:
         watch = ValveWatch(settings, transport)
-        run = start(["run"] + transport.set_args() + ["--setpoint", "boom=0.9,swing=1.5"], tmp_path / "run.log")
+        run = Child("run", backhoe_command() + ["run"] + transport.set_args() + ["--setpoint", "boom=0.9,swing=1.5"], tmp_path / "run.log")
         wait_until(lambda: watch.open_seen, 20.0, "the controller to open a valve")
         time.sleep(0.3)
-        run.kill()  # SIGKILL: no last Block frames, no shutdown heartbeat
-        run.wait()
+        run.proc.kill()  # SIGKILL: no last Block frames, no shutdown heartbeat
+        run.proc.wait()
         time.sleep(0.5)
-        stop(sim)
+        sim.stop(5.0)
         sim_report = json.loads((tmp_path / "sim.json").read_text())
     finally:
         if watch is not None:
             watch.close()
         for p in (run, sim):
             if p is not None:
-                stop(p)
+                p.stop(5.0)
     assert sim_report["final_valve_outputs"] == {"boom": 0.0, "arm": 0.0, "bucket": 0.0, "swing": 0.0}
     assert sim_report["fail_safe_events"] >= 1
 
@@ -204,22 +189,22 @@ def test_injected_fault_blocks_the_valves_on_the_bus(transport, settings, tmp_pa
     inject_at = 6.0  # s after the simulator starts: the controller is moving by then
     moves = tmp_path / "moves.toml"  # swing back and forth, so that valves are open at the onset
     moves.write_text("".join(f"[[move]]\nswing_rad = {a}\nboom_rad = {b}\nhold_s = 0.0\n" for a, b in [(2.5, 0.6), (-2.5, 0.3)] * 4))
-    sim = start(["sim"] + transport.set_args() + ["--inject", f"{fault}@{inject_at}"], tmp_path / "sim.log")
+    sim = Child("sim", backhoe_command() + ["sim"] + transport.set_args() + ["--inject", f"{fault}@{inject_at}"], tmp_path / "sim.log")
     watch = run = None
     try:
         watch = OnsetWatch(settings, transport, estop=fault == "estop.pressed", silent=silent)
-        run = start(["run"] + transport.set_args() + ["--moves", str(moves), "--report", str(tmp_path / "run.json")], tmp_path / "run.log")
+        run = Child("run", backhoe_command() + ["run"] + transport.set_args() + ["--moves", str(moves), "--report", str(tmp_path / "run.json")], tmp_path / "run.log")
         wait_until(lambda: watch.open_seen, 20.0, "the controller to open a valve")
         wait_until(lambda: watch.blocked_at is not None, inject_at + 10.0, "Block on every valve after the fault")
         reaction = watch.blocked_at - watch.mark
-        stop(run)
+        run.stop(5.0)
         report = json.loads((tmp_path / "run.json").read_text())
     finally:
         if watch is not None:
             watch.close()
         for p in (run, sim):
             if p is not None:
-                stop(p)
+                p.stop(5.0)
     assert report["lifecycle"] == ends_in, (reaction, report["alarms"])
     # the detection window, then the next tick (10 ms), plus the transport's own delay: up to
     # 0.1 s through the python-can-remote hub on a loaded 2-core machine, a few ms on SocketCAN

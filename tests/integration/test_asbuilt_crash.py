@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daemon.cli._processes import Child
 from daemon.product_model.asbuilt import AsBuiltStore, StoreError, export_csv, export_landxml, export_png
 from daemon.product_model.terrain import Cut, TerrainGrid
 
@@ -36,7 +37,8 @@ WRITER = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, {repo!r})
     from tests.integration.test_asbuilt_crash import pass_cut
-    from daemon.product_model.asbuilt import AsBuiltStore
+    from daemon.cli._processes import Child
+from daemon.product_model.asbuilt import AsBuiltStore
     store = AsBuiltStore.open({path!r})
     for k in range(3):
         store.record_pass(pass_cut(k, 1000), t_start_s=10.0 * k, t_end_s=10.0 * k + 8.0, mode="excavation",
@@ -54,24 +56,19 @@ WRITER = textwrap.dedent("""
 def test_kill_9_mid_pass_keeps_committed_passes_and_drops_the_open_one(tmp_path):
     path = tmp_path / "asbuilt.sqlite"
     AsBuiltStore.create(path, base_grid(), zone=9, created_s=0.0).close()
-    proc = subprocess.Popen([sys.executable, "-c", WRITER.format(repo=str(REPO), path=str(path))],
-                            stdout=subprocess.PIPE, text=True, cwd=str(REPO))
-    try:
+    writer = Child("writer", [sys.executable, "-c", WRITER.format(repo=str(REPO), path=str(path))], tmp_path / "writer.log",
+                   stdout=subprocess.PIPE, cwd=REPO)
+    with writer:
         lines = []
-        for line in proc.stdout:
+        for line in writer.proc.stdout:
             lines.append(line.strip())
             if line.startswith("mid-pass"):
                 break
-        assert lines == ["committed 0", "committed 1", "committed 2", "mid-pass"], lines
+        assert lines == ["committed 0", "committed 1", "committed 2", "mid-pass"], (lines, writer.tail())
         # the open pass has reached the disk (the WAL) but is not committed
         assert os.path.getsize(str(path) + "-wal") > 0
-        proc.send_signal(signal.SIGKILL)
-        assert proc.wait(timeout=10) == -signal.SIGKILL
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stdout.close()
+        writer.proc.send_signal(signal.SIGKILL)
+        assert writer.proc.wait(timeout=10) == -signal.SIGKILL
 
     with AsBuiltStore.open(path) as store:
         passes = store.passes()

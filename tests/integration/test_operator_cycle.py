@@ -12,7 +12,6 @@ off, every session closed by its fixture."""
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from dataclasses import replace
@@ -20,6 +19,7 @@ from dataclasses import replace
 import pytest
 
 from daemon.app import build_work_cycle, load_design, load_protection, run_lockstep
+from daemon.cli._processes import free_port
 from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import load_job_file
 from daemon.cycle.site import SiteModel
@@ -36,12 +36,6 @@ from drivers.codec import ValveState
 from sim import settings as sim_config
 
 JOB = CONFIG_DIR / "demo-job.toml"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for(predicate, timeout_s: float, what: str):

@@ -9,23 +9,17 @@ from __future__ import annotations
 
 import json
 import shutil
-import socket
 import subprocess
 from pathlib import Path
 
 import pytest
 import zenoh
 
+from daemon.cli._processes import free_port
 from daemon.operator.zenoh_iface import OperatorClient, OperatorLinkError, ZenohOperator, session_config
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 OPENSSL = shutil.which("openssl")
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _openssl(*args: str, cwd: Path) -> None:

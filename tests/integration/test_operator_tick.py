@@ -3,19 +3,12 @@ the machine READY, the controlling operator's disappearance holds it, an e-stop 
 
 from __future__ import annotations
 
-import socket
-
 import pytest
 
 from daemon.app import run_lockstep
+from daemon.cli._processes import free_port
 from daemon.operator.zenoh_iface import OperatorClient, ZenohOperator, session_config
 from daemon.safety.lifecycle import Lifecycle
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

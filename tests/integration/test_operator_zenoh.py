@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import threading
 import time
 from pathlib import Path
@@ -17,6 +16,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from daemon.cli._processes import free_port
 from daemon.estimation.joint import JointEstimate
 from daemon.estimation.pose import PoseEstimate
 from daemon.estimation.state import MachineState
@@ -29,12 +29,6 @@ from daemon.safety.lifecycle import Lifecycle
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 START = {"x_m": 105.0, "y_m": 200.0, "h_m": 49.0}  # 5 m ahead of the machine below
 AT = (100.0, 200.0, 50.0)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def tick_result(lifecycle: Lifecycle = Lifecycle.INACTIVE, pose: bool = True) -> TickResult:

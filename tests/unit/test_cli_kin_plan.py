@@ -8,12 +8,12 @@ import math
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from daemon import settings
 from daemon.cli import main
+from daemon.cli._processes import backhoe_command
 from daemon.geometry import kinematics as kin
 
 MACHINE = settings.load_file()
@@ -241,13 +241,6 @@ def test_plan_missing_depth_is_an_argparse_error():
 
 # ---------------------------------------------------------------------------------------
 # As separate processes: the console script
-
-
-def backhoe_command() -> list[str]:
-    script = Path(sys.executable).with_name("backhoe")
-    if script.exists():
-        return [str(script)]
-    return [sys.executable, "-c", "import sys; from daemon.cli import main; sys.exit(main())"]
 
 
 def test_console_script_kin_ik_refusal():
