@@ -37,8 +37,7 @@ WRITER = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, {repo!r})
     from tests.integration.test_asbuilt_crash import pass_cut
-    from daemon.cli._processes import Child
-from daemon.product_model.asbuilt import AsBuiltStore
+    from daemon.product_model.asbuilt import AsBuiltStore
     store = AsBuiltStore.open({path!r})
     for k in range(3):
         store.record_pass(pass_cut(k, 1000), t_start_s=10.0 * k, t_end_s=10.0 * k + 8.0, mode="excavation",
