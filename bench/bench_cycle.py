@@ -52,4 +52,8 @@ def run(quick: bool) -> list[Figure]:
         Figure("stalled passes", s["stalls"], ""),
         Figure("lockstep real-time factor (with design protection)", s["realtime_factor"], "x"),
     ]
+    # about what the real-time demo's CAN hub adds; the test asks for the travel within 5 % of the above
+    late = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=62.0, frame_delay_s=(0.003, 0.003))
+    figures.append(Figure("  phase travel, median, the frames 3 ms late each way (62 s)",
+                          late.summary["phase_median_s"].get("travel", float("nan")), "s"))
     return figures

@@ -31,6 +31,12 @@ from drivers.codec import (
 )
 
 
+def stopping_distance_rad(rate_rad_s: float, run_on_s: float, brake_rad_s2: float) -> float:
+    """How far a joint moving at `rate_rad_s` goes (rad, signed as the rate) when it runs on
+    `run_on_s` at that rate and then brakes at `brake_rad_s2` to rest."""
+    return rate_rad_s * run_on_s + rate_rad_s * abs(rate_rad_s) / (2.0 * brake_rad_s2)
+
+
 @dataclass(frozen=True)
 class MachineState:
     t_s: float
@@ -135,8 +141,7 @@ class Estimator:
         rate^2 / 2a at its acceleration limit (the swing of a 20 t machine coasts a long way
         after its valve closes)."""
         joint = self._joints[name]
-        rate = joint.rate_rad_s
-        stop = rate * self.valve_response_s + rate * abs(rate) / (2.0 * self.brake_rad_s2[name])
+        stop = stopping_distance_rad(joint.rate_rad_s, self.valve_response_s, self.brake_rad_s2[name])
         return joint.angle_rad + rates_rad_s.get(name, 0.0) * self.lookahead_s + stop
 
     def fronts_after(self, rates: list[dict[str, float] | None], zones=(), margin_m: float = 0.0

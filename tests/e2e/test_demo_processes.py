@@ -22,9 +22,12 @@ def test_the_processes_demo_is_driven_by_a_zenoh_operator(tmp_path, capsys):
     rc = main(["demo", "--timeout", "40", "--out", str(run_dir), "--report", str(report)])
     out = capsys.readouterr().out
     summary = json.loads(report.read_text())
-    assert rc == (0 if summary["state"] == "done" else 1), out
+    # 40 s of a job that takes minutes: still working, so not finished (status 1: 0 is for a
+    # job done, the controller's status 0 and every valve Blocked)
+    assert summary["state"] == "working", summary["reason"]
+    assert rc == 1, out
+    assert "controller exited with status 0" in out
     assert set(SUMMARY_KEYS) <= set(summary)
-    assert summary["state"] in ("working", "done"), summary["reason"]
     assert summary["cycles"] >= 1 and summary["volume_m3"] > 0.1, out
     assert summary["valves_blocked_after_stop"] is True
     assert summary["operator"]["operator_id"] == "demo" and summary["operator"]["endpoint"].startswith("tcp/127.0.0.1:")

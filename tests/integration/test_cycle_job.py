@@ -302,18 +302,21 @@ def test_the_bucket_dumps_clear_of_the_truck_cab_at_the_bed_s_front_end():
 
 
 def test_the_work_cycle_keeps_its_pace_with_the_frames_3_ms_late_each_way():
-    """About what the real-time demo's CAN hub adds. The plan's clock ran stop-and-go there (a
-    joint that overshot a slowed reference held it, a plan waiting for the swing fed its rate
-    forward): travel took 3.2-4.5 s a cycle with its clock at 58 % of real time, and the
-    real-time demo's cycles were 3-4 s longer than lockstep's."""
+    """About what the real-time demo's CAN hub adds: the job keeps the pace it has with no
+    delay. The plan's clock ran stop-and-go there once (a joint that overshot a slowed
+    reference held it, a plan waiting for the swing fed its rate forward): travel took 10-50 %
+    longer a cycle with its clock at 58 % of real time, and the real-time demo's cycles were
+    3-4 s longer than lockstep's. (The figures themselves: bench cycle.)"""
     import numpy as np
 
+    prompt = run_job_lockstep(load_file(), _sim(), JOB, duration_s=62.0)
     run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=62.0, frame_delay_s=(0.003, 0.003))
     latency = np.asarray(run.lockstep.sim.latency.samples_s)
     assert np.median(latency) >= 0.006  # the machine saw its commands 6 ms or more after the sensors' burst
     assert run.summary["alarms"] == []
-    assert len(run.cycle.cycles) >= 4  # each began with a travel
-    assert run.summary["phase_median_s"]["travel"] <= 3.2, run.summary["phase_median_s"]
+    assert len(run.cycle.cycles) >= len(prompt.cycle.cycles) >= 4  # each began with a travel
+    travel, travel_prompt = run.summary["phase_median_s"]["travel"], prompt.summary["phase_median_s"]["travel"]
+    assert travel <= 1.05 * travel_prompt, (run.summary["phase_median_s"], prompt.summary["phase_median_s"])
     assert run.cycle.clock_report()["travel"]["mean_speed"] >= 0.75
 
 

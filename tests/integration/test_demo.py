@@ -20,11 +20,13 @@ def test_the_demo_moves_complete_in_lockstep(tmp_path, capsys):
 
 def test_the_demo_job_reports_its_summary(tmp_path, capsys):
     report = tmp_path / "report.json"
-    # 30 s of the job: not finished (status 1), but cycles done and every figure reported
+    # 30 s of the job: still working, so not finished (status 1: 0 is for a job done), but
+    # cycles done and every figure reported
     rc = main(["demo", "--lockstep", "--timeout", "30", "--out", str(tmp_path / "run"), "--report", str(report)])
     out = capsys.readouterr().out
     summary = json.loads(report.read_text())
-    assert rc == (0 if summary["state"] == "done" else 1)
+    assert summary["state"] == "working", summary["reason"]
+    assert rc == 1
     assert set(SUMMARY_KEYS) <= set(summary)
     assert summary["cycles"] >= 1 and summary["volume_m3"] > 0.2
     assert summary["mean_cycle_s"] > 0 and summary["m3_per_h"] > 0

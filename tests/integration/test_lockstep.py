@@ -32,7 +32,7 @@ def test_each_joint_reaches_and_holds_its_setpoint(settings, sim_settings, joint
     # held: over the 2 s hold, the truth stays within 2 mrad of the setpoint
     t = np.asarray(result.t_s)
     angles = np.asarray(result.angles_rad[joint])
-    t_reached = t[0] + (progress.t_reached_s - t[0])
+    t_reached = progress.t_reached_s  # on the lockstep clock, as the trace's times
     hold = angles[(t >= t_reached) & (t <= t_reached + 2.0)]
     assert hold.size > 150
     assert np.max(np.abs(hold - SETPOINTS[joint])) < 0.002

@@ -9,6 +9,7 @@ from hypothesis import given, strategies as st
 
 from daemon.control.pid import JointPid, compensate_deadband
 from daemon.control.reference import RampReference
+from daemon.estimation.state import stopping_distance_rad
 from daemon.settings import Pid
 
 
@@ -143,7 +144,7 @@ def test_a_ramp_with_a_latency_never_runs_where_a_stop_that_late_would_pass_its_
         worst, t, landed = -math.inf, 0.0, None
         while t < 10.0:
             angle, rate = ref.step(1.7, 0.01)
-            judged = angle + rate * 0.2 + rate * abs(rate) / (2.0 * 0.8)  # Estimator._ahead's stop
+            judged = angle + stopping_distance_rad(rate, 0.2, 0.8)  # the supervisor's judgement of the stop
             worst = max(worst, judged - 1.7)
             t += 0.01
             if landed is None and ref.angle_rad == pytest.approx(1.7, abs=1e-12) and ref.rate_rad_s == 0.0:

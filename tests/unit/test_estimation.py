@@ -147,3 +147,14 @@ def test_the_front_s_plan_bound_never_calls_a_zone_clear_that_a_front_point_come
             near = np.hypot(site[:, 0] - zone.x_m, site[:, 1] - zone.y_m).min() <= zone.radius_m + 0.5
             assert not (clear and near), (pose, zone, t)
     assert cleared > 150
+
+
+def test_the_stopping_distance_is_the_run_on_then_the_braking_worked_by_hand():
+    """1.1 rad/s run on for 0.2 s: 0.22 rad; then braked at 0.8 rad/s2, 1.375 s to rest at a
+    mean 0.55 rad/s: 0.75625 rad. The same backwards, and nothing from rest."""
+    from daemon.estimation.state import stopping_distance_rad
+
+    assert stopping_distance_rad(1.1, 0.2, 0.8) == pytest.approx(0.22 + 0.75625, abs=1e-12)
+    assert stopping_distance_rad(-1.1, 0.2, 0.8) == pytest.approx(-(0.22 + 0.75625), abs=1e-12)
+    assert stopping_distance_rad(0.0, 0.2, 0.8) == 0.0
+    assert stopping_distance_rad(0.5, 0.0, 2.0) == pytest.approx(0.5 * 0.25 / 2.0, abs=1e-12)  # v t / 2, t = v / a
