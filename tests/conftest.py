@@ -1,4 +1,5 @@
-"""Shared fixtures. Tests that leak a thread or a child process fail (STYLE.md 8)."""
+"""Shared fixtures: the shipped settings, the machine's operator interface on a free loopback
+port. Tests that leak a thread or a child process fail (STYLE.md 8)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import time
 import pytest
 
 from daemon import settings as machine_settings
+from daemon.cli._processes import free_port
 from sim import settings as sim_config
 
 
@@ -20,6 +22,44 @@ def settings():
 @pytest.fixture
 def sim_settings():
     return sim_config.load_file()
+
+
+@pytest.fixture
+def machine_endpoint() -> str:
+    """Where the `machine`'s router listens: TCP on a free loopback port."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def machine_session(machine_endpoint):
+    """The `machine`'s Zenoh configuration: a router listening on `machine_endpoint`, no
+    scouting (a test module overrides it, e.g. for mutual TLS)."""
+    from daemon.operator.zenoh_iface import session_config
+
+    return session_config("router", listen=[machine_endpoint])
+
+
+@pytest.fixture
+def machine_parts() -> dict:
+    """The `machine`'s ZenohOperator keyword arguments besides the settings and the session:
+    none (a test module overrides it to give a work cycle and the product model's queries)."""
+    return {}
+
+
+@pytest.fixture
+def machine(settings, machine_endpoint, machine_session, machine_parts):
+    """The daemon's side of the operator interface (ZenohOperator), serving from the router
+    it embeds (the demo's arrangement), started; `machine.endpoint` is where a client
+    connects. Closed after the test."""
+    from daemon.operator.zenoh_iface import ZenohOperator
+
+    op = ZenohOperator(settings, machine_session, **machine_parts)
+    op.endpoint = machine_endpoint
+    op.start()
+    try:
+        yield op
+    finally:
+        op.close()
 
 
 def _children() -> set[int]:

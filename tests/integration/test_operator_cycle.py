@@ -19,7 +19,6 @@ from dataclasses import replace
 import pytest
 
 from daemon.app import build_work_cycle, load_design, load_protection, run_lockstep
-from daemon.cli._processes import free_port
 from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import load_job_file
 from daemon.cycle.site import SiteModel
@@ -27,7 +26,7 @@ from daemon.operator import schema
 from daemon.operator.schema import CommandError
 from daemon.operator.queries import product_model_queries, unpacked
 from daemon.operator.work import select_pattern_args, set_truck_args
-from daemon.operator.zenoh_iface import APPLY_TIMEOUT_S, OperatorClient, ZenohOperator, session_config
+from daemon.operator.zenoh_iface import APPLY_TIMEOUT_S, OperatorClient, session_config
 from daemon.product_model.asbuilt import AsBuiltStore
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.asbuilt_writer import AsBuiltWriter
@@ -61,22 +60,32 @@ def ground():
     return site, job_file, design, cycle.site.terrain
 
 
-class Machine:
-    """The controller with a work cycle and the plant in lockstep on a thread, serving the
-    operator interface from an embedded router on a free loopback port."""
+class DemoJob:
+    """The demo job as `backhoe run --job` serves it: its work cycle on a copy of the ground,
+    the product model's queries and, with `asbuilt` (a path), the passes to an as-built store
+    (its writer's own thread)."""
 
-    def __init__(self, settings, ground, sim_overrides: tuple[str, ...] = (), asbuilt=None, planner=None):
+    def __init__(self, settings, ground, asbuilt=None, planner=None):
         site, self.job_file, design, terrain = ground
+        self.site = site
         self.cycle = WorkCycle(settings, SiteModel(design, terrain.copy(), settings.cycle.region_half_width_m), planner)
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        # as `backhoe run` does: the passes to an as-built store (its writer's own thread)
         self.asbuilt = (AsBuiltWriter.for_cycle(self.cycle, asbuilt, settings.machine.id, site.site.zone, created_s=0.0)
                         if asbuilt is not None else None)
-        provided = product_model_queries(design=design, design_source=str(self.job_file.design_path), zone=site.site.zone,
-                                         asbuilt=self.asbuilt)
-        self.op = ZenohOperator(settings, session_config("router", listen=[self.endpoint]), cycle=self.cycle, queries=provided)
-        self.settings, self.site = settings, site
+        self.queries = product_model_queries(design=design, design_source=str(self.job_file.design_path), zone=site.site.zone,
+                                             asbuilt=self.asbuilt)
         self.protection = load_protection(settings, site, design)
+
+    def close(self) -> None:
+        if self.asbuilt is not None:
+            self.asbuilt.close()
+
+
+class Lockstep:
+    """The controller with the job's work cycle and the plant in lockstep on a thread, the
+    machine's operator interface (`op`) its operator."""
+
+    def __init__(self, settings, demo: DemoJob, op, sim_overrides: tuple[str, ...] = ()):
+        self.settings, self.demo, self.op = settings, demo, op
         self.sim_settings = sim_config.load_file(None, list(sim_config.EXAMPLE_SITE_OVERRIDES) + list(sim_overrides))
         self._halt = threading.Event()
         self.controller = None
@@ -89,13 +98,13 @@ class Machine:
             self.controller = controller
 
         try:
-            self.result = run_lockstep(self.settings, self.sim_settings, self.op, 3600.0, self.site, protection=self.protection,
-                                       until=lambda _: self._halt.is_set(), on_step=on_step, cycle=self.cycle)
+            self.result = run_lockstep(self.settings, self.sim_settings, self.op, 3600.0, self.demo.site,
+                                       protection=self.demo.protection, until=lambda _: self._halt.is_set(),
+                                       on_step=on_step, cycle=self.demo.cycle)
         except BaseException as exc:  # reported by the test, not lost on the thread
             self.error = exc
 
     def start(self) -> None:
-        self.op.start()
         self.thread.start()
 
     def halt(self):
@@ -111,19 +120,70 @@ class Machine:
         if self.thread.is_alive():
             self._halt.set()
             self.thread.join(30.0)
-        self.op.close()
-        if self.asbuilt is not None:
-            self.asbuilt.close()
+
+
+class HeldPlanner:
+    """A ThreadPlanner (as the service's) whose plans wait until `release` is set."""
+
+    def __init__(self):
+        from daemon.service.planner import ThreadPlanner
+
+        self.release = threading.Event()
+        release = self.release
+
+        class Held(ThreadPlanner):
+            def submit(self, kind, work):
+                return super().submit(kind, lambda: release.wait(30.0) and work())
+
+        self.planner = Held().start()
+
+    def close(self) -> None:
+        self.release.set()
+        self.planner.close()
 
 
 @pytest.fixture
-def machine(settings, ground):
-    m = Machine(settings, ground)
-    m.start()
+def planner(request):
+    """The work cycle's planner: none (the plans made in the tick), or, parametrized
+    indirectly with "held", a `HeldPlanner`."""
+    if getattr(request, "param", None) != "held":
+        yield None
+        return
+    held = HeldPlanner()
     try:
-        yield m
+        yield held
     finally:
-        m.close()
+        held.close()
+
+
+@pytest.fixture
+def demo(request, settings, ground, planner, tmp_path):
+    """The demo job (`DemoJob`); parametrized indirectly with {"asbuilt": True}, its passes go to
+    an as-built store in tmp_path."""
+    asbuilt = tmp_path / "asbuilt.sqlite" if getattr(request, "param", {}).get("asbuilt") else None
+    j = DemoJob(settings, ground, asbuilt, planner.planner if planner is not None else None)
+    try:
+        yield j
+    finally:
+        j.close()
+
+
+@pytest.fixture
+def machine_parts(demo):
+    """The shared `machine` (tests/conftest.py) serves the job's work cycle and queries."""
+    return {"cycle": demo.cycle, "queries": demo.queries}
+
+
+@pytest.fixture
+def lockstep(request, settings, demo, machine):
+    """The job run in lockstep against the plant with `machine` its operator interface;
+    parametrized indirectly with simulator overrides."""
+    run = Lockstep(settings, demo, machine, tuple(getattr(request, "param", ())))
+    run.start()
+    try:
+        yield run
+    finally:
+        run.close()
 
 
 class Operator:
@@ -165,7 +225,8 @@ class Operator:
 
 
 @pytest.fixture
-def alice(machine):
+def alice(lockstep, machine):
+    """The operator alice, connected to the machine while the job runs in lockstep."""
     op = Operator(machine.endpoint, "alice")
     try:
         op.connect()
@@ -182,62 +243,51 @@ def phases(op: Operator) -> list[str]:
 # End to end
 
 
-def test_a_verb_that_plans_replies_once_its_plan_is_made_beside_the_tick(settings, ground):
+@pytest.mark.parametrize("planner", ["held"], indirect=True)
+def test_a_verb_that_plans_replies_once_its_plan_is_made_beside_the_tick(planner, demo, lockstep, alice):
     """As the service does it: the plans made on a planner thread, here held until the test
     lets them go. select_pattern's handler waits for its plan; meanwhile `start` is refused at
     once (nothing selected yet), the ticks go on (READY, nothing faults), the late plan is told
     on events, and an e-stop is handled and latched while the pattern still waits (no command
     waits behind a plan). Once the plan is made, select_pattern replies with it."""
-    from daemon.service.planner import ThreadPlanner
-
-    release = threading.Event()
-
-    class Held(ThreadPlanner):
-        def submit(self, kind, work):
-            return super().submit(kind, lambda: release.wait(30.0) and work())
-
-    planner = Held().start()
-    m = Machine(settings, ground, planner=planner)
-    m.start()
-    op = Operator(m.endpoint, "alice")
+    release = planner.release
+    asker = None
     try:
-        op.connect()
-        op.enabled_and_placed()
-        assert op.command("set_truck", **set_truck_args(m.job_file.truck))["ok"]
+        alice.enabled_and_placed()
+        assert alice.command("set_truck", **set_truck_args(demo.job_file.truck))["ok"]
         replies: list = []
-        asker = threading.Thread(target=lambda: replies.append(op.command("select_pattern", timeout_s=30.0,
-                                                                           **select_pattern_args(m.job_file.job))))
+        asker = threading.Thread(target=lambda: replies.append(alice.command("select_pattern", timeout_s=30.0,
+                                                                           **select_pattern_args(demo.job_file.job))))
         asker.start()
-        wait_for(lambda: m.cycle.planning == "select_pattern", 5.0, "the pattern being planned")
-        ticks = m.controller.ticks
-        err = op.refused("start")
+        wait_for(lambda: demo.cycle.planning == "select_pattern", 5.0, "the pattern being planned")
+        ticks = lockstep.controller.ticks
+        err = alice.refused("start")
         assert err.code == schema.E_STATE and "select_pattern" in str(err), err
-        wait_for(lambda: any(e["kind"] == "plan_late" and e["plan"] == "select_pattern" for e in list(op.events)), 10.0,
+        wait_for(lambda: any(e["kind"] == "plan_late" and e["plan"] == "select_pattern" for e in list(alice.events)), 10.0,
                  "plan_late on events")
-        assert m.controller.ticks > ticks + 10, "the tick goes on while the plan is made"
-        assert m.controller.tick_fn.lifecycle is Lifecycle.READY
-        assert op.command("estop")["ok"] and m.cycle.planning == "select_pattern" and not replies
-        wait_for(lambda: m.controller.tick_fn.lifecycle is Lifecycle.ESTOP, 5.0, "ESTOP latched")
+        assert lockstep.controller.ticks > ticks + 10, "the tick goes on while the plan is made"
+        assert lockstep.controller.tick_fn.lifecycle is Lifecycle.READY
+        assert alice.command("estop")["ok"] and demo.cycle.planning == "select_pattern" and not replies
+        wait_for(lambda: lockstep.controller.tick_fn.lifecycle is Lifecycle.ESTOP, 5.0, "ESTOP latched")
         release.set()
         asker.join(30.0)
         assert replies and replies[0]["effect"] == "acted_on" and replies[0]["result"]["plan_duration_s"] > 0.0
     finally:
         release.set()
-        op.close()
-        m.close()
-        planner.close()
+        if asker is not None:
+            asker.join(30.0)
 
 
-def test_a_zenoh_operator_digs_and_stops_the_work_cycle(machine, alice):
-    job, truck = machine.job_file.job, machine.job_file.truck
+def test_a_zenoh_operator_digs_and_stops_the_work_cycle(demo, lockstep, alice):
+    job, truck = demo.job_file.job, demo.job_file.truck
     alice.enabled_and_placed()
     reply = alice.command("set_truck", **set_truck_args(truck))
     assert reply["effect"] == "acted_on" and reply["result"]["distance_m"] > 3.0
-    assert machine.cycle.truck == truck, "the cycle got the job file's truck through the payload"
+    assert demo.cycle.truck == truck, "the cycle got the job file's truck through the payload"
     reply = alice.command("select_pattern", **select_pattern_args(job))
     assert reply["effect"] == "acted_on" and reply["result"]["plan_duration_s"] > 0.0
     assert reply["state"]["cycle"]["phase"] == "select" and reply["state"]["intent"]["pattern"]["advance"] is True
-    assert machine.cycle.job == job
+    assert demo.cycle.job == job
     reply = alice.command("start")
     assert reply["state"]["run"] == "running" and reply["state"]["cycle"]["started"]
 
@@ -252,10 +302,10 @@ def test_a_zenoh_operator_digs_and_stops_the_work_cycle(machine, alice):
     reply = alice.command("stop")
     assert reply["state"]["run"] == "idle" and reply["state"]["cycle"]["phase"] == "done"
     assert reply["state"]["intent"]["pattern"] is None, "a stopped job is selected again before a new start"
-    wait_for(lambda: machine.controller.tick_fn.lifecycle is Lifecycle.READY, 10.0, "READY after stop")
-    last = machine.controller.last
+    wait_for(lambda: lockstep.controller.tick_fn.lifecycle is Lifecycle.READY, 10.0, "READY after stop")
+    last = lockstep.controller.last
     assert all(c.state is ValveState.BLOCK and c.flow_pct == 0.0 for c in last.valve_commands), last.valve_commands
-    result = machine.halt()
+    result = lockstep.halt()
     assert result.controller.tick_fn.lifecycle is Lifecycle.READY
     assert all(v == 0.0 for v in result.sim.valve_outputs().values()), result.sim.valve_outputs()
     with pytest.raises(CommandError) as exc:
@@ -263,11 +313,11 @@ def test_a_zenoh_operator_digs_and_stops_the_work_cycle(machine, alice):
     assert exc.value.code == schema.E_STATE
 
 
-def test_a_completed_cycle_is_an_event_and_telemetry_counts_the_loads(machine, alice):
-    job, truck = machine.job_file.job, machine.job_file.truck
+def test_a_completed_cycle_is_an_event_and_telemetry_counts_the_loads(demo, lockstep, alice):
+    job, truck = demo.job_file.job, demo.job_file.truck
     alice.enabled_and_placed()
     alice.command("set_unload_speed", speed_pct=80)
-    assert machine.cycle.unload_speed == pytest.approx(0.8)
+    assert demo.cycle.unload_speed == pytest.approx(0.8)
     alice.command("set_truck", **set_truck_args(truck))
     alice.command("select_pattern", **select_pattern_args(replace(job, advance=False)))
     alice.command("start")
@@ -282,64 +332,57 @@ def test_a_completed_cycle_is_an_event_and_telemetry_counts_the_loads(machine, a
                       5.0, "telemetry counting the load")
     assert sample["loads"]["moved_m3"] > 0.05 and sample["loads"]["last_cycle"]["duration_s"] == done["duration_s"]
     assert sample["cycle"]["cycles_completed"] == 1
-    wait_for(lambda: machine.controller.tick_fn.lifecycle is Lifecycle.READY, 10.0, "READY once the work ended")
-    assert all(c.state is ValveState.BLOCK for c in machine.controller.last.valve_commands)
+    wait_for(lambda: lockstep.controller.tick_fn.lifecycle is Lifecycle.READY, 10.0, "READY once the work ended")
+    assert all(c.state is ValveState.BLOCK for c in lockstep.controller.last.valve_commands)
 
 
-def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_records(settings, ground, tmp_path):
+@pytest.mark.parametrize("demo", [{"asbuilt": True}], indirect=True)
+def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_records(ground, demo, alice):
     """Seed 2.3 (1): the operator confirms the present terrain. query/terrain answers the
     machine's own terrain (its work cycle's), query/records the as-built store; after a cycle
     the two agree cell by cell, and the terrain is lower where the passes dug."""
     import numpy as np
 
-    machine = Machine(settings, ground, asbuilt=tmp_path / "asbuilt.sqlite")
-    machine.start()
-    alice = Operator(machine.endpoint, "alice")
-    try:
-        alice.connect()
-        survey = ground[3]
-        before = alice.client.query("terrain", params={"step": 2})["data"]
-        assert (before["revision"], before["passes"], before["region"], before["remaining_m3"]) == (0, 0, None, None)
-        ni, nj = survey.shape
-        assert before["grid"] == {"x0_m": survey.x0_m, "y0_m": survey.y0_m, "cell_m": survey.cell_m, "ni": ni, "nj": nj}
-        h0 = unpacked(before["sample"]["h_m"]).astype(float)
-        assert h0.shape == ((ni + 1) // 2, (nj + 1) // 2)
-        assert np.allclose(h0, survey.h_m[::2, ::2], atol=1e-5, equal_nan=True), "the survey it was given (float32: micrometres)"
-        design = alice.client.query("design", params={"tin": False})["data"]
-        assert design["triangles"] == len(ground[2].triangles) and "tin" not in design
-        records = alice.client.query("records")["data"]
-        assert records["passes_total"] == 0 and records["passes"] == []
+    survey = ground[3]
+    before = alice.client.query("terrain", params={"step": 2})["data"]
+    assert (before["revision"], before["passes"], before["region"], before["remaining_m3"]) == (0, 0, None, None)
+    ni, nj = survey.shape
+    assert before["grid"] == {"x0_m": survey.x0_m, "y0_m": survey.y0_m, "cell_m": survey.cell_m, "ni": ni, "nj": nj}
+    h0 = unpacked(before["sample"]["h_m"]).astype(float)
+    assert h0.shape == ((ni + 1) // 2, (nj + 1) // 2)
+    assert np.allclose(h0, survey.h_m[::2, ::2], atol=1e-5, equal_nan=True), "the survey it was given (float32: micrometres)"
+    design = alice.client.query("design", params={"tin": False})["data"]
+    assert design["triangles"] == len(ground[2].triangles) and "tin" not in design
+    records = alice.client.query("records")["data"]
+    assert records["passes_total"] == 0 and records["passes"] == []
 
-        alice.enabled_and_placed()
-        alice.command("set_truck", **set_truck_args(machine.job_file.truck))
-        alice.command("select_pattern", **select_pattern_args(replace(machine.job_file.job, advance=False)))
-        chosen = alice.client.query("terrain", params={"heights": False})["data"]
-        assert len(chosen["region"]) == 4 and chosen["remaining_m3"] > 0.5, "the region to dig, once a pattern is chosen"
-        alice.command("start")
-        wait_for(lambda: next((e for e in list(alice.events) if e["kind"] == "work_ended"), None), 90.0, "work_ended")
-        after = wait_for(lambda: (a := alice.client.query("terrain")["data"])["passes"] >= 1 and a, 10.0,
-                         "a terrain with the pass in it")
-        assert after["revision"] >= 1 and after["cut_m3"] > 0.05
-        assert after["remaining_m3"] < chosen["remaining_m3"] - 0.05
-        h1 = unpacked(after["sample"]["h_m"]).astype(float)
-        lowered = h1 < survey.h_m - 0.02
-        assert lowered.sum() > 20, "the pass lowered the terrain"
-        assert not (h1 > survey.h_m + 1e-5).any(), "no pass raises the terrain"
-        records = wait_for(lambda: (r := alice.client.query("records")["data"])["passes_total"] >= after["passes"] and r,
-                           10.0, "the passes in the as-built store")
-        assert records["passes_total"] == after["passes"] and records["writer"]["errors"] == 0
-        assert records["cut_m3_total"] == pytest.approx(after["cut_m3"], rel=1e-9)
-        with AsBuiltStore.open(machine.asbuilt.path) as store:
-            latest = store.terrain().h_m
-        assert np.allclose(h1, latest, atol=1e-5, equal_nan=True), "the machine's terrain is the store's, cell by cell"
-        newer = alice.client.query("records", params={"since_pass_id": records["passes"][-1]["pass_id"]})["data"]
-        assert newer["passes"] == []
-        with pytest.raises(CommandError) as exc:
-            alice.client.query("terrain", params={"stride": 2})
-        assert exc.value.code == schema.E_INVALID
-    finally:
-        alice.close()
-        machine.close()
+    alice.enabled_and_placed()
+    alice.command("set_truck", **set_truck_args(demo.job_file.truck))
+    alice.command("select_pattern", **select_pattern_args(replace(demo.job_file.job, advance=False)))
+    chosen = alice.client.query("terrain", params={"heights": False})["data"]
+    assert len(chosen["region"]) == 4 and chosen["remaining_m3"] > 0.5, "the region to dig, once a pattern is chosen"
+    alice.command("start")
+    wait_for(lambda: next((e for e in list(alice.events) if e["kind"] == "work_ended"), None), 90.0, "work_ended")
+    after = wait_for(lambda: (a := alice.client.query("terrain")["data"])["passes"] >= 1 and a, 10.0,
+                     "a terrain with the pass in it")
+    assert after["revision"] >= 1 and after["cut_m3"] > 0.05
+    assert after["remaining_m3"] < chosen["remaining_m3"] - 0.05
+    h1 = unpacked(after["sample"]["h_m"]).astype(float)
+    lowered = h1 < survey.h_m - 0.02
+    assert lowered.sum() > 20, "the pass lowered the terrain"
+    assert not (h1 > survey.h_m + 1e-5).any(), "no pass raises the terrain"
+    records = wait_for(lambda: (r := alice.client.query("records")["data"])["passes_total"] >= after["passes"] and r,
+                       10.0, "the passes in the as-built store")
+    assert records["passes_total"] == after["passes"] and records["writer"]["errors"] == 0
+    assert records["cut_m3_total"] == pytest.approx(after["cut_m3"], rel=1e-9)
+    with AsBuiltStore.open(demo.asbuilt.path) as store:
+        latest = store.terrain().h_m
+    assert np.allclose(h1, latest, atol=1e-5, equal_nan=True), "the machine's terrain is the store's, cell by cell"
+    newer = alice.client.query("records", params={"since_pass_id": records["passes"][-1]["pass_id"]})["data"]
+    assert newer["passes"] == []
+    with pytest.raises(CommandError) as exc:
+        alice.client.query("terrain", params={"stride": 2})
+    assert exc.value.code == schema.E_INVALID
 
 
 # ----------------------------------------------------------------------------------------
@@ -349,49 +392,49 @@ def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_rec
 def _unchanged(machine, before: dict, cycle_keys=("phase", "cycle", "started", "mode", "depth_m", "unload_speed")) -> None:
     """The interface's state and the work cycle's (as the tick last took it; the phase only
     where the work is not running) are as `before`."""
-    after = machine.op.status()
+    after = machine.status()
     for key in ("run", "intent", "enabled", "controller", "commands_accepted"):
         assert after[key] == before[key], key
     for key in cycle_keys:
         assert after["cycle"][key] == before["cycle"][key], key
 
 
-def test_start_before_select_pattern_or_set_truck_is_refused(machine, alice):
+def test_start_before_select_pattern_or_set_truck_is_refused(machine, demo, alice):
     alice.enabled_and_placed()
-    before = machine.op.status()
+    before = machine.status()
     err = alice.refused("start")
     assert err.code == schema.E_STATE and "select_pattern first" in err.message
     _unchanged(machine, before)
-    assert not machine.cycle.started
+    assert not demo.cycle.started
 
-    alice.command("select_pattern", **select_pattern_args(machine.job_file.job))
-    before = machine.op.status()
+    alice.command("select_pattern", **select_pattern_args(demo.job_file.job))
+    before = machine.status()
     err = alice.refused("start")  # the truck is the cycle's to ask for
     assert err.code == schema.E_STATE and err.detail["cycle_code"] == "NO_TRUCK", err
     _unchanged(machine, before)
-    assert not machine.cycle.started and machine.op.status()["run"] == "idle"
+    assert not demo.cycle.started and machine.status()["run"] == "idle"
 
 
-def test_select_pattern_while_running_is_refused(machine, alice):
-    job = machine.job_file.job
+def test_select_pattern_while_running_is_refused(machine, demo, alice):
+    job = demo.job_file.job
     alice.enabled_and_placed()
-    alice.command("set_truck", **set_truck_args(machine.job_file.truck))
+    alice.command("set_truck", **set_truck_args(demo.job_file.truck))
     alice.command("select_pattern", **select_pattern_args(job))
     alice.command("start")
     wait_for(lambda: "travel" in phases(alice), 20.0, "travel")
-    before = machine.op.status()
+    before = machine.status()
     other = select_pattern_args(replace(job, mode="downward", x_m=job.x_m - 1.0))
     err = alice.refused("select_pattern", **other)
     assert err.code == schema.E_STATE and "stop first" in err.message
     _unchanged(machine, before, ("cycle", "started", "mode", "depth_m"))  # the phases go on
-    assert machine.cycle.job == job and machine.cycle.started
+    assert demo.cycle.job == job and demo.cycle.started
 
 
-def test_out_of_range_and_invalid_job_commands_change_nothing(machine, alice):
-    job = machine.job_file.job
+def test_out_of_range_and_invalid_job_commands_change_nothing(machine, demo, alice):
+    job = demo.job_file.job
     alice.enabled_and_placed()
     alice.command("select_pattern", **select_pattern_args(replace(job, depth_m=0.8)))
-    before = machine.op.status()
+    before = machine.status()
     err = alice.refused("set_depth", depth_m=40.0)  # beyond the machine's digging depth: the schema
     assert err.code == schema.E_INVALID
     err = alice.refused("set_depth", depth_m=5.0)  # within the machine's, beyond the cycle's [0.01, 3] m
@@ -401,18 +444,16 @@ def test_out_of_range_and_invalid_job_commands_change_nothing(machine, alice):
     err = alice.refused("end_pass")  # nothing under way
     assert err.code == schema.E_STATE
     _unchanged(machine, before)
-    assert machine.cycle.depth_m == pytest.approx(0.8)
+    assert demo.cycle.depth_m == pytest.approx(0.8)
     # and a valid change goes through, with the cycle's own answer
     reply = alice.command("set_depth", depth_m=0.6)
     assert reply["result"] == {"depth_m": pytest.approx(0.6), "regenerated": False}
-    assert machine.cycle.depth_m == pytest.approx(0.6)
+    assert demo.cycle.depth_m == pytest.approx(0.6)
 
 
-def test_a_job_command_no_tick_takes_is_refused_and_never_applied(settings, ground):
+def test_a_job_command_no_tick_takes_is_refused_and_never_applied(settings, demo, machine):
     """No control loop running: the handler gives up after APPLY_TIMEOUT_S and the command
     is not applied by a later tick."""
-    machine = Machine(settings, ground)
-    machine.op.start()  # the interface without the lockstep
     op = Operator(machine.endpoint, "alice")
     try:
         op.connect()
@@ -421,15 +462,14 @@ def test_a_job_command_no_tick_takes_is_refused_and_never_applied(settings, grou
         err = op.refused("set_unload_speed", speed_pct=50)
         assert err.code == schema.E_NO_TICK
         assert time.monotonic() - t0 >= APPLY_TIMEOUT_S - 0.05
-        machine.op.commands(None, 0.0)  # a tick now: the command is gone
-        assert machine.cycle.unload_speed == settings.cycle.unload_speed
-        assert machine.op.status()["intent"]["unload_speed_pct"] == 100.0
+        machine.commands(None, 0.0)  # a tick now: the command is gone
+        assert demo.cycle.unload_speed == settings.cycle.unload_speed
+        assert machine.status()["intent"]["unload_speed_pct"] == 100.0
     finally:
         op.close()
-        machine.op.close()
 
 
-def test_backhoe_op_commands_act_on_the_work_cycle(machine, alice, capsys):
+def test_backhoe_op_commands_act_on_the_work_cycle(machine, demo, alice, capsys):
     """`backhoe op` one-shot commands, as the operator alice whose watch (here: the test's
     client) holds the deadman token."""
     from daemon.cli import main
@@ -437,12 +477,12 @@ def test_backhoe_op_commands_act_on_the_work_cycle(machine, alice, capsys):
     alice.enabled_and_placed()
     conn = ["--connect", machine.endpoint, "--operator-id", "alice"]
     assert main(["op", "set_unload_speed", "40", *conn]) == 0, capsys.readouterr().err
-    assert machine.cycle.unload_speed == pytest.approx(0.4)
+    assert demo.cycle.unload_speed == pytest.approx(0.4)
     out = capsys.readouterr().out
     assert "set_unload_speed: ok (acted_on)" in out and "work cycle: phase select" in out
-    job = machine.job_file.job
+    job = demo.job_file.job
     assert main(["op", "select_pattern", job.mode, "--x", str(job.x_m), "--y", str(job.y_m), "--advance", *conn]) == 0
-    assert machine.cycle.job == job
+    assert demo.cycle.job == job
     assert main(["op", "end_pass", *conn]) == 3  # nothing under way: refused
     assert "E_STATE" in capsys.readouterr().err
     # the queries with their parameters
@@ -457,43 +497,42 @@ def test_backhoe_op_commands_act_on_the_work_cycle(machine, alice, capsys):
     assert "E_NOT_AVAILABLE" in capsys.readouterr().err
 
 
-def test_pause_holds_the_plan_and_stop_from_hold_comes_back_ready(machine, alice):
+def test_pause_holds_the_plan_and_stop_from_hold_comes_back_ready(demo, lockstep, alice):
     alice.enabled_and_placed()
-    alice.command("set_truck", **set_truck_args(machine.job_file.truck))
-    alice.command("select_pattern", **select_pattern_args(machine.job_file.job))
+    alice.command("set_truck", **set_truck_args(demo.job_file.truck))
+    alice.command("select_pattern", **select_pattern_args(demo.job_file.job))
     alice.command("start")
     wait_for(lambda: "excavate" in phases(alice), 30.0, "excavate")
     assert alice.command("pause")["state"]["hold"]
-    wait_for(lambda: machine.controller.tick_fn.lifecycle is Lifecycle.HOLD, 10.0, "HOLD")
-    assert all(c.state is ValveState.BLOCK for c in machine.controller.last.valve_commands)
-    assert machine.cycle.plan is not None and machine.cycle.started, "HOLD keeps the plan"
+    wait_for(lambda: lockstep.controller.tick_fn.lifecycle is Lifecycle.HOLD, 10.0, "HOLD")
+    assert all(c.state is ValveState.BLOCK for c in lockstep.controller.last.valve_commands)
+    assert demo.cycle.plan is not None and demo.cycle.started, "HOLD keeps the plan"
     reply = alice.command("stop")
     assert reply["state"]["run"] == "idle" and not reply["state"]["hold"]
-    wait_for(lambda: machine.controller.tick_fn.lifecycle is Lifecycle.READY, 10.0, "READY after stop from HOLD")
-    assert not machine.cycle.started and machine.cycle.plan is None
-    assert all(c.state is ValveState.BLOCK for c in machine.controller.last.valve_commands)
+    wait_for(lambda: lockstep.controller.tick_fn.lifecycle is Lifecycle.READY, 10.0, "READY after stop from HOLD")
+    assert not demo.cycle.started and demo.cycle.plan is None
+    assert all(c.state is ValveState.BLOCK for c in lockstep.controller.last.valve_commands)
 
 
-def test_the_demo_operator_over_zenoh_eases_a_stalled_pass(settings, ground):
+@pytest.mark.parametrize("lockstep", [("soil.soil_class=difficult",)], indirect=True)
+def test_the_demo_operator_over_zenoh_eases_a_stalled_pass(demo, lockstep, machine):
     """The demo's scripted operator (JobClient) against soil harder than the job says: it
     enables, sets the truck, selects the pattern with advance and starts, all over Zenoh,
     and answers the cycle's stall with a shallower depth (or by ending the pass)."""
     from daemon.operator.job_client import JobClient
 
-    machine = Machine(settings, ground, ("soil.soil_class=difficult",))
-    machine.start()
     op = Operator(machine.endpoint, "demo")
     script = None
     try:
         op.connect()
-        job_file = machine.job_file
+        job_file = demo.job_file
         script = JobClient(op.client, job_file.job, job_file.truck, job_file.unload_speed)
         script.start()
         answered = wait_for(lambda: [e for e in list(op.events) if e["kind"] in ("depth_set", "pass_ended")] or script.finished,
                             60.0, "the scripted operator's answer to a stall on events")
         assert script.progress.state == "working", script.progress.reason
         assert script.depth_eased + script.passes_ended >= 1
-        assert machine.cycle.job == job_file.job and machine.cycle.truck == job_file.truck
+        assert demo.cycle.job == job_file.job and demo.cycle.truck == job_file.truck
         kinds = [e["kind"] for e in list(op.events)]
         assert kinds.index("stalled") < kinds.index(answered[0]["kind"])
         if answered[0]["kind"] == "depth_set":
@@ -503,4 +542,3 @@ def test_the_demo_operator_over_zenoh_eases_a_stalled_pass(settings, ground):
         if script is not None:
             script.close()
         op.close()
-        machine.close()

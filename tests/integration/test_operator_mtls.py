@@ -16,7 +16,7 @@ import pytest
 import zenoh
 
 from daemon.cli._processes import free_port
-from daemon.operator.zenoh_iface import OperatorClient, OperatorLinkError, ZenohOperator, session_config
+from daemon.operator.zenoh_iface import OperatorClient, OperatorLinkError, session_config
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 OPENSSL = shutil.which("openssl")
@@ -68,19 +68,17 @@ def _tls(conf: zenoh.Config, **files: Path) -> zenoh.Config:
 
 
 @pytest.fixture
-def machine(settings, pki):
-    """The daemon's interface embedding the shipped mutual-TLS router on a free port."""
-    endpoint = f"tls/127.0.0.1:{free_port()}"
-    conf = _tls(session_config("router", listen=[endpoint], config_file=CONFIG / "zenoh-mtls.json5"),
+def machine_endpoint() -> str:
+    """The `machine` (tests/conftest.py) listens with TLS on a free loopback port."""
+    return f"tls/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def machine_session(machine_endpoint, pki):
+    """The shipped mutual-TLS router configuration, with the test's certificates."""
+    return _tls(session_config("router", listen=[machine_endpoint], config_file=CONFIG / "zenoh-mtls.json5"),
                 root_ca_certificate=pki / "site-ca.pem", listen_certificate=pki / "router.pem",
                 listen_private_key=pki / "router-key.pem")
-    op = ZenohOperator(settings, conf)
-    op.start()
-    op.endpoint = endpoint
-    try:
-        yield op
-    finally:
-        op.close()
 
 
 def client_conf(endpoint: str, pki: Path, cert: str | None, ca: str = "site-ca") -> zenoh.Config:

@@ -6,23 +6,18 @@ from __future__ import annotations
 import pytest
 
 from daemon.app import run_lockstep
-from daemon.cli._processes import free_port
-from daemon.operator.zenoh_iface import OperatorClient, ZenohOperator, session_config
+from daemon.operator.zenoh_iface import OperatorClient, session_config
 from daemon.safety.lifecycle import Lifecycle
 
 
 @pytest.fixture
-def machine_and_operator(settings):
-    port = free_port()
-    op = ZenohOperator(settings, session_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]))
-    op.start()
-    client = OperatorClient(session_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"], lease_ms=300), settings.machine.id, "alice")
+def machine_and_operator(settings, machine):
+    client = OperatorClient(session_config(mode="client", connect=[machine.endpoint], lease_ms=300), settings.machine.id, "alice")
     try:
         client.connect()
-        yield op, client
+        yield machine, client
     finally:
         client.close()
-        op.close()
 
 
 def test_enable_over_zenoh_makes_the_real_tick_ready(settings, sim_settings, machine_and_operator):

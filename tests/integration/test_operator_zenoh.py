@@ -75,17 +75,10 @@ class FakeTick:
 
 
 @pytest.fixture
-def machine(settings):
-    """A daemon-side interface embedding a router on a free loopback port (the demo default)."""
-    port = free_port()
-    op = ZenohOperator(settings, session_config("router", listen=[f"tcp/127.0.0.1:{port}"]))
-    op.start()
-    op.commands(tick_result(), 0.0)  # a first tick: the machine knows where it stands
-    op.endpoint = f"tcp/127.0.0.1:{port}"
-    try:
-        yield op
-    finally:
-        op.close()
+def machine(machine):
+    """The shared interface (tests/conftest.py) after a first tick: the machine knows where it stands."""
+    machine.commands(tick_result(), 0.0)
+    return machine
 
 
 @pytest.fixture

@@ -19,7 +19,7 @@ from sim.faults import FaultError, parse_spec
 from sim.machine import SimMachine
 
 
-def machine(settings, sim_settings, inject=""):
+def sim_machine(settings, sim_settings, inject=""):
     from daemon.settings import load_site_file
 
     sim = dataclasses.replace(sim_settings, faults=dataclasses.replace(sim_settings.faults, inject=inject))
@@ -64,7 +64,7 @@ def test_specs_parse_and_bad_ones_are_refused():
 
 
 def test_encoder_silent_sends_nothing(settings, sim_settings):
-    m, codec = machine(settings, sim_settings, "encoder.boom.silent@0.5")
+    m, codec = sim_machine(settings, sim_settings, "encoder.boom.silent@0.5")
     readings, _ = drive(m, codec, 1.0)
     node = settings.joints.boom.encoder_node
     boom = [t for t, r in readings if isinstance(r, EncoderReading) and r.node_id == node]
@@ -72,7 +72,7 @@ def test_encoder_silent_sends_nothing(settings, sim_settings):
 
 
 def test_encoder_stuck_reports_a_frozen_angle(settings, sim_settings):
-    m, codec = machine(settings, sim_settings, "encoder.arm.stuck=-1.0")
+    m, codec = sim_machine(settings, sim_settings, "encoder.arm.stuck=-1.0")
     readings, _ = drive(m, codec, 0.5)
     node = settings.joints.arm.encoder_node
     angles = {round(r.angle_rad, 6) for r in of(readings, EncoderReading) if r.node_id == node}
@@ -82,7 +82,7 @@ def test_encoder_stuck_reports_a_frozen_angle(settings, sim_settings):
 def test_encoder_noisy_spreads_the_angle(settings, sim_settings):
     import numpy as np
 
-    m, codec = machine(settings, sim_settings, "encoder.bucket.noisy=0.01")
+    m, codec = sim_machine(settings, sim_settings, "encoder.bucket.noisy=0.01")
     readings, _ = drive(m, codec, 1.0)
     node = settings.joints.bucket.encoder_node
     angles = np.array([r.angle_rad for r in of(readings, EncoderReading) if r.node_id == node])
@@ -90,7 +90,7 @@ def test_encoder_noisy_spreads_the_angle(settings, sim_settings):
 
 
 def test_valve_stuck_open_moves_the_joint_with_every_command_blocked(settings, sim_settings):
-    m, codec = machine(settings, sim_settings, "valve.arm.stuck_open=0.6")
+    m, codec = sim_machine(settings, sim_settings, "valve.arm.stuck_open=0.6")
     before = m.joints["arm"].angle_rad
     drive(m, codec, 1.0)
     assert m.joints["arm"].angle_rad - before > 0.1
@@ -98,33 +98,33 @@ def test_valve_stuck_open_moves_the_joint_with_every_command_blocked(settings, s
 
 
 def test_valve_stuck_closed_ignores_commands(settings, sim_settings):
-    m, codec = machine(settings, sim_settings, "valve.boom.stuck_closed")
+    m, codec = sim_machine(settings, sim_settings, "valve.boom.stuck_closed")
     before = m.joints["boom"].angle_rad
     drive(m, codec, 1.0, valves={1: 80.0})
     assert m.joints["boom"].angle_rad == pytest.approx(before, abs=1e-9)
 
 
 def test_frames_lost_drops_a_share(settings, sim_settings):
-    _, raw_ok = drive(*machine(settings, sim_settings), 1.0)
-    m, codec = machine(settings, sim_settings, "frames.lost=0.3")
+    _, raw_ok = drive(*sim_machine(settings, sim_settings), 1.0)
+    m, codec = sim_machine(settings, sim_settings, "frames.lost=0.3")
     _, raw = drive(m, codec, 1.0)
     assert 0.6 < len(raw) / len(raw_ok) < 0.8
     assert m.faults.frames_lost > 0
 
 
 def test_bus_errors_garble_frames_and_the_receiver_drops_them(settings, sim_settings):
-    m, codec = machine(settings, sim_settings, "bus.errors=0.2")
+    m, codec = sim_machine(settings, sim_settings, "bus.errors=0.2")
     readings, raw = drive(m, codec, 1.0)
     assert m.faults.frames_garbled > 0
     assert sum(codec.drops.values()) > 0
 
 
 def test_gnss_float_and_no_fix(settings, sim_settings):
-    m, codec = machine(settings, sim_settings, "gnss.fix=rtk-float")
+    m, codec = sim_machine(settings, sim_settings, "gnss.fix=rtk-float")
     assert m.fix() == "rtk-float"
-    ok_readings, _ = drive(*machine(settings, sim_settings), 1.2)
+    ok_readings, _ = drive(*sim_machine(settings, sim_settings), 1.2)
     assert "GnssRapidPosition" in {type(r).__name__ for _, r in ok_readings}
-    m2, codec2 = machine(settings, sim_settings, "gnss.fix=none")
+    m2, codec2 = sim_machine(settings, sim_settings, "gnss.fix=none")
     readings, raw = drive(m2, codec2, 1.2)
     kinds = {type(r).__name__ for _, r in readings}
     assert "GnssRapidPosition" not in kinds  # no rapid position without a fix
@@ -134,7 +134,7 @@ def test_gnss_float_and_no_fix(settings, sim_settings):
 def test_estop_pressed_goes_out_on_the_bus(settings, sim_settings):
     from drivers.codec import EstopStatus as EstopReading
 
-    m, codec = machine(settings, sim_settings, "estop.pressed@0.3")
+    m, codec = sim_machine(settings, sim_settings, "estop.pressed@0.3")
     readings, _ = drive(m, codec, 0.6)
     states = [(t, r.state) for t, r in readings if isinstance(r, EstopReading)]
     assert states[0][1] == EstopState.RELEASED and states[-1][1] == EstopState.PRESSED
@@ -142,7 +142,7 @@ def test_estop_pressed_goes_out_on_the_bus(settings, sim_settings):
 
 @pytest.mark.parametrize("source", ["slope", "valve_flow", "estop", "gnss"])
 def test_a_silenced_source_stops_sending(settings, sim_settings, source):
-    m, codec = machine(settings, sim_settings, f"{source}.silent@0.5+0.3")
+    m, codec = sim_machine(settings, sim_settings, f"{source}.silent@0.5+0.3")
     assert m.faults.find(0.6, source, "silent") is not None
     drive(m, codec, 0.6)
     assert source in m.silenced
@@ -151,7 +151,7 @@ def test_a_silenced_source_stops_sending(settings, sim_settings, source):
 
 
 def test_run_time_injection(settings, sim_settings):
-    m, codec = machine(settings, sim_settings)
+    m, codec = sim_machine(settings, sim_settings)
     drive(m, codec, 0.2)
     m.faults.inject("valve.bucket.stuck_open=-0.8", m.t_s - m.t0_s)
     before = m.joints["bucket"].angle_rad

@@ -16,18 +16,19 @@ from daemon.geometry import kinematics as kin
 
 
 @pytest.fixture(scope="module")
-def machine():
+def shipped():
+    """The shipped machine file's settings, read once for the module."""
     return settings.load_file()
 
 
 @pytest.fixture(scope="module")
-def g(machine):
-    return machine.geometry
+def g(shipped):
+    return shipped.geometry
 
 
 @pytest.fixture(scope="module")
-def j(machine):
-    return machine.joints
+def j(shipped):
+    return shipped.joints
 
 
 # ---------------------------------------------------------------------------------------
