@@ -3,35 +3,22 @@ the machine READY, the controlling operator's disappearance holds it, an e-stop 
 
 from __future__ import annotations
 
-import socket
-
 import pytest
 
 from daemon.lockstep import run_lockstep
 from daemon.operator.client import OperatorClient
-from daemon.operator.server import ZenohOperator
 from daemon.operator.session import session_config
 from daemon.safety.lifecycle import Lifecycle
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
-def machine_and_operator(settings):
-    port = free_port()
-    op = ZenohOperator(settings, session_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]))
-    op.start()
-    client = OperatorClient(session_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"], lease_ms=300), settings.machine.id, "alice")
+def machine_and_operator(settings, machine):
+    client = OperatorClient(session_config(mode="client", connect=[machine.endpoint], lease_ms=300), settings.machine.id, "alice")
     try:
         client.connect()
-        yield op, client
+        yield machine, client
     finally:
         client.close()
-        op.close()
 
 
 def test_enable_over_zenoh_makes_the_real_tick_ready(settings, sim_settings, machine_and_operator):
