@@ -302,18 +302,21 @@ def test_the_bucket_dumps_clear_of_the_truck_cab_at_the_bed_s_front_end():
 
 
 def test_the_work_cycle_keeps_its_pace_with_the_frames_3_ms_late_each_way():
-    """About what the real-time demo's CAN hub adds. The plan's clock ran stop-and-go there (a
-    joint that overshot a slowed reference held it, a plan waiting for the swing fed its rate
-    forward): travel took 3.2-4.5 s a cycle with its clock at 58 % of real time, and the
-    real-time demo's cycles were 3-4 s longer than lockstep's."""
+    """About what the real-time demo's CAN hub adds: the job keeps the pace it has with no
+    delay. The plan's clock ran stop-and-go there once (a joint that overshot a slowed
+    reference held it, a plan waiting for the swing fed its rate forward): travel took 10-50 %
+    longer a cycle with its clock at 58 % of real time, and the real-time demo's cycles were
+    3-4 s longer than lockstep's. (The figures themselves: bench cycle.)"""
     import numpy as np
 
+    prompt = run_job_lockstep(load_file(), _sim(), JOB, duration_s=62.0)
     run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=62.0, frame_delay_s=(0.003, 0.003))
     latency = np.asarray(run.lockstep.sim.latency.samples_s)
     assert np.median(latency) >= 0.006  # the machine saw its commands 6 ms or more after the sensors' burst
     assert run.summary["alarms"] == []
-    assert len(run.cycle.cycles) >= 4  # each began with a travel
-    assert run.summary["phase_median_s"]["travel"] <= 3.2, run.summary["phase_median_s"]
+    assert len(run.cycle.cycles) >= len(prompt.cycle.cycles) >= 4  # each began with a travel
+    travel, travel_prompt = run.summary["phase_median_s"]["travel"], prompt.summary["phase_median_s"]["travel"]
+    assert travel <= 1.05 * travel_prompt, (run.summary["phase_median_s"], prompt.summary["phase_median_s"])
     assert run.cycle.clock_report()["travel"]["mean_speed"] >= 0.75
 
 
@@ -374,7 +377,7 @@ def test_a_plan_that_comes_late_holds_the_joints_and_is_not_a_fault():
     late = [e for e in cycle.events if e["event"] == "plan_late"]
     kinds = {e["plan"] for e in late}
     assert {"select_pattern", "set_depth", "loading", "next_pass"} <= kinds, kinds
-    assert len([e for e in cycle.events if e["event"] == "plan_made"]) == len(late) == cycle.plans_late
+    assert len([e for e in cycle.events if e["event"] == "plan_made"]) == len(late) == cycle.asker.plans_late
     assert all(e["waited_s"] >= cycle.cfg.plan_late_s for e in late)
     # the depth change: asked in the cut, with the front moving; the phase stays, the front stops
     depth_wait = [w for w in waits if w[1] == "set_depth"]
@@ -397,7 +400,7 @@ def test_the_whole_demo_job_in_lockstep_reaches_its_end():
     run = run_job_lockstep(load_file(), _sim(), JOB, duration_s=900.0)
     s, cycle = run.summary, run.cycle
     assert s["state"] == "done", (s["state"], s["reason"], s["sim_seconds"])
-    assert s["alarms"] == [] and cycle.plans_late == 0 and cycle.planning is None
+    assert s["alarms"] == [] and cycle.asker.plans_late == 0 and cycle.planning is None
     assert s["cycles"] >= 10 and s["volume_m3"] > 4.0 and s["truck_m3"] > 3.0
     assert s["overdig_bucket_m"] <= 0.03
     assert (s["remaining_m3"] or 0.0) < 1.5
