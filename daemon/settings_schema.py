@@ -6,7 +6,10 @@ required), a unit, a doc line and bounds (ge, gt, le, lt, choices, pattern). `bu
 TOML data against it: unknown keys, wrong types, values out of range and what a table's own
 `validate()` finds are collected, one line each naming the file, table and key, and
 `load_schema` raises them together as one `ConfigError` (exit status 2), so that nothing starts
-on a bad file. `to_toml` writes resolved settings back, each key commented with its unit and
+on a bad file. Values made in code (an operator's request, a truck, a number in a payload)
+are checked the same way, every problem at once (`value_problems`, `field_problems`,
+`scalar_problem`); another table or an interface takes a field's unit and bounds from where
+they are declared (`like`, `closed_range`). `to_toml` writes resolved settings back, each key commented with its unit and
 meaning; `apply_overrides` applies ``--set KEY=VALUE`` before validation.
 
 Loaders form a chain so that each step is testable from a string:

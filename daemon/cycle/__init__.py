@@ -15,7 +15,8 @@ the machine's, run by a phase machine on the control tick.
     truck;
   - `loading`: the truck, its exclusion zones, the way to the dump kept clear of them, and
     where the swing may turn near the truck;
-  - `start`: the passes planned from a start point and the search for the next one;
+  - `start`: the passes planned from a start point and the search for the next one, within
+    the machine's reach;
   - `records`: the cycles done, the passes as planned, the tracking error, the swept cutting
     edge and the finished passes handed to the as-built record;
   - `machine`: the body frame at another swing and the joints the plans are timed for;
