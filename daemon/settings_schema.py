@@ -9,8 +9,9 @@ TOML data against it: unknown keys, wrong types, values out of range and what a 
 on a bad file. Values made in code (an operator's request, a truck, a number in a payload)
 are checked the same way, every problem at once (`value_problems`, `field_problems`,
 `scalar_problem`); another table or an interface takes a field's unit and bounds from where
-they are declared (`like`, `closed_range`). `to_toml` writes resolved settings back, each key commented with its unit and
-meaning; `apply_overrides` applies ``--set KEY=VALUE`` before validation.
+they are declared (`like`, `closed_range`). `to_toml` writes resolved settings back, each
+key commented with its unit and meaning; `apply_overrides` applies ``--set KEY=VALUE`` before
+validation.
 
 Loaders form a chain so that each step is testable from a string:
 ``read_toml(path) -> parse_toml(text, source) -> load_schema(cls, data, source)``.
