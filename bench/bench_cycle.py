@@ -11,7 +11,7 @@ PHASES = ("travel", "excavate", "swing_to_truck", "to_unload", "unload")
 
 def run(quick: bool) -> list[Figure]:
     from daemon.lockstep import run_job_lockstep
-    from daemon.settings import CONFIG_DIR, load_file
+    from daemon.shared.settings import CONFIG_DIR, load_file
     from sim import settings as sim_config
 
     sim = sim_config.load_file(None, sim_config.EXAMPLE_SITE_OVERRIDES)

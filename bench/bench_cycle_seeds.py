@@ -16,7 +16,7 @@ SEEDS = tuple(range(1, 17))
 def _job(seed: int, duration_s: float) -> dict:
     """One seed's job in a process of its own: its summary and the simulator's spill."""
     from daemon.lockstep import run_job_lockstep
-    from daemon.settings import CONFIG_DIR, load_file
+    from daemon.shared.settings import CONFIG_DIR, load_file
     from sim import settings as sim_config
 
     sim = sim_config.load_file(None, [*sim_config.EXAMPLE_SITE_OVERRIDES, f"sim.seed={seed}"])

@@ -17,7 +17,7 @@ from bench import Figure
 
 
 def run(quick: bool) -> list[Figure]:
-    from daemon import settings as machine
+    from daemon.shared import settings as machine
     from daemon.lockstep import run_lockstep
     from daemon.operator.script import Move, ScriptedOperator
     from sim import settings as sim_config

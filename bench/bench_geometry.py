@@ -29,8 +29,8 @@ def _median_us(fn, calls: int, batch: int = 50) -> float:
 
 
 def run(quick: bool) -> list[Figure]:
-    from daemon.geometry import frames as fr
-    from daemon.geometry import geodesy as geo
+    from daemon.shared.geometry import frames as fr
+    from daemon.shared.geometry import geodesy as geo
 
     calls = 2_000 if quick else 50_000
     lat, lon, h = 36.103774791666666, 140.08785504166664, 100.0  # GSI's example point, zone IX

@@ -64,7 +64,7 @@ def _figures(label: str, report, frames_per_s: float, load: float, load_stuffed:
 
 
 def bench_virtual(duration_s: float) -> list[Figure]:
-    from daemon import settings as machine
+    from daemon.shared import settings as machine
     from daemon.app import serve
     from sim import service as sim_service
     from sim import settings as sim_config
@@ -91,10 +91,10 @@ def bench_virtual(duration_s: float) -> list[Figure]:
 
 
 def bench_hub(duration_s: float) -> list[Figure]:
-    from daemon import settings as machine
+    from daemon.shared import settings as machine
 
     from daemon.cli._processes import Child, backhoe_command
-    from daemon.settings import HUB_TOLERANCE_OVERRIDES
+    from daemon.shared.settings import HUB_TOLERANCE_OVERRIDES
 
     exe = backhoe_command()
     tmp = Path(tempfile.mkdtemp(prefix="bench-loop-"))
@@ -126,7 +126,7 @@ def bench_hub(duration_s: float) -> list[Figure]:
 def bench_replay(duration_s: float) -> list[Figure]:
     """The controller alone on recorded traffic: decode, estimate, tick and encode, with no
     bus and no other process competing; what the loop costs by itself."""
-    from daemon import settings as machine
+    from daemon.shared import settings as machine
     from daemon.loop import Controller
     from drivers.machine import codec_for
     from sim import settings as sim_config

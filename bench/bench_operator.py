@@ -66,9 +66,9 @@ def _measure(settings, n: int, hold_s: float, cycle=None):
 
 
 def run(quick: bool) -> list[Figure]:
-    from daemon import settings as machine_settings
+    from daemon.shared import settings as machine_settings
     from daemon.app import build_work_cycle, load_design
-    from daemon.settings import CONFIG_DIR, load_site_file
+    from daemon.shared.settings import CONFIG_DIR, load_site_file
 
     settings = machine_settings.load_file()
     n, hold = (300, 2.0) if quick else (3000, 10.0)

@@ -19,8 +19,8 @@ def _median_time(fn, repeats: int, inner: int) -> float:
 
 
 def run(quick: bool) -> list[Figure]:
-    from daemon import settings
-    from daemon.geometry import kinematics as kin
+    from daemon.shared import settings
+    from daemon.shared.geometry import kinematics as kin
     from daemon.planning import plan_pass
 
     machine = settings.load_file()

@@ -27,8 +27,8 @@ from bench import Figure
 LOADER = """
 import resource, sys, time
 t0 = time.perf_counter()
-from daemon.product_model.landxml import read_landxml
-from daemon.product_model.tin import Tin
+from daemon.shared.product_model.landxml import read_landxml
+from daemon.shared.product_model.tin import Tin
 t1 = time.perf_counter()
 s = read_landxml(sys.argv[1], 9).surface()
 t2 = time.perf_counter()
@@ -39,7 +39,7 @@ print(t2 - t1, t3 - t2, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 102
 
 
 def _bumpy(n_side_i: int, n_side_j: int, spacing_m: float = 0.45):
-    from daemon.product_model.tin import grid_triangles
+    from daemon.shared.product_model.tin import grid_triangles
 
     x = 11500.0 + np.arange(n_side_i) * spacing_m
     y = 22600.0 + np.arange(n_side_j) * spacing_m
@@ -58,11 +58,11 @@ def _median_us(fn, calls: int) -> float:
 
 
 def run(quick: bool) -> list[Figure]:
-    from daemon.geometry.frames import BodyFrame, BoomFoot, MachinePose
-    from daemon.product_model.landxml import TinSurface, write_landxml
-    from daemon.product_model.protection import DesignProtection
-    from daemon.product_model.section import boom_plane_section
-    from daemon.product_model.tin import Tin
+    from daemon.shared.geometry.frames import BodyFrame, BoomFoot, MachinePose
+    from daemon.shared.product_model.landxml import TinSurface, write_landxml
+    from daemon.shared.product_model.protection import DesignProtection
+    from daemon.shared.product_model.section import boom_plane_section
+    from daemon.shared.product_model.tin import Tin
 
     calls = 200 if quick else 2000
     pts, tri = _bumpy(224, 224)  # 2 * 223 * 223 = 99 458 triangles

@@ -8,7 +8,7 @@ from bench import Figure
 
 
 def run(quick: bool) -> list[Figure]:
-    from daemon import settings as machine_settings
+    from daemon.shared import settings as machine_settings
     from sim import settings as sim_config
     from sim.lockstep import run_dig
 

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from daemon.loop import CommandSource, Controller
 from daemon.service.field import FieldService, ServiceReport
-from daemon.settings import Settings, SiteSettings
+from daemon.shared.settings import Settings, SiteSettings
 
 
 async def serve(
@@ -44,8 +44,8 @@ async def serve(
 
 def load_design(site: SiteSettings, design_path: Path | str):
     """The design surface of a J-LandXML file as a `Tin` (its zone checked against the site)."""
-    from daemon.product_model.landxml import read_landxml
-    from daemon.product_model.tin import Tin
+    from daemon.shared.product_model.landxml import read_landxml
+    from daemon.shared.product_model.tin import Tin
 
     surface = read_landxml(design_path, site.site.zone).surface()
     return Tin(surface.points_xyh, surface.triangles, surface.name)
@@ -53,7 +53,7 @@ def load_design(site: SiteSettings, design_path: Path | str):
 
 def load_protection(settings: Settings, site: SiteSettings, design):
     """Design protection for a design: a J-LandXML file, or a `Tin` already read."""
-    from daemon.product_model.protection import DesignProtection
+    from daemon.shared.product_model.protection import DesignProtection
 
     tin = load_design(site, design) if isinstance(design, (str, Path)) else design
     return DesignProtection.from_geometry(tin, settings.geometry)
@@ -65,7 +65,7 @@ def build_work_cycle(settings: Settings, site: SiteSettings, design, terrain_pat
     terrain as a grid of `cell_m` (around `centre_xy` within 12 m, else the whole file)."""
     from daemon.cycle.cycle import WorkCycle
     from daemon.cycle.site import SiteModel
-    from daemon.product_model.terrain import TerrainGrid, load_terrain
+    from daemon.shared.product_model.terrain import TerrainGrid, load_terrain
 
     ground = load_terrain(terrain_path, site.site.zone)
     if isinstance(ground, TerrainGrid):

@@ -21,9 +21,9 @@ from typing import Any, Callable
 from daemon.app import job_cycle, load_protection
 from daemon.cycle.report import cycle_report, write_view_inputs
 from daemon.cycle.site import depth_below
-from daemon.geometry.frames import BodyFrame, BoomFoot, MachinePose
+from daemon.shared.geometry.frames import BodyFrame, BoomFoot, MachinePose
 from daemon.loop import CommandSource, Controller, TickSchedule
-from daemon.settings import JOINT_NAMES, Settings, SiteSettings, load_site_file
+from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings, load_site_file
 from drivers.frames import Frame
 from drivers.machine import codec_for
 
@@ -277,7 +277,7 @@ class JobTruth:
     vertical depth, on the 1:0.25 wall of a trench a quarter of it."""
 
     def __init__(self, cycle: Any):
-        from daemon.product_model.protection import DesignProtection
+        from daemon.shared.product_model.protection import DesignProtection
 
         self.cycle = cycle
         self.overdig_m = 0.0  # the tip, normal to the design

@@ -21,10 +21,10 @@ import numpy as np
 from daemon.control.pid import JointPid
 from daemon.control.reference import RampReference
 from daemon.estimation.state import Estimator, MachineState
-from daemon.geometry.frames import boom_plane_pitch_rad
+from daemon.shared.geometry.frames import boom_plane_pitch_rad
 from daemon.safety.lifecycle import Lifecycle
 from daemon.safety.supervisor import Alarm, BusHealth, Reaction, Supervisor
-from daemon.settings import JOINT_NAMES, Settings, SiteSettings
+from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers import heartbeat
 from drivers.codec import Codec
 from drivers.frames import Frame

@@ -6,7 +6,7 @@ Each error carries one line naming the file, message or bus concerned, and is ra
 
 from __future__ import annotations
 
-from daemon.errors import BackhoeError
+from daemon.shared.errors import BackhoeError
 
 
 class DriverError(BackhoeError):

@@ -1,5 +1,5 @@
 """The codec configured for one machine: its source addresses and encoder calibration, read
-from the machine settings (`daemon.settings.Settings`, passed in; drivers import no daemon
+from the machine settings (`daemon.shared.settings.Settings`, passed in; drivers import no daemon
 code). The daemon and the simulator both build their codec here, so they agree by construction.
 """
 

@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from daemon.geometry import kinematics
+from daemon.shared.geometry import kinematics
 from sim.machine import make_plant
 from sim.plant import ExcavatorPlant
 

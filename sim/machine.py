@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.geometry import frames, geodesy
-from daemon.settings import JOINT_NAMES, Settings, SiteSettings
+from daemon.shared.geometry import frames, geodesy
+from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.codec import Codec
 from drivers.frames import Frame
 from drivers.readings import (
@@ -410,8 +410,8 @@ def load_ground(path: str, zone: int):
     heights_at); a relative path is looked up in config/ when it is not found as given."""
     from pathlib import Path
 
-    from daemon.product_model.terrain import load_terrain
-    from daemon.settings import CONFIG_DIR
+    from daemon.shared.product_model.terrain import load_terrain
+    from daemon.shared.settings import CONFIG_DIR
 
     p = Path(path)
     if not p.is_absolute() and not p.exists():

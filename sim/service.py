@@ -29,7 +29,7 @@ import numpy as np
 # gc threshold2: full collections only after this many middle-generation ones (never, in a run)
 SIM_GC_FULL_THRESHOLD = 1_000_000
 
-from daemon.settings import Settings, SiteSettings, can_bus_kwargs
+from daemon.shared.settings import Settings, SiteSettings, can_bus_kwargs
 from drivers.bus import CanPort, open_bus
 from drivers.machine import codec_for
 from sim.machine import SimMachine

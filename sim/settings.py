@@ -2,7 +2,7 @@
 terrain, truck, faults, start pose, sensor noise and the machine's place on the site. The machine itself (geometry, joints, CAN) comes
 from the machine file, so the daemon and the simulator agree on it.
 
-Validated with the schema machinery of `daemon.settings_schema` (a pure module).
+Validated with the schema machinery of `daemon.shared.settings_schema` (a pure module).
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-from daemon.settings import CONFIG_DIR
-from daemon.settings_schema import apply_overrides, load_schema, parse_toml, read_toml, setting
+from daemon.shared.settings import CONFIG_DIR
+from daemon.shared.settings_schema import apply_overrides, load_schema, parse_toml, read_toml, setting
 
 DEFAULT_SIM_FILE = CONFIG_DIR / "sim.toml"
 

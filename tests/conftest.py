@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from daemon import settings as machine_settings
+from daemon.shared import settings as machine_settings
 from daemon.cli._processes import free_port
 from sim import settings as sim_config
 

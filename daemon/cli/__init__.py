@@ -17,7 +17,7 @@ import pkgutil
 import sys
 
 from daemon import __version__
-from daemon.errors import BackhoeError
+from daemon.shared.errors import BackhoeError
 
 log = logging.getLogger("backhoe")
 

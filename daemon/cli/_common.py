@@ -32,13 +32,13 @@ def add_site_option(parser: argparse.ArgumentParser) -> None:
 
 
 def load_site(args: argparse.Namespace):
-    from daemon import settings
+    from daemon.shared import settings
 
     return settings.load_site_file(getattr(args, "site", None))
 
 
 def load_settings(args: argparse.Namespace):
     """The validated machine settings named by the common options."""
-    from daemon import settings
+    from daemon.shared import settings
 
     return settings.load_file(args.machine, args.overrides)

@@ -22,7 +22,7 @@ DEFAULT_JOB = "demo-job.toml"
 
 
 def _job_path(args: argparse.Namespace) -> Path:
-    from daemon.settings import CONFIG_DIR
+    from daemon.shared.settings import CONFIG_DIR
 
     return Path(args.job) if args.job else CONFIG_DIR / DEFAULT_JOB
 
@@ -136,12 +136,12 @@ CONNECT_TIMEOUT_S = 60.0  # for the daemon to load the job and open its operator
 
 def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace) -> int:
     from daemon.cycle.job import load_job_file
-    from daemon.errors import BackhoeError
+    from daemon.shared.errors import BackhoeError
     from daemon.operator.job_client import JobClient, connect_when_up
     from daemon.operator.client import OperatorClient
     from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
     from daemon.operator.session import session_config
-    from daemon.settings import CONFIG_DIR
+    from daemon.shared.settings import CONFIG_DIR
     from sim.settings import EXAMPLE_SITE_OVERRIDES
 
     job_file = load_job_file(job_path)  # the operator's decisions; the daemon reads the design and terrain

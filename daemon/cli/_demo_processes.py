@@ -27,7 +27,7 @@ class DemoProcesses:
     then sim, and `close` whatever is left."""
 
     def __init__(self, args: argparse.Namespace, out: Path):
-        from daemon.settings import HUB_TOLERANCE_OVERRIDES
+        from daemon.shared.settings import HUB_TOLERANCE_OVERRIDES
 
         self.out = out
         self.cmd = backhoe_command()
@@ -42,7 +42,7 @@ class DemoProcesses:
         self.children: list[Child] = []
 
     def start_hub(self) -> Child:
-        from daemon.errors import BackhoeError
+        from daemon.shared.errors import BackhoeError
 
         hub = self._child("hub", ["can", "hub", "--port", str(self.port)], stdout=subprocess.PIPE)
         ready = hub.ready_line()
@@ -83,7 +83,7 @@ class DemoProcesses:
         """Until `run` exits (or `done()` turns true): `line()` redrawn on a terminal (a line
         every `print_every_s` otherwise); an error when another child exits. When `timeout_s`
         passes: an error, or, with `done` given, False (the caller reports how far it got)."""
-        from daemon.errors import BackhoeError
+        from daemon.shared.errors import BackhoeError
 
         tty = sys.stdout.isatty()
         t0 = time.monotonic()
@@ -167,7 +167,7 @@ class BusMonitor:
                 self.flows[self.joint_of_valve[reading.valve]] = sign * reading.flow_pct
 
     def line(self) -> str:
-        from daemon.settings import JOINT_NAMES
+        from daemon.shared.settings import JOINT_NAMES
 
         parts = []
         for name in JOINT_NAMES:

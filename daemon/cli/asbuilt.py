@@ -12,7 +12,7 @@ import argparse
 import time
 
 from daemon.cli._common import add_site_option, load_site
-from daemon.errors import UsageError
+from daemon.shared.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from daemon.product_model.asbuilt import AsBuiltStore
+    from daemon.shared.product_model.asbuilt import AsBuiltStore
 
     with AsBuiltStore.open(args.store) as store:
         passes = store.passes()
@@ -51,9 +51,9 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from daemon.product_model import asbuilt
-    from daemon.product_model.landxml import read_landxml
-    from daemon.product_model.tin import Tin
+    from daemon.shared.product_model import asbuilt
+    from daemon.shared.product_model.landxml import read_landxml
+    from daemon.shared.product_model.tin import Tin
 
     if args.format == "png" and not args.design:
         raise UsageError("--format png needs --design FILE (the deviation is measured from the design)")

@@ -87,7 +87,7 @@ def _timing(args: argparse.Namespace) -> int:
     import json
 
     from daemon.cli._common import load_settings
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
     from drivers.timing import read_capture
 
     settings = load_settings(args)

@@ -26,8 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from daemon import settings
-    from daemon.settings_schema import to_toml
+    from daemon.shared import settings
+    from daemon.shared.settings_schema import to_toml
 
     resolved = load_settings(args)
     source = args.machine or str(settings.DEFAULT_MACHINE_FILE)
@@ -39,7 +39,7 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from daemon import settings
+    from daemon.shared import settings
 
     load_settings(args)
     print(f"{args.machine or settings.DEFAULT_MACHINE_FILE}: ok")

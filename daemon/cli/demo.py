@@ -53,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _moves_path(args: argparse.Namespace) -> Path:
-    from daemon.settings import CONFIG_DIR
+    from daemon.shared.settings import CONFIG_DIR
 
     return Path(args.moves) if args.moves else CONFIG_DIR / DEFAULT_MOVES
 

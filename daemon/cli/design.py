@@ -12,7 +12,7 @@ import json
 import math
 
 from daemon.cli._common import add_site_option, load_site
-from daemon.errors import UsageError
+from daemon.shared.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from daemon.product_model.landxml import read_landxml
+    from daemon.shared.product_model.landxml import read_landxml
 
     site = load_site(args)
     model = read_landxml(args.file, site.site.zone)
@@ -89,9 +89,9 @@ def _parse_at(text: str) -> tuple[float, float]:
 def _section(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from daemon.product_model.landxml import read_landxml
-    from daemon.product_model.terrain import load_terrain
-    from daemon.product_model.tin import Tin
+    from daemon.shared.product_model.landxml import read_landxml
+    from daemon.shared.product_model.terrain import load_terrain
+    from daemon.shared.product_model.tin import Tin
 
     x, y = _parse_at(args.at)
     if not math.isfinite(args.azimuth):

@@ -219,7 +219,7 @@ def _key(reading: Any) -> str | None:
 def listen(settings: Any, listen_s: float, start_encoders: bool,
            clock: Callable[[], float] = time.monotonic) -> tuple[list[Line], dict[str, Heard] | None, Any]:
     """Open the configured bus, listen `listen_s` seconds, decode everything heard."""
-    from daemon.settings import can_bus_kwargs
+    from daemon.shared.settings import can_bus_kwargs
     from drivers.bus import from_message, open_bus, to_message
     from drivers.errors import BusError
     from drivers.machine import codec_for
@@ -305,7 +305,7 @@ def rate_lines(sources: dict[str, Heard], listen_s: float) -> list[Line]:
 def state_lines(settings: Any, sources: dict[str, Heard], codec: Any) -> list[Line]:
     """GNSS fix, valve nodes, inclinometer quality, e-stop and encoder NMT state, drops."""
     from daemon.estimation.pose import FIX_RANK
-    from daemon.settings import FIX_NAMES
+    from daemon.shared.settings import FIX_NAMES
     from drivers.readings import EstopState, FailSafeMode, FigureOfMerit, LimitStatus, NmtState, RadioLink, ValveState
 
     lines = []
@@ -499,8 +499,8 @@ def check_design_allowance(settings: Any) -> list[Line]:
 
 def run_doctor(args: argparse.Namespace, run: Runner | None = None) -> list[Line]:
     run = run or run_command  # looked up now, so that tests can stand in for the system tools
-    from daemon import settings as machine_settings
-    from daemon.errors import ConfigError
+    from daemon.shared import settings as machine_settings
+    from daemon.shared.errors import ConfigError
 
     lines: list[Line] = []
     try:
@@ -525,7 +525,7 @@ def run_doctor(args: argparse.Namespace, run: Runner | None = None) -> list[Line
 
 
 def _doctor(args: argparse.Namespace) -> int:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     if not args.listen > 0:
         raise UsageError(f"--listen must be > 0 s, got {args.listen}")

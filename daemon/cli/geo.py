@@ -68,12 +68,12 @@ def _common(parser: argparse.ArgumentParser, json_help: str) -> None:
 
 def _resolve(args: argparse.Namespace) -> tuple[int, str]:
     """(zone, geoid model) from the options, else from the site file."""
-    from daemon.errors import UsageError
-    from daemon.geometry import geodesy
+    from daemon.shared.errors import UsageError
+    from daemon.shared.geometry import geodesy
 
     zone, model = args.zone, args.geoid
     if zone is None or model is None:
-        from daemon import settings
+        from daemon.shared import settings
 
         site = settings.load_site_file(args.site).site
         zone = site.zone if zone is None else zone
@@ -88,7 +88,7 @@ def _resolve(args: argparse.Namespace) -> tuple[int, str]:
 
 
 def _finite(values, names) -> None:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     for value, name in zip(values, names):
         if not math.isfinite(value):
@@ -96,7 +96,7 @@ def _finite(values, names) -> None:
 
 
 def _zone_note(lat: float, lon: float, zone: int) -> None:
-    from daemon.geometry import geodesy
+    from daemon.shared.geometry import geodesy
 
     if not geodesy.in_zone_area(lat, lon, zone):
         print(f"backhoe: note: lat {lat:.6f} lon {lon:.6f} lies outside the area of use of zone "
@@ -104,8 +104,8 @@ def _zone_note(lat: float, lon: float, zone: int) -> None:
 
 
 def _to_site(args: argparse.Namespace) -> int:
-    from daemon.errors import UsageError
-    from daemon.geometry import geodesy
+    from daemon.shared.errors import UsageError
+    from daemon.shared.geometry import geodesy
 
     _finite((args.lat, args.lon, args.h), ("LAT", "LON", "H"))
     if not -90.0 <= args.lat <= 90.0:
@@ -131,7 +131,7 @@ def _to_site(args: argparse.Namespace) -> int:
 
 
 def _to_llh(args: argparse.Namespace) -> int:
-    from daemon.geometry import geodesy
+    from daemon.shared.geometry import geodesy
 
     _finite((args.x, args.y, args.h), ("X", "Y", "H"))
     zone, model = _resolve(args)

@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _finite(values, names) -> None:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     for value, name in zip(values, names):
         if not math.isfinite(value):
@@ -55,7 +55,7 @@ def _finite(values, names) -> None:
 
 
 def _fk(args: argparse.Namespace) -> int:
-    from daemon.geometry import kinematics as kin
+    from daemon.shared.geometry import kinematics as kin
 
     _finite((args.theta1, args.theta2, args.theta3), ("THETA1", "THETA2", "THETA3"))
     machine = load_settings(args)
@@ -78,7 +78,7 @@ def _fk(args: argparse.Namespace) -> int:
 
 
 def _ik(args: argparse.Namespace) -> int:
-    from daemon.geometry import kinematics as kin
+    from daemon.shared.geometry import kinematics as kin
 
     _finite((args.x, args.z, args.phi), ("X", "Z", "PHI"))
     machine = load_settings(args)

@@ -184,7 +184,7 @@ def _run(args) -> int:
 
 
 def _query(args) -> int:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
     from daemon.operator.schema import CommandError
     from daemon.operator.session import OperatorLinkError
 

@@ -59,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_start(text: str) -> tuple[float, float | None]:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     parts = [p.strip() for p in text.split(",")]
     try:
@@ -74,7 +74,7 @@ def parse_start(text: str) -> tuple[float, float | None]:
 
 
 def parse_depth(text: str) -> float | None:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     if text.strip().lower() == "auto":
         return None
@@ -88,9 +88,9 @@ def parse_depth(text: str) -> float | None:
 
 
 def read_polyline(path: str, option: str):
-    from daemon.errors import UsageError
-    from daemon.planning.errors import ProfileError
-    from daemon.planning.profile import parse_polyline
+    from daemon.shared.errors import UsageError
+    from daemon.shared.geometry.profile import ProfileError
+    from daemon.shared.geometry.profile import parse_polyline
 
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -105,7 +105,7 @@ def read_polyline(path: str, option: str):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
     from daemon.planning import plan_pass, soil_class
     from daemon.planning.errors import PlanningError
 
@@ -160,7 +160,7 @@ def plot_plan(plan, out_file: str, outline_every_s: float = 0.5) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(12, 11), gridspec_kw={"height_ratios": [1.0, 1.25]})
     _draw(top, plan, outline_every_s * 2, zoom=False)
@@ -187,7 +187,7 @@ def _draw(ax, plan, outline_every_s: float, zoom: bool) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from daemon.geometry import kinematics as kin
+    from daemon.shared.geometry import kinematics as kin
 
     g = plan.geometry
     r = plan.request

@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from daemon.errors import BackhoeError, UsageError
+    from daemon.shared.errors import BackhoeError, UsageError
     from daemon.service.replay import read_recording, replay_into_controller, replay_into_sim
 
     settings = load_settings(args)

@@ -72,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from daemon.service.field import write_report
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
     from daemon.loop import HoldStill
     from daemon.operator.script import ScriptedOperator, load_moves, parse_setpoint
 

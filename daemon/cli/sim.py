@@ -65,7 +65,7 @@ def load_sim_settings(args: argparse.Namespace):
         try:
             overrides.append(f'soil.soil_class="{soil_class(args.soil).name}"')
         except ValueError as exc:
-            from daemon.errors import UsageError
+            from daemon.shared.errors import UsageError
 
             raise UsageError(f"--soil: {exc}") from exc
     if getattr(args, "inject", None):
@@ -74,7 +74,7 @@ def load_sim_settings(args: argparse.Namespace):
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     settings = load_settings(args)
     sim_settings = load_sim_settings(args)
@@ -105,7 +105,7 @@ def _sim(args: argparse.Namespace) -> int:
 
 
 def _lockstep(args: argparse.Namespace, settings, sim_settings) -> int:
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
 
     if not args.out:
         raise UsageError("--lockstep needs --out DIR")

@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _view(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from daemon.errors import UsageError
+    from daemon.shared.errors import UsageError
     from sim.lockstep import ProgressBar
     from sim.view import load_trace, render_run
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from daemon.settings import Joint, Pid, Valves
+from daemon.shared.settings import Joint, Pid, Valves
 
 
 class JointPid:

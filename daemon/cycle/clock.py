@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 from daemon.cycle.machine import ARM_JOINTS
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 
 # The plan's clock slower than this share of real time counts toward a stall (and so does a
 # swing standing still short of its target: `daemon.cycle.swing.SwingMotion.stuck`).

@@ -69,11 +69,11 @@ from daemon.cycle.records import CycleRecord, CycleRecords, PassDone, Tracking
 from daemon.cycle.site import REACH_M, SiteModel
 from daemon.cycle.start import StartPoints, left_at, why_no_pass
 from daemon.cycle.swing import SwingMotion
-from daemon.geometry import frames
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import frames
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import Plan, PlanningError, finish_here, regenerate
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import Settings
+from daemon.shared.settings import Settings
 
 # A bucket whose mouth (top face) is more than this from level pours its heaped load out once
 # it is out of the ground (rad; 20 deg, the heap's slope [E]): a pass the operator ends in the

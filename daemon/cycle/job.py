@@ -17,10 +17,10 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from daemon.errors import BackhoeError
+from daemon.shared.errors import BackhoeError
 from daemon.planning import MODES, SOIL_CLASSES
 from daemon.planning.soil import TIP_ANGLE_MAX_RAD, TIP_ANGLE_MIN_RAD
-from daemon.settings_schema import load_schema, read_toml, setting
+from daemon.shared.settings_schema import load_schema, read_toml, setting
 
 LOADING_MODE = "loading"
 DIG_MODES = tuple(m for m in MODES if m != LOADING_MODE)

@@ -20,11 +20,11 @@ import numpy as np
 from daemon.cycle.job import TruckSpec
 from daemon.cycle.machine import body_frame, scaled_machine, swing_for
 from daemon.cycle.site import SiteModel
-from daemon.geometry import frames
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import frames
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import Plan, PlanningError, plan_pass
 from daemon.planning.loading import Truck
-from daemon.settings import Settings
+from daemon.shared.settings import Settings
 
 # The unloading point keeps the bucket this much farther from an exclusion zone than the
 # supervisor's margin (m), moved along the bed by the bucket's depth in the zone and

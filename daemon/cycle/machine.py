@@ -10,8 +10,8 @@ from dataclasses import replace
 from types import SimpleNamespace
 
 from daemon.cycle.job import JobError
-from daemon.geometry import frames
-from daemon.settings import Settings
+from daemon.shared.geometry import frames
+from daemon.shared.settings import Settings
 
 ARM_JOINTS = ("boom", "arm", "bucket")
 # Planned poses keep this far inside the supervisor's end-stop margin (joint_limit_margin_rad).

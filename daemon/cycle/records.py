@@ -15,7 +15,7 @@ import numpy as np
 from daemon.cycle.machine import body_frame
 from daemon.cycle.site import SiteModel
 from daemon.planning import Plan
-from daemon.product_model.protection import cutting_edge_site
+from daemon.shared.product_model.protection import cutting_edge_site
 
 SHAPING_NEAR_DESIGN_M = 0.03  # a planned tip this close above the design is shaping it
 # The contour error looks for the nearest point of the planned path this many samples either

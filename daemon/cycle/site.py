@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from daemon.geometry import frames
+from daemon.shared.geometry import frames
 from daemon.planning import Polyline
-from daemon.product_model import volumes
-from daemon.product_model.section import boom_plane_section
-from daemon.product_model.terrain import EdgeSweep
+from daemon.shared.product_model import volumes
+from daemon.shared.product_model.section import boom_plane_section
+from daemon.shared.product_model.terrain import EdgeSweep
 
 REACH_M = 11.0  # body x beyond which no start point is looked for (the machine's reach)
 SECTION_STEP_M = 0.05

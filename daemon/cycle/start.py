@@ -11,10 +11,10 @@ from typing import Callable
 from daemon.cycle.job import JobRequest
 from daemon.cycle.machine import body_frame, scaled_machine
 from daemon.cycle.site import SiteModel
-from daemon.geometry import frames
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import frames
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import Plan, PlanningError, plan_pass
-from daemon.settings import Settings
+from daemon.shared.settings import Settings
 
 
 class StartPoints:

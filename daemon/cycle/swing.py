@@ -17,7 +17,7 @@ import math
 from typing import Callable
 
 from daemon.control.reference import RampReference
-from daemon.settings import Settings, stopping_times_s
+from daemon.shared.settings import Settings, stopping_times_s
 
 # The swing reference runs at most this share of the stop error ahead of the swing (between
 # the slow and the stop error: the plan's clock slows with it, and never stops for it).

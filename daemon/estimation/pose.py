@@ -5,9 +5,9 @@ Measurements: NMEA 2000 129025 (antenna latitude/longitude, 10 Hz), 129029 (the 
 the ellipsoidal height, fix method and correction age, 1 Hz), 127250 (dual-antenna true
 heading of the upper structure, 10 Hz). The antennas ride on the upper structure, so each
 position is turned into the swing centre through the lever arm with the swing angle, pitch
-and roll at the sample's time (`daemon.geometry.frames`), heights into orthometric H with the
+and roll at the sample's time (`daemon.shared.geometry.frames`), heights into orthometric H with the
 site's geoid, and the true heading into the grid azimuth of the site's plane rectangular zone
-(`daemon.geometry.geodesy`), plus the swing angle (the heading turns with the upper
+(`daemon.shared.geometry.geodesy`), plus the swing angle (the heading turns with the upper
 structure; the machine heading does not).
 
 The state (X, Y, H of the swing centre, machine heading) is a random walk: the machine does
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from daemon.geometry import frames, geodesy
-from daemon.settings import FIX_NAMES, Settings, SiteSettings
+from daemon.shared.geometry import frames, geodesy
+from daemon.shared.settings import FIX_NAMES, Settings, SiteSettings
 from drivers.readings import GnssHeading, GnssMethod, GnssPositionData, GnssRapidPosition
 
 CHI2_3DOF_999 = 16.266

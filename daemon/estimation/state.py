@@ -17,10 +17,10 @@ import numpy as np
 
 from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
-from daemon.geometry import frames
-from daemon.geometry.frames import boom_plane_pitch_rad
-from daemon.geometry.kinematics import Pose, forward, front_points_body_many
-from daemon.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
+from daemon.shared.geometry import frames
+from daemon.shared.geometry.frames import boom_plane_pitch_rad
+from daemon.shared.geometry.kinematics import Pose, forward, front_points_body_many
+from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.readings import (
     EncoderReading,
     FigureOfMerit,

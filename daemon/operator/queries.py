@@ -166,7 +166,7 @@ def records_answer(path: str | Path, params: dict[str, Any], writer_report: Any 
     all) and its totals, read in one transaction (so that they agree while the writer commits
     the next pass), then the writer's account of this run (`writer_report()`:
     `AsBuiltWriter.report`)."""
-    from daemon.product_model.asbuilt import AsBuiltStore, StoreError
+    from daemon.shared.product_model.asbuilt import AsBuiltStore, StoreError
 
     since = query_int(params, "since_pass_id", 0, 0, 2**31 - 1, "query/records")
     path = Path(path)

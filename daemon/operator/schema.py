@@ -148,7 +148,7 @@ class Limits:
 
     @classmethod
     def from_settings(cls, settings) -> "Limits":
-        from daemon.geometry.kinematics import reach_envelope
+        from daemon.shared.geometry.kinematics import reach_envelope
 
         g = settings.geometry
         envelope = reach_envelope(g, settings.joints)  # a few tens of ms, once at start

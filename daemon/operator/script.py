@@ -15,11 +15,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from daemon.errors import ConfigError
+from daemon.shared.errors import ConfigError
 from daemon.loop import Commands, TickResult
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import JOINT_NAMES, Settings
-from daemon.settings_schema import load_schema, parse_toml, read_toml, setting
+from daemon.shared.settings import JOINT_NAMES, Settings
+from daemon.shared.settings_schema import load_schema, parse_toml, read_toml, setting
 
 
 @dataclass(frozen=True, kw_only=True)

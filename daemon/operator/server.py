@@ -179,7 +179,7 @@ class ZenohOperator(OperatorInbox):
         if name == "status":
             return {**self.status(), "recent_events": self.recent_events()[-20:]}
         if name == "config":
-            from daemon.settings import as_dict
+            from daemon.shared.settings import as_dict
 
             lim = self.limits
             return {

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import zenoh
 
-from daemon.errors import BackhoeError, ConfigError
+from daemon.shared.errors import BackhoeError, ConfigError
 
 OPERATOR_KEEP_ALIVE = 4  # keep-alives per lease (one every quarter of it)
 

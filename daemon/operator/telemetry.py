@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from daemon.geometry import frames, kinematics
+from daemon.shared.geometry import frames, kinematics
 from daemon.operator import schema
 from daemon.operator.inbox import OperatorInbox
 

@@ -2,15 +2,9 @@
 
 from __future__ import annotations
 
-from daemon.errors import BackhoeError
+from daemon.shared.errors import BackhoeError
 
 
 class PlanningError(BackhoeError):
     """A pass that cannot be planned as asked (out of reach, a joint limit, the design in the
     way, parameters that contradict each other). Exit status 1."""
-
-
-class ProfileError(BackhoeError):
-    """A terrain or design polyline that cannot be used (bad file, x not increasing)."""
-
-    exit_status = 2

@@ -48,11 +48,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import shape
 from daemon.planning.errors import PlanningError
 from daemon.planning.path import SAMPLE_SPACING_M, Path, densify, smoothstep
-from daemon.planning.profile import Polyline
+from daemon.shared.geometry.profile import Polyline
 
 EXCAVATION_MODES = ("upward", "downward", "trench")
 

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import shape
 from daemon.planning.errors import PlanningError
 from daemon.planning.path import PIVOT_STEP_RAD, Path, PathBuilder
-from daemon.planning.profile import Polyline
+from daemon.shared.geometry.profile import Polyline
 from daemon.planning.traveling import CLEARANCE_M, clearance_profile, standby_pose, travel
 
 # Bucket opening for the dump: phi turned this far from the carrying attitude (the top face

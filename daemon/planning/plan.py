@@ -24,14 +24,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import soil as soils
 from daemon.planning import timing
 from daemon.planning.errors import PlanningError
 from daemon.planning.excavation import EXCAVATION_MODES, ExcavationSpec, Resume, _clear_height, plan_excavation
 from daemon.planning.loading import Truck, plan_loading
 from daemon.planning.path import PIVOT_STEP_RAD, SAMPLE_SPACING_M, Path, PathBuilder, densify, smoothstep
-from daemon.planning.profile import Polyline
+from daemon.shared.geometry.profile import Polyline
 from daemon.planning.shape import clip_attitude, lift_above, lowest_clearance, swept_area
 from daemon.planning.shaping import SHAPING_MODES, plan_shaping
 from daemon.planning.traveling import CLEARANCE_M, standby_pose, travel
@@ -187,7 +187,7 @@ def _machine_parts(machine):
     geometry = getattr(machine, "geometry", None)
     joints = getattr(machine, "joints", None)
     if geometry is None or joints is None:
-        raise TypeError("machine must have .geometry and .joints (daemon.settings.Settings)")
+        raise TypeError("machine must have .geometry and .joints (daemon.shared.settings.Settings)")
     return geometry, joints
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 
 # Margin kept from the bucket joint's end stops when a planned attitude must give way to them.
 BUCKET_STOP_MARGIN_RAD = 0.03

@@ -29,12 +29,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import shape
 from daemon.planning.errors import PlanningError
 from daemon.planning.excavation import LIFT_CLEARANCE_M, _clear_height
 from daemon.planning.path import SAMPLE_SPACING_M, Path, PathBuilder, insert_pivots, smoothstep
-from daemon.planning.profile import Polyline
+from daemon.shared.geometry.profile import Polyline
 
 SHAPING_MODES = ("cut-slope", "embankment-slope", "floor")
 

@@ -23,11 +23,11 @@ import math
 
 import numpy as np
 
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import shape
 from daemon.planning.errors import PlanningError
 from daemon.planning.path import SAMPLE_SPACING_M, Path, PathBuilder, arc_length, line
-from daemon.planning.profile import upper_envelope
+from daemon.shared.geometry.profile import upper_envelope
 
 CLEARANCE_M = 0.3
 PROFILE_STEP_M = 0.05

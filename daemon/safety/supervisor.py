@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from daemon.geometry.kinematics import FRONT_PARTS
-from daemon.settings import JOINT_NAMES, Settings
+from daemon.shared.geometry.kinematics import FRONT_PARTS
+from daemon.shared.settings import JOINT_NAMES, Settings
 from drivers.readings import EncoderHeartbeat, EncoderReading, EstopState, LimitStatus, NmtState, RadioLink, SlopeReading, ValveState
 
 

@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from daemon.product_model.asbuilt import AsBuiltStore, StoreError
-from daemon.product_model.terrain import TerrainGrid
+from daemon.shared.product_model.asbuilt import AsBuiltStore, StoreError
+from daemon.shared.product_model.terrain import TerrainGrid
 
 log = logging.getLogger("backhoe.asbuilt")
 

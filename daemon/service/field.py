@@ -27,7 +27,7 @@ from daemon.cycle.report import cycle_report, write_view_inputs
 from daemon.loop import LATE_PERIODS, CommandSource, Controller, TickSchedule, TimingStats
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.gcwatch import GcPauses
-from daemon.settings import Settings, SiteSettings, can_bus_kwargs
+from daemon.shared.settings import Settings, SiteSettings, can_bus_kwargs
 from drivers.frames import Frame
 from drivers.machine import codec_for
 
@@ -105,7 +105,7 @@ class FieldService:
         """`view_dir`: where the work cycle's planned passes and the design go for the 3D view
         on the way out (`write_view_inputs`), when a cycle runs. `asbuilt`: the started
         `AsBuiltWriter` of the cycle's passes, closed once the valves are Blocked."""
-        from daemon.service import service_settings
+        from daemon.shared.service_settings import service_settings
         from daemon.service.notify import ServiceNotifier
         from daemon.service.watchdog import LoopHealth, Watchdog
 
@@ -286,7 +286,7 @@ class FieldService:
         self.stale_sources = stale
 
     async def run(self) -> ServiceReport:
-        from daemon.service import service_settings
+        from daemon.shared.service_settings import service_settings
         from daemon.service.recording import CanRecorder
         from drivers.bus import CanPort, open_bus
 

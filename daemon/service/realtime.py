@@ -71,7 +71,7 @@ class Realtime:
 
 def apply(svc: Any) -> Realtime:
     """Give the calling thread what the `[service]` table asks (see the module)."""
-    from daemon.service import cpu_list
+    from daemon.shared.service_settings import cpu_list
 
     rt = Realtime(switch_interval_s=sys.getswitchinterval())
     if svc.switch_interval_s > 0.0:

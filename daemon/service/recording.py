@@ -32,7 +32,8 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
-from daemon.service import RECORDING_FORMATS, ServiceSettings, recording_dir, service_settings
+from daemon.shared.service_settings import RECORDING_FORMATS, ServiceSettings, service_settings
+from daemon.service import recording_dir
 from drivers.frames import Frame
 
 log = logging.getLogger("backhoe.recording")

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from daemon.settings import JOINT_NAMES, Settings, SiteSettings
+from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings
 from drivers.frames import Frame
 
 

@@ -133,7 +133,8 @@ class StateStore:
     @classmethod
     def for_settings(cls, settings: Any, environ: Any = None) -> StateStore:
         """The store the machine settings' `[service]` table names (see `daemon.service.state_directory`)."""
-        from daemon.service import service_settings, state_directory
+        from daemon.shared.service_settings import service_settings
+        from daemon.service import state_directory
 
         env = os.environ if environ is None else environ
         return cls(state_directory(service_settings(settings), env), settings.machine.id)

@@ -22,7 +22,7 @@ What is drawn, in both:
   structure turning with the swing (revolving frame, cab, counterweight, boom bracket), the
   boom and arm, the hydraulic cylinders and the bucket linkage (from `sim.linkage`'s pins, so
   that the cylinders are the lengths the plant computes), and the bucket from the kinematics'
-  bucket outline (`daemon.geometry.kinematics.BUCKET_PROFILE`); soil shows in its mouth when
+  bucket outline (`daemon.shared.geometry.kinematics.BUCKET_PROFILE`); soil shows in its mouth when
   it holds some;
 - the present terrain as a shaded surface, coloured by height, tinted by cut depth (and
   fill) against the terrain at the start;

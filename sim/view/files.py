@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from daemon.errors import BackhoeError
+from daemon.shared.errors import BackhoeError
 
 
 class ViewError(BackhoeError):

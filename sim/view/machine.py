@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.geometry import kinematics
+from daemon.shared.geometry import kinematics
 from sim.linkage import ARM_PINS, BOOM_PINS, BUCKET_PINS
 
 # ----------------------------------------------------------------------------------------

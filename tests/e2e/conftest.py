@@ -31,7 +31,7 @@ class Transport:
     channel: str
 
     def set_args(self) -> list[str]:
-        from daemon.settings import HUB_TOLERANCE_OVERRIDES
+        from daemon.shared.settings import HUB_TOLERANCE_OVERRIDES
 
         args = ["--set", f"can.interface={self.interface}", "--set", f"can.channel={self.channel}", "--set", "service.recording=false",
                 "--set", f"service.state_dir={STATE_DIR}"]

@@ -79,7 +79,7 @@ def test_joints_move_to_a_setpoint_and_everything_shuts_down_cleanly(transport, 
 
 def test_run_refuses_a_bad_machine_file_before_touching_the_bus(tmp_path):
     bad = tmp_path / "m.toml"
-    from daemon.settings import DEFAULT_MACHINE_FILE
+    from daemon.shared.settings import DEFAULT_MACHINE_FILE
 
     bad.write_text(DEFAULT_MACHINE_FILE.read_text().replace("bitrate = 500000", "bitrate = 0"))
     proc = subprocess.run(backhoe_command() + ["run", "--machine", str(bad)], capture_output=True, text=True, timeout=30)

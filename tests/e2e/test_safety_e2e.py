@@ -15,7 +15,7 @@ import can
 import pytest
 
 from daemon.cli._processes import Child, backhoe_command
-from daemon.settings import HUB_TOLERANCE_OVERRIDES
+from daemon.shared.settings import HUB_TOLERANCE_OVERRIDES
 from drivers.bus import from_message
 from drivers.machine import codec_for
 from drivers.readings import ValveCommandReading, ValveState

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from daemon.cli._processes import Child
-from daemon.product_model.asbuilt import AsBuiltStore, StoreError, export_csv, export_landxml, export_png
-from daemon.product_model.terrain import Cut, TerrainGrid
+from daemon.shared.product_model.asbuilt import AsBuiltStore, StoreError, export_csv, export_landxml, export_png
+from daemon.shared.product_model.terrain import Cut, TerrainGrid
 
 REPO = Path(__file__).resolve().parents[2]
 SHAPE = (400, 500)  # 200 000 cells: a big uncommitted pass spills pages into the WAL before the kill
@@ -37,7 +37,7 @@ WRITER = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, {repo!r})
     from tests.integration.test_asbuilt_crash import pass_cut
-    from daemon.product_model.asbuilt import AsBuiltStore
+    from daemon.shared.product_model.asbuilt import AsBuiltStore
     store = AsBuiltStore.open({path!r})
     for k in range(3):
         store.record_pass(pass_cut(k, 1000), t_start_s=10.0 * k, t_end_s=10.0 * k + 8.0, mode="excavation",
@@ -91,8 +91,8 @@ def test_kill_9_mid_pass_keeps_committed_passes_and_drops_the_open_one(tmp_path)
 
 
 def test_later_pass_wins_and_exports(tmp_path):
-    from daemon.product_model.landxml import read_landxml
-    from daemon.product_model.tin import grid_tin
+    from daemon.shared.product_model.landxml import read_landxml
+    from daemon.shared.product_model.tin import grid_tin
 
     grid = TerrainGrid(0.0, 0.0, 0.5, np.full((20, 20), 10.0))
     path = tmp_path / "s.sqlite"

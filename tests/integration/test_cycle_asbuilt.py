@@ -11,8 +11,8 @@ import pytest
 
 from daemon.lockstep import run_job_lockstep
 from daemon.cycle.phases import Phase
-from daemon.product_model.asbuilt import AsBuiltStore
-from daemon.settings import CONFIG_DIR, load_file
+from daemon.shared.product_model.asbuilt import AsBuiltStore
+from daemon.shared.settings import CONFIG_DIR, load_file
 from sim import settings as sim_config
 
 JOB = CONFIG_DIR / "demo-job.toml"

@@ -10,7 +10,7 @@ import pytest
 
 from daemon.lockstep import run_job_lockstep
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import CONFIG_DIR, load_file
+from daemon.shared.settings import CONFIG_DIR, load_file
 from sim import settings as sim_config
 
 JOB = CONFIG_DIR / "demo-job.toml"
@@ -176,7 +176,7 @@ def test_every_operation_mode_completes_a_pass_to_the_truck(mode, ahead_m, tmp_p
     """One pass of each pattern from a start `ahead_m` north of the machine on the example
     site, with design protection on: the pass is dug, the truck loaded, no alarm, no over-dig
     beyond the bound."""
-    from daemon.product_model import example
+    from daemon.shared.product_model import example
 
     job = JOB.read_text().replace('mode = "trench"', f'mode = "{mode}"').replace("advance = true", "advance = false")
     job = job.replace('"example-design.xml"', f'"{CONFIG_DIR / "example-design.xml"}"').replace(
@@ -198,8 +198,8 @@ def _short_job(tmp_path):
     site's present ground: a short job of a few passes."""
     import numpy as np
 
-    from daemon.product_model import example
-    from daemon.product_model.landxml import write_landxml
+    from daemon.shared.product_model import example
+    from daemon.shared.product_model.landxml import write_landxml
 
     profile = ((4.9, 0.0), (5.0, 0.0), (5.4, 0.4), (6.6, 0.4), (7.0, 0.0), (7.7, 0.0))
     u = np.array([p[0] for p in profile])
@@ -271,8 +271,8 @@ def test_the_bucket_dumps_clear_of_the_truck_cab_at_the_bed_s_front_end():
     the front (boom, arm, bucket, from the simulator's joints) is ever inside the cab's zone."""
     import numpy as np
 
-    from daemon.geometry import frames as fr
-    from daemon.geometry.kinematics import front_points_body
+    from daemon.shared.geometry import frames as fr
+    from daemon.shared.geometry.kinematics import front_points_body
 
     settings = load_file()
     g = settings.geometry
@@ -325,7 +325,7 @@ def test_a_pass_ended_early_in_the_scooping_curls_the_bucket_before_it_goes_to_t
     stopped, say), the bucket still open at its pull attitude. Lifted as it was, it poured its
     whole load out on the way to the truck (seed 3 of the benchmark: 0.83 m3 in one load). It
     curls on the way up first, and the load goes into the truck."""
-    from daemon.geometry import kinematics as kin
+    from daemon.shared.geometry import kinematics as kin
 
     seen = {"ended": None, "spilled_at_end": None, "bucket_at_end": None, "truck_at_end": None, "spilled_after": None}
 

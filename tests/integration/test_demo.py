@@ -8,7 +8,7 @@ import json
 
 from daemon.cli import main
 from daemon.cli._demo_job import SUMMARY_KEYS
-from daemon.product_model.asbuilt import AsBuiltStore
+from daemon.shared.product_model.asbuilt import AsBuiltStore
 
 
 def test_the_demo_moves_complete_in_lockstep(tmp_path, capsys):

@@ -113,8 +113,8 @@ def test_an_encoder_glitch_is_rejected_by_the_gate(settings, sim_settings):
 
 
 def test_tip_pose_in_the_site_frame_matches_the_truth(settings, sim_settings):
-    from daemon.geometry import frames
-    from daemon.geometry.kinematics import forward
+    from daemon.shared.geometry import frames
+    from daemon.shared.geometry.kinematics import forward
 
     result, rows = record(settings, sim_settings)
     errors = []

@@ -73,7 +73,7 @@ def test_starts_inactive_with_every_valve_blocked_and_moves_only_when_told(setti
 def _lockstep_until_stop(settings, sim_settings, stop_at_s, drop, horizon_s=1.0):
     """Move the boom, then from `stop_at_s` drop the controller's frames that `drop(frame)`
     selects; return (sim, time at which the boom valve output went to 0)."""
-    from daemon.settings import load_site_file
+    from daemon.shared.settings import load_site_file
 
     sim = SimMachine(settings, sim_settings, codec_for(settings), load_site_file())
     op = ScriptedOperator([Move(boom_rad=0.9, hold_s=5.0)])

@@ -30,10 +30,10 @@ from daemon.operator.queries import product_model_queries, unpacked
 from daemon.operator.schema import CommandError
 from daemon.operator.session import session_config
 from daemon.operator.work import select_pattern_args, set_truck_args
-from daemon.product_model.asbuilt import AsBuiltStore
+from daemon.shared.product_model.asbuilt import AsBuiltStore
 from daemon.safety.lifecycle import Lifecycle
 from daemon.service.asbuilt_writer import AsBuiltWriter
-from daemon.settings import CONFIG_DIR, load_site_file
+from daemon.shared.settings import CONFIG_DIR, load_site_file
 from drivers.readings import ValveState
 from sim import settings as sim_config
 
@@ -54,7 +54,7 @@ def wait_for(predicate, timeout_s: float, what: str):
 @pytest.fixture(scope="module")
 def ground():
     """The demo job's design and terrain grid, read once (each test digs a copy)."""
-    from daemon.settings import load_file
+    from daemon.shared.settings import load_file
 
     settings, site = load_file(), load_site_file()
     job_file = load_job_file(JOB)

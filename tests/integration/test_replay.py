@@ -16,7 +16,7 @@ from daemon.loop import Controller
 from daemon.operator.script import Move, ScriptedOperator
 from daemon.service.recording import CanRecorder, recording_files
 from daemon.service.replay import is_controller_frame, read_recording, replay_into_controller, replay_into_sim
-from daemon.settings import JOINT_NAMES, load_site_file
+from daemon.shared.settings import JOINT_NAMES, load_site_file
 from drivers.machine import codec_for
 from sim.machine import SimMachine
 

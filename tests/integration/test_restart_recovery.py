@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from daemon.settings import CONFIG_DIR
+from daemon.shared.settings import CONFIG_DIR
 
 
 def run(tmp_path: Path, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
@@ -42,8 +42,8 @@ def test_restart_recovers_the_design_and_comes_up_inactive(tmp_path):
 def test_restart_goes_on_in_the_same_as_built_store_from_its_terrain(tmp_path):
     import numpy as np
 
-    from daemon.product_model.asbuilt import AsBuiltStore
-    from daemon.product_model.terrain import Cut, TerrainGrid
+    from daemon.shared.product_model.asbuilt import AsBuiltStore
+    from daemon.shared.product_model.terrain import Cut, TerrainGrid
 
     job = str(CONFIG_DIR / "demo-job.toml")
     first, report = run(tmp_path, "--job", job)

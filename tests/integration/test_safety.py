@@ -339,17 +339,17 @@ def test_design_protection_stops_the_bucket_at_the_design(settings, sim_settings
     the bucket stops just below it."""
     import numpy as np
 
-    from daemon.geometry import frames as fr
-    from daemon.product_model.protection import DesignProtection
-    from daemon.product_model.tin import grid_tin
-    from daemon.settings import load_site_file
+    from daemon.shared.geometry import frames as fr
+    from daemon.shared.product_model.protection import DesignProtection
+    from daemon.shared.product_model.tin import grid_tin
+    from daemon.shared.settings import load_site_file
     from drivers.machine import codec_for
     from sim.machine import SimMachine
 
     probe = SimMachine(settings, sim_settings, codec_for(settings), load_site_file())
     pose = probe.machine_pose()
     ang = probe.body_angles()
-    from daemon.geometry.kinematics import forward
+    from daemon.shared.geometry.kinematics import forward
 
     tip = fr.BodyFrame(pose, settings.geometry).tip_pose(*forward(ang["boom"], ang["arm"], ang["bucket"], settings.geometry))
     xs = np.linspace(pose.x_m - 20, pose.x_m + 20, 41)
@@ -398,10 +398,10 @@ def test_design_protection_stops_the_bucket_at_the_design(settings, sim_settings
 
 def test_exclusion_zone_is_not_entered(settings, sim_settings):
     """A zone (a truck's cab, say) on the swing path: the swing stops before the tip enters it."""
-    from daemon.geometry import frames as fr
-    from daemon.geometry.kinematics import forward
+    from daemon.shared.geometry import frames as fr
+    from daemon.shared.geometry.kinematics import forward
     from daemon.safety.supervisor import ExclusionZone
-    from daemon.settings import load_site_file
+    from daemon.shared.settings import load_site_file
     from drivers.machine import codec_for
     from sim.machine import SimMachine
 
@@ -440,10 +440,10 @@ def test_exclusion_zone_is_judged_on_the_whole_front_not_the_tip_alone(settings,
     this swing."""
     import numpy as np
 
-    from daemon.geometry import frames as fr
-    from daemon.geometry.kinematics import FRONT_PARTS, front_points_body
+    from daemon.shared.geometry import frames as fr
+    from daemon.shared.geometry.kinematics import FRONT_PARTS, front_points_body
     from daemon.safety.supervisor import ExclusionZone
-    from daemon.settings import load_site_file
+    from daemon.shared.settings import load_site_file
     from drivers.machine import codec_for
     from sim.machine import SimMachine
 
@@ -501,10 +501,10 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
     faults the machine on VALVE_DISAGREES)."""
     import numpy as np
 
-    from daemon.geometry import frames as fr
-    from daemon.geometry.kinematics import forward
-    from daemon.product_model.protection import DesignProtection
-    from daemon.product_model.tin import grid_tin
+    from daemon.shared.geometry import frames as fr
+    from daemon.shared.geometry.kinematics import forward
+    from daemon.shared.product_model.protection import DesignProtection
+    from daemon.shared.product_model.tin import grid_tin
 
     tol = settings.safety.design_tolerance_m
     geo = settings.geometry
@@ -565,11 +565,11 @@ def test_design_protection_stops_a_swing_into_a_design_wall(settings, sim_settin
     distance counted), and the boom's lift goes on."""
     import numpy as np
 
-    from daemon.geometry import frames as fr
-    from daemon.geometry.kinematics import forward
-    from daemon.product_model.protection import DesignProtection
-    from daemon.product_model.tin import grid_tin
-    from daemon.settings import load_site_file
+    from daemon.shared.geometry import frames as fr
+    from daemon.shared.geometry.kinematics import forward
+    from daemon.shared.product_model.protection import DesignProtection
+    from daemon.shared.product_model.tin import grid_tin
+    from daemon.shared.settings import load_site_file
     from drivers.machine import codec_for
     from sim.machine import SimMachine
 

@@ -13,7 +13,7 @@ from sim.machine import SimMachine
 
 
 def sim_machine(settings, sim_settings, inject=""):
-    from daemon.settings import load_site_file
+    from daemon.shared.settings import load_site_file
 
     sim = dataclasses.replace(sim_settings, faults=dataclasses.replace(sim_settings.faults, inject=inject))
     m = SimMachine(settings, sim, codec_for(settings), load_site_file())

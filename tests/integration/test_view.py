@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daemon import settings as machine_settings
+from daemon.shared import settings as machine_settings
 from sim import settings as sim_config
 from sim.linkage import PINS, front_linkages
 from sim.lockstep import run_dig
@@ -97,7 +97,7 @@ def test_replay_page_holds_the_machine_terrain_design_and_both_trajectories(run_
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", html)  # nothing fetched: works offline
     d = page_data(html)
     # the machine: the parts' faces in every frame, the cylinders, the joint angles per sample
-    from daemon.geometry.kinematics import BUCKET_PROFILE
+    from daemon.shared.geometry.kinematics import BUCKET_PROFILE
 
     per_frame = np.bincount([f[0] for f in d["model"]["faces"]], minlength=5)  # base, upper, boom, arm, bucket
     assert per_frame[0] >= 40 and per_frame[1] >= 40 and per_frame[2] >= 25 and per_frame[3] >= 10, per_frame
@@ -231,7 +231,7 @@ def test_cylinders_have_the_plants_lengths(pose):
 
 
 def test_bucket_tip_is_where_the_kinematics_put_it(dig):
-    from daemon.geometry import kinematics
+    from daemon.shared.geometry import kinematics
 
     trace = dig.trace
     m = trace["machine"]

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from daemon.cycle.records import PassDone
-from daemon.errors import ConfigError
-from daemon.product_model.asbuilt import AsBuiltStore
-from daemon.product_model.terrain import Cut, TerrainGrid
+from daemon.shared.errors import ConfigError
+from daemon.shared.product_model.asbuilt import AsBuiltStore
+from daemon.shared.product_model.terrain import Cut, TerrainGrid
 from daemon.service.asbuilt_writer import AsBuiltWriter, StoreMismatchError
 
 SHAPE = (20, 30)

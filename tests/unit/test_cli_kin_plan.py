@@ -11,10 +11,10 @@ import sys
 
 import pytest
 
-from daemon import settings
+from daemon.shared import settings
 from daemon.cli import main
 from daemon.cli._processes import backhoe_command
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import kinematics as kin
 
 MACHINE = settings.load_file()
 GROUND = -MACHINE.geometry.boom_foot_height_m

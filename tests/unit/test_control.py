@@ -10,7 +10,7 @@ from hypothesis import given, strategies as st
 from daemon.control.pid import JointPid, compensate_deadband
 from daemon.control.reference import RampReference
 from daemon.estimation.state import stopping_distance_rad
-from daemon.settings import Pid
+from daemon.shared.settings import Pid
 
 
 def test_deadband_compensation_skips_the_overlap():

@@ -17,8 +17,8 @@ from daemon.cycle.loading import TruckApproach
 from daemon.cycle.machine import rotate_tilt
 from daemon.cycle.phases import OPERATOR_DECISIONS, PHASE_NUMBERS, ROLES, Phase
 from daemon.cycle.site import SiteModel
-from daemon.product_model.terrain import TerrainGrid
-from daemon.settings import CONFIG_DIR, load_file
+from daemon.shared.product_model.terrain import TerrainGrid
+from daemon.shared.settings import CONFIG_DIR, load_file
 
 
 def test_six_phases_numbered_as_the_seed_with_table_1_roles():
@@ -125,7 +125,7 @@ def test_plan_clock_slows_with_the_tracking_error_and_stops():
 
 
 def _tip(geometry, angles):
-    from daemon.geometry import kinematics as kin
+    from daemon.shared.geometry import kinematics as kin
 
     return kin.forward(angles["boom"], angles["arm"], angles["bucket"], geometry)
 
@@ -153,7 +153,7 @@ def test_in_free_air_the_plan_clock_waits_for_a_joint_behind_not_for_one_ahead()
 
 
 def test_in_free_air_the_tip_off_the_plan_s_path_slows_the_clock_whichever_way_it_is_ahead():
-    from daemon.geometry import kinematics as kin
+    from daemon.shared.geometry import kinematics as kin
 
     settings = load_file()
     clock, geometry = PlanClock(settings.cycle, settings.geometry), settings.geometry
@@ -334,7 +334,7 @@ def test_a_swing_held_fast_low_down_backs_out_the_way_it_came_and_goes_round_abo
 
 
 def test_over_the_truck_the_way_back_goes_on_only_while_the_bucket_stays_above_its_sides():
-    from daemon.geometry import kinematics as kin
+    from daemon.shared.geometry import kinematics as kin
 
     approach = TruckApproach(load_file(), _flat_site())
     n = 31
@@ -384,7 +384,7 @@ def test_a_job_that_can_plan_no_further_pass_says_where_the_soil_left_lies():
     """The operator chooses the next pattern and start point (Table 1): when no pass along the
     design can be planned from here, the job's end says where the soil above the design is."""
     from daemon.cycle.start import search_next_pass, why_no_pass
-    from daemon.geometry import frames
+    from daemon.shared.geometry import frames
     from daemon.planning import PlanningError
 
     settings = load_file()

@@ -13,7 +13,7 @@ import pytest
 
 from daemon.cli import doctor
 from daemon.cli import main
-from daemon.settings import load_site_file
+from daemon.shared.settings import load_site_file
 from drivers.bus import from_message, to_message
 from drivers.machine import codec_for
 from sim.machine import SimMachine
@@ -116,7 +116,7 @@ def test_a_bad_configuration_is_one_line_per_problem(capsys, no_system_tools):
 
 
 def test_socketcan_interface_checks(tmp_path):
-    from daemon.settings import Can
+    from daemon.shared.settings import Can
 
     (tmp_path / "can0").mkdir()
     (tmp_path / "can0" / "operstate").write_text("up\n")
@@ -166,7 +166,7 @@ def test_clock_checks():
 
 
 def test_doctor_says_how_far_below_the_design_the_bucket_may_go_and_when_it_never_reaches_it():
-    from daemon.settings import load_file
+    from daemon.shared.settings import load_file
 
     line = doctor.check_design_allowance(load_file())[0]
     assert line.status == "ok" and "0.7 cm below the design" in line.text, line
@@ -180,7 +180,7 @@ def test_the_settled_height_deviation_is_the_pose_filter_s_steady_state():
     from filterpy.kalman import KalmanFilter
 
     from daemon.estimation.pose import settled_height_std_m
-    from daemon.settings import load_file
+    from daemon.shared.settings import load_file
     from drivers.readings import GnssPositionData
 
     settings = load_file()

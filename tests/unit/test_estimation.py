@@ -123,10 +123,10 @@ def test_the_front_s_plan_bound_never_calls_a_zone_clear_that_a_front_point_come
     import numpy as np
 
     from daemon.estimation.state import Estimator
-    from daemon.geometry import frames
-    from daemon.geometry.kinematics import front_points_body
+    from daemon.shared.geometry import frames
+    from daemon.shared.geometry.kinematics import front_points_body
     from daemon.safety.supervisor import ExclusionZone
-    from daemon.settings import SiteSettings, load_file
+    from daemon.shared.settings import SiteSettings, load_file
 
     settings = load_file()
     est = Estimator(settings, SiteSettings())

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from daemon.geometry import frames as fr
-from daemon.geometry import kinematics as kin
+from daemon.shared.geometry import frames as fr
+from daemon.shared.geometry import kinematics as kin
 
 FOOT = fr.BoomFoot(boom_foot_forward_m=0.15, boom_foot_height_m=1.95)
 CENTRE = (-12_345.0, 23_456.0, 41.5)  # X, Y, H of the swing centre on the ground

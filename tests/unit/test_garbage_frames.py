@@ -10,7 +10,7 @@ from hypothesis import given, settings as hsettings, strategies as st
 from daemon.lockstep import run_lockstep
 from daemon.loop import Controller, HoldStill
 from daemon.operator.script import Move, ScriptedOperator
-from daemon.settings import load_file
+from daemon.shared.settings import load_file
 from drivers.frames import Frame
 from drivers.machine import codec_for
 from drivers.readings import ValveState

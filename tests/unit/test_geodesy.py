@@ -9,7 +9,7 @@ import math
 import pytest
 
 from daemon.cli import main
-from daemon.geometry import geodesy as g
+from daemon.shared.geometry import geodesy as g
 
 # ----------------------------------------------------------------------------------------
 # References

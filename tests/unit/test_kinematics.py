@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from daemon import settings
-from daemon.errors import BackhoeError
-from daemon.geometry import kinematics as kin
+from daemon.shared import settings
+from daemon.shared.errors import BackhoeError
+from daemon.shared.geometry import kinematics as kin
 
 
 @pytest.fixture(scope="module")
@@ -318,7 +318,7 @@ def test_carry_attitude_has_the_top_face_level_and_the_bucket_below(g):
 def test_the_front_points_run_from_the_boom_foot_over_the_arm_to_both_sides_of_the_bucket(settings):
     import numpy as np
 
-    from daemon.geometry.kinematics import FRONT_PARTS, FRONT_STEP_M, bucket_outline, bucket_pin, forward, front_points_body
+    from daemon.shared.geometry.kinematics import FRONT_PARTS, FRONT_STEP_M, bucket_outline, bucket_pin, forward, front_points_body
 
     g = settings.geometry
     t1, t2, t3 = 0.4, -1.6, -1.2

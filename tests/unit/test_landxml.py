@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from daemon.product_model import DesignFileError
-from daemon.product_model.landxml import TinSurface, read_landxml, write_landxml, zone_from_coordinate_system
+from daemon.shared.product_model import DesignFileError
+from daemon.shared.product_model.landxml import TinSurface, read_landxml, write_landxml, zone_from_coordinate_system
 
 HEAD = '<?xml version="1.0" encoding="UTF-8"?>\n<LandXML xmlns="http://www.landxml.org/schema/LandXML-1.2" version="1.2">\n'
 
@@ -116,7 +116,7 @@ def test_write_read_round_trip(tmp_path):
 
 
 def test_shipped_example_reads_in_zone_ix():
-    from daemon.product_model import example
+    from daemon.shared.product_model import example
 
     design = read_landxml("config/example-design.xml", 9).surface()
     terrain = read_landxml("config/example-terrain.xml", 9).surface()

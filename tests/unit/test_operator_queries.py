@@ -13,9 +13,9 @@ import pytest
 from daemon.cycle.site import SiteModel
 from daemon.operator import queries, schema
 from daemon.operator.schema import CommandError
-from daemon.product_model.asbuilt import AsBuiltStore
-from daemon.product_model.terrain import Cut, TerrainGrid
-from daemon.product_model.tin import Tin
+from daemon.shared.product_model.asbuilt import AsBuiltStore
+from daemon.shared.product_model.terrain import Cut, TerrainGrid
+from daemon.shared.product_model.tin import Tin
 
 
 def plane_design(h_m: float = 9.0) -> Tin:

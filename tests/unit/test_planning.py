@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daemon import settings
-from daemon.geometry import kinematics as kin
+from daemon.shared import settings
+from daemon.shared.geometry import kinematics as kin
 from daemon.planning import (
     MODES,
     SOIL_CLASSES,
@@ -801,7 +801,7 @@ def test_start_speed_is_kept_when_the_limits_allow():
 
 def test_geometry_and_planning_import_no_runtime_and_read_no_clock():
     code = (
-        "import sys, daemon.geometry, daemon.planning, daemon.planning.plan; "
+        "import sys, daemon.shared.geometry, daemon.planning, daemon.planning.plan; "
         "print(','.join(m for m in ('asyncio', 'can', 'zenoh', 'matplotlib') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

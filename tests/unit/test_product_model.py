@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from daemon.geometry.frames import BodyFrame, BodyPoint, BoomFoot, MachinePose
-from daemon.planning.profile import Polyline
-from daemon.product_model import protection, section, volumes
-from daemon.product_model.terrain import EdgeSweep, TerrainGrid
-from daemon.product_model.tin import Tin, grid_tin
+from daemon.shared.geometry.frames import BodyFrame, BodyPoint, BoomFoot, MachinePose
+from daemon.shared.geometry.profile import Polyline
+from daemon.shared.product_model import protection, section, volumes
+from daemon.shared.product_model.terrain import EdgeSweep, TerrainGrid
+from daemon.shared.product_model.tin import Tin, grid_tin
 
 # A trench along Y: profile in X (northing) 0..8 m, floor 2 m down between X = 3 and 5.
 TRENCH_X = np.array([0.0, 2.0, 3.0, 5.0, 6.0, 8.0])
@@ -136,7 +136,7 @@ def test_terrain_from_points_and_grid_file(tmp_path):
     g.save(tmp_path / "t.npz", zone=9)
     back = TerrainGrid.load(tmp_path / "t.npz", site_zone=9)
     assert back.same_layout(g) and np.array_equal(back.h_m, g.h_m)
-    from daemon.product_model import DesignFileError
+    from daemon.shared.product_model import DesignFileError
 
     with pytest.raises(DesignFileError, match="zone 9 but the site file says zone 10"):
         TerrainGrid.load(tmp_path / "t.npz", site_zone=10)
@@ -305,7 +305,7 @@ def test_the_c_build_and_numpy_sweep_the_same_cells_to_the_same_heights():
     """The cutting edge's sweep (`EdgeSweep.add`, every tick of a pass) runs in C where it was
     built and in numpy otherwise: a winding, tilted edge path over a grid sweeps the same
     cells to the same heights, bit for bit, and cuts the terrain alike."""
-    from daemon.product_model import terrain as terrain_mod
+    from daemon.shared.product_model import terrain as terrain_mod
 
     if terrain_mod._native is None:
         pytest.skip("the C build is absent (no C compiler at install): the sweep runs in numpy")
@@ -332,8 +332,8 @@ def test_the_c_build_and_numpy_sweep_the_same_cells_to_the_same_heights():
 
 
 def test_boom_plane_section_of_the_example_trench_is_a_planning_polyline():
-    from daemon.product_model import example
-    from daemon.product_model.landxml import read_landxml
+    from daemon.shared.product_model import example
+    from daemon.shared.product_model.landxml import read_landxml
 
     s = read_landxml("config/example-design.xml", 9).surface()
     design = Tin(s.points_xyh, s.triangles)

@@ -13,7 +13,7 @@ import threading
 
 import pytest
 
-from daemon.service import ServiceSettings
+from daemon.shared.service_settings import ServiceSettings
 from daemon.service import realtime
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no POSIX scheduling calls here (Linux only)")

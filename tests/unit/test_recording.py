@@ -5,7 +5,8 @@ from __future__ import annotations
 import can
 import pytest
 
-from daemon.service import ServiceSettings, recording_dir
+from daemon.shared.service_settings import ServiceSettings
+from daemon.service import recording_dir
 from daemon.service.recording import CanRecorder, recording_files
 from drivers.frames import Frame
 

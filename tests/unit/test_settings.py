@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from daemon import settings as s
+from daemon.shared import settings as s
 from daemon.cli import main
-from daemon.errors import ConfigError
-from daemon.settings_schema import to_toml
+from daemon.shared.errors import ConfigError
+from daemon.shared.settings_schema import to_toml
 from sim import settings as sim_config
 
 SHIPPED = s.DEFAULT_MACHINE_FILE.read_text()

@@ -9,7 +9,8 @@ import pytest
 
 from daemon.loop import Controller
 from daemon.safety.lifecycle import Lifecycle
-from daemon.service import ServiceSettings, state_directory
+from daemon.shared.service_settings import ServiceSettings
+from daemon.service import state_directory
 from daemon.service.state_dir import STATE_FILE, ServiceState, StateStore, Truck, write_atomic
 from drivers.machine import codec_for
 

@@ -66,7 +66,7 @@ def test_the_unit_lets_the_daemon_give_its_control_thread_the_machine_file_s_pri
     """The daemon asks for SCHED_FIFO for its control thread itself (daemon.service.realtime):
     the unit's RLIMIT_RTPRIO covers the shipped priority, nothing refuses real-time
     scheduling, and the system call filter lets the scheduling calls through."""
-    from daemon.settings import load_file
+    from daemon.shared.settings import load_file
 
     d = _directives(UNIT.read_text(encoding="utf-8"))
     svc = load_file().service

@@ -20,7 +20,7 @@ BACKHOE = os.path.join(os.path.dirname(sys.executable), "backhoe")
 
 @pytest.fixture(scope="module")
 def dig():
-    from daemon import settings as machine_settings
+    from daemon.shared import settings as machine_settings
     from sim import settings as sim_config
 
     return run_dig(machine_settings.load_file(), sim_config.load_file(), 8.0)

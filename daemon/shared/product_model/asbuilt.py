@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.errors import ConfigError
-from daemon.product_model.terrain import Cut, TerrainGrid
+from daemon.shared.errors import ConfigError
+from daemon.shared.product_model.terrain import Cut, TerrainGrid
 
 SCHEMA_VERSION = 1
 
@@ -278,8 +278,8 @@ def export_csv(store: AsBuiltStore, out: str | Path, design=None) -> int:
 def export_landxml(store: AsBuiltStore, out: str | Path, date_iso: str, time_iso: str, what: str = "tin") -> int:
     """The latest terrain as a LandXML TIN surface "as-built" (what="tin"), or the committed
     as-built points as CgPoints (what="points"). Returns the number of triangles or points."""
-    from daemon.product_model.landxml import TinSurface, write_landxml
-    from daemon.product_model.tin import grid_triangles
+    from daemon.shared.product_model.landxml import TinSurface, write_landxml
+    from daemon.shared.product_model.tin import grid_triangles
 
     comment = f"as-built record from {store.path}: {len(store.passes())} committed passes"
     if what == "points":
@@ -305,7 +305,7 @@ def export_png(store: AsBuiltStore, out: str | Path, design, clip_cm: float | No
     import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
 
-    from daemon.product_model.volumes import cut_fill, design_heights
+    from daemon.shared.product_model.volumes import cut_fill, design_heights
 
     grid = store.terrain()
     dh = design_heights(grid, design)

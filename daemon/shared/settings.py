@@ -3,7 +3,7 @@ joints, control, valves, CAN, GNSS, estimation, safety, and the `[service]` and 
 tables their owners keep) and of `config/site.toml` (the site file), with their loaders.
 
 Every key has a type, a default (or is required), a unit and bounds; every problem of a file
-is collected and raised as one `ConfigError` (the machinery: `daemon.settings_schema`).
+is collected and raised as one `ConfigError` (the machinery: `daemon.shared.settings_schema`).
 Loaders form a chain so that each step is testable from a string:
 ``load_file(path) -> load_string(text, source) -> from_dict(data, source)``.
 The key names are a public contract: integrators and tools read them (docs in the shipped file).
@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from daemon.cycle.settings import CycleSettings
-from daemon.service import ServiceSettings
-from daemon.settings_schema import apply_overrides, load_schema, parse_toml, read_toml, setting
+from daemon.shared.cycle_settings import CycleSettings
+from daemon.shared.service_settings import ServiceSettings
+from daemon.shared.settings_schema import apply_overrides, load_schema, parse_toml, read_toml, setting
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 DEFAULT_MACHINE_FILE = CONFIG_DIR / "machine.toml"
 
 JOINT_NAMES = ("boom", "arm", "bucket", "swing")

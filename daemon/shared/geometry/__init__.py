@@ -2,7 +2,7 @@
 body frame (`kinematics`, re-exported here), site <-> body frames (`frames`) and geodesy
 (`geodesy`). Pure maths: no I/O, no clock."""
 
-from daemon.geometry.kinematics import (
+from daemon.shared.geometry.kinematics import (
     JointAngles,
     JointLimitError,
     KinematicsError,

@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 try:  # the C build of EdgeSweep's rasters (pyproject.toml: optional)
-    from daemon.product_model import _native
+    from daemon.shared.product_model import _native
 except ImportError:  # pragma: no cover - a machine without a C compiler at install
     _native = None
 
-from daemon.product_model import DesignFileError, ProductModelError
+from daemon.shared.product_model import DesignFileError, ProductModelError
 
 GRID_FORMAT = "backhoe-terrain-grid-1"
 
@@ -396,8 +396,8 @@ def load_terrain(path: str | Path, site_zone: int | None = None, cell_m: float =
     returned as a `Tin`), .npz (the grid file), .las/.laz (a point cloud, gridded at cell_m)."""
     suffix = Path(path).suffix.lower()
     if suffix == ".xml":
-        from daemon.product_model.landxml import read_landxml
-        from daemon.product_model.tin import Tin
+        from daemon.shared.product_model.landxml import read_landxml
+        from daemon.shared.product_model.tin import Tin
 
         surface = read_landxml(path, site_zone).surface()
         return Tin(surface.points_xyh, surface.triangles, surface.name)

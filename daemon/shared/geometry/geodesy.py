@@ -39,8 +39,8 @@ import math
 import threading
 from dataclasses import dataclass
 
-from daemon.errors import BackhoeError
-from daemon.geometry.frames import SitePoint
+from daemon.shared.errors import BackhoeError
+from daemon.shared.geometry.frames import SitePoint
 
 # ----------------------------------------------------------------------------------------
 # Zones

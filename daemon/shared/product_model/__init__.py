@@ -10,7 +10,7 @@ Owns, in the site frame (Japan Plane Rectangular CS, X northing, Y easting, H or
 - `protection`: the signed distance from the bucket (cutting edge and bottom, over its width)
   to the design surface, every tick;
 - `section`: the vertical section of design and terrain in the boom plane, as the
-  `daemon.planning.profile.Polyline`s planning consumes;
+  `daemon.shared.geometry.profile.Polyline`s planning consumes;
 - `asbuilt`: the durable as-built store (SQLite, WAL, one transaction per pass) and its exports;
 - `example`: the generator of the shipped example site (config/example-*.xml).
 
@@ -20,7 +20,7 @@ docs/product-model.md is the reference.
 
 from __future__ import annotations
 
-from daemon.errors import BackhoeError, ConfigError
+from daemon.shared.errors import BackhoeError, ConfigError
 
 
 class ProductModelError(BackhoeError):

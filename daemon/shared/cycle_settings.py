@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from daemon.settings_schema import setting
+from daemon.shared.settings_schema import setting
 
 
 @dataclass(frozen=True, kw_only=True)

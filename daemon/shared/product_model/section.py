@@ -3,7 +3,7 @@
 Seed 3.1: the product model is defined in the site frame and cut by the vertical cross section
 that contains the machine and the excavation start point; in that plane the design boundary
 becomes a line the boom/arm control follows. Here that line is a
-`daemon.planning.profile.Polyline` z(x) in the body frame (x forward from the boom foot pin along
+`daemon.shared.geometry.profile.Polyline` z(x) in the body frame (x forward from the boom foot pin along
 the plane's horizontal, z up from it), the type `plan_pass(terrain=..., design=...)` takes.
 
 `boom_plane_section(frame, design, terrain)` cuts the surfaces with the boom plane of a
@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.planning.profile import Polyline
-from daemon.product_model import ProductModelError
+from daemon.shared.geometry.profile import Polyline
+from daemon.shared.product_model import ProductModelError
 
 REFINE_STEP_M = 0.25
 
@@ -83,7 +83,7 @@ def _longest(pieces, name: str) -> Polyline | None:
 
 def boom_plane_section(frame, design=None, terrain=None, x_min_m: float = -2.0, x_max_m: float = 14.0) -> BoomPlaneSection:
     """Sections of the design (`Tin`) and the terrain (`Tin` or `TerrainGrid`) in the boom
-    plane of `frame` (`daemon.geometry.frames.BodyFrame`), for body x from x_min_m to x_max_m."""
+    plane of `frame` (`daemon.shared.geometry.frames.BodyFrame`), for body x from x_min_m to x_max_m."""
     if not x_max_m > x_min_m:
         raise ProductModelError(f"boom plane section: x from {x_min_m:g} m to {x_max_m:g} m is empty")
     dp = _plane_pieces(design, frame, x_min_m, x_max_m) if design is not None else []

@@ -11,9 +11,9 @@ meaning; `apply_overrides` applies ``--set KEY=VALUE`` before validation.
 
 Loaders form a chain so that each step is testable from a string:
 ``read_toml(path) -> parse_toml(text, source) -> load_schema(cls, data, source)``.
-The machine and site files (`daemon.settings`), the simulator file (`sim.settings`), the job
+The machine and site files (`daemon.shared.settings`), the simulator file (`sim.settings`), the job
 file (`daemon.cycle.job`) and the move script (`daemon.operator.script`) are built with it. It
-imports only the standard library and `daemon.errors`.
+imports only the standard library and `daemon.shared.errors`.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from dataclasses import field
 from pathlib import Path
 from typing import Any, TypeVar
 
-from daemon.errors import ConfigError
+from daemon.shared.errors import ConfigError
 
 T = TypeVar("T")
 

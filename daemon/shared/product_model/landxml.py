@@ -18,7 +18,7 @@ this module reads (docs/product-model.md has the full list of what it ignores):
 Coordinate order: LandXML 1.2 writes every coordinate text as "northing easting elevation"
 (schema documentation of ``Start``/``PointType``: "north east" or "north east elev"); J-LandXML
 keeps that order and calls it X Y H, X = northing and Y = easting of the plane rectangular zone.
-That is exactly the site frame of `daemon.geometry.frames` (X northing, Y easting, H), so points
+That is exactly the site frame of `daemon.shared.geometry.frames` (X northing, Y easting, H), so points
 are taken as they stand, no axis swap.
 
 Refused, with the file, the line and the element: XML that is not well formed, a missing or
@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.product_model import DesignFileError
+from daemon.shared.product_model import DesignFileError
 
 # A face whose plan (X, Y) area is below this has no usable height (vertical or collapsed).
 MIN_PLAN_AREA_M2 = 1e-6

@@ -24,7 +24,7 @@ below its margin, and reports over-dig (clearance < 0) as an event with the dept
 
 Bucket shape: the bottom plate runs from the tip at the angle phi + pi - bottom_offset_rad in
 the boom plane (the direction of `kinematics.tip_angle_rad`) for bottom_length_m. The defaults
-(0.65 rad, 0.55 L3) mirror the generic bucket of `daemon.geometry.kinematics`; pass the real
+(0.65 rad, 0.55 L3) mirror the generic bucket of `daemon.shared.geometry.kinematics`; pass the real
 bucket's figures when known.
 """
 
@@ -35,10 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.product_model.tin import INSIDE_EPS
+from daemon.shared.product_model.tin import INSIDE_EPS
 
 try:  # the C build of `_clearances_numpy`'s arithmetic (pyproject.toml: optional)
-    from daemon.product_model import _native
+    from daemon.shared.product_model import _native
 except ImportError:  # pragma: no cover - a machine without a C compiler at install
     _native = None
 

@@ -63,7 +63,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from daemon.errors import BackhoeError
+from daemon.shared.errors import BackhoeError
 
 TWO_PI = 2.0 * math.pi
 # A point closer than this to the swing axis defines no boom plane.

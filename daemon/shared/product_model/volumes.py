@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.product_model import ProductModelError
+from daemon.shared.product_model import ProductModelError
 
 
 @dataclass(frozen=True)

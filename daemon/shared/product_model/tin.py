@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from daemon.product_model import ProductModelError
+from daemon.shared.product_model import ProductModelError
 
 # Barycentric slack: a point this far outside a triangle (in barycentric units) still counts
 # as inside, so that points on shared edges are never lost to round-off.

@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from daemon.errors import BackhoeError
+from daemon.shared.errors import BackhoeError
 
 TWO_PI = 2.0 * math.pi
 # Floating-point round-off allowed at a joint limit (a pose computed from angles exactly at a
