@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.settings import FIX_NAMES
+from daemon.shared.settings import FIX_NAMES
 
 JOINTS = ("boom", "arm", "bucket", "swing")
 SILENT_SOURCES = ("slope", "gnss", "estop", "valve_flow")

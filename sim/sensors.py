@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.settings import FIX_NAMES
+from daemon.shared.settings import FIX_NAMES
 from drivers.codec import Codec
 from drivers.frames import Frame
 from drivers.readings import EstopState, GnssMethod, NmtCommand, NmtState, RadioLink

@@ -2,7 +2,7 @@
 terrain, truck, faults, start pose, sensor noise and the machine's place on the site. The machine itself (geometry, joints, CAN) comes
 from the machine file, so the daemon and the simulator agree on it.
 
-Validated with the schema machinery of `daemon.settings_schema` (a pure module).
+Validated with the schema machinery of `daemon.shared.settings_schema` (a pure module).
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-from daemon.geometry.truck import TruckSpec
-from daemon.settings import CONFIG_DIR, FIX_NAMES
-from daemon.settings_schema import apply_overrides, like, load_schema, parse_toml, read_toml, setting
+from daemon.shared.geometry.truck import TruckSpec
+from daemon.shared.settings import CONFIG_DIR, FIX_NAMES
+from daemon.shared.settings_schema import apply_overrides, like, load_schema, parse_toml, read_toml, setting
 
 DEFAULT_SIM_FILE = CONFIG_DIR / "sim.toml"
 
@@ -78,7 +78,7 @@ class TerrainSettings:
 class Truck:
     """A dump truck bed standing by (sim/truck.py), placed relative to the machine at swing 0;
     the bed's figures, their defaults and bounds are the controller's truck description's
-    (`daemon.geometry.truck.TruckSpec`)."""
+    (`daemon.shared.geometry.truck.TruckSpec`)."""
 
     enabled: bool = setting(True)
     forward_m: float = setting(0.0, unit="m", doc="bed centre ahead of the swing axis", ge=-30.0, le=30.0)

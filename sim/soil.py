@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from daemon.planning.soil import soil_class as table_2_class
+from daemon.shared.soil import TABLE_2_BY_NAME
 from sim.hydraulics import G_M_S2
 
 
@@ -60,15 +60,14 @@ class SoilClass:
 
     @property
     def dipper_range(self) -> tuple[float, float]:
-        """Seed Table 2's range of the dipper coefficient K_d, as the controller's planning
-        keeps it (`daemon.planning.soil`)."""
-        c = table_2_class(self.name)
+        """Seed Table 2's range of the dipper coefficient K_d (`daemon.shared.soil`)."""
+        c = TABLE_2_BY_NAME[self.name]
         return c.kd_min, c.kd_max
 
     @property
     def dipper(self) -> float:
         """The representative K_d: the middle of the class's range."""
-        return table_2_class(self.name).kd
+        return TABLE_2_BY_NAME[self.name].kd
 
 
 SOIL_CLASSES: dict[str, SoilClass] = {

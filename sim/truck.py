@@ -2,7 +2,7 @@
 the load lies.
 
 The truck itself (where it stands, its bed's size and heights, the bed's frame) is the
-controller's description, `daemon.geometry.truck.TruckSpec`; this module adds its load, kept
+controller's description, `daemon.shared.geometry.truck.TruckSpec`; this module adds its load, kept
 on a grid of `cell_m` cells over the bed floor, in bank m^3, so that the centroid and the
 heap's shape can be reported (a loader aims at the middle of the bed; a load off to one side is
 a load a truck should not drive off with). Heaped capacity about 6 m^3 [E, 10 t class]. Pure:
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.geometry.truck import TruckSpec
 
 
 @dataclass

@@ -66,16 +66,16 @@ from daemon.cycle.machine import ARM_JOINTS, body_frame, swing_for
 from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.planner import Asked, InlinePlanner, PlanAsker, Planner, PlanTicket, Reply
 from daemon.cycle.records import CycleRecord, CycleRecords, PassDone, Tracking
-from daemon.cycle.settings import CycleSettings
+from daemon.shared.cycle_settings import CycleSettings
 from daemon.cycle.site import SiteModel
 from daemon.cycle.start import StartPoints, left_at, why_no_pass
 from daemon.cycle.swing import SwingMotion
-from daemon.geometry import frames
-from daemon.geometry import kinematics as kin
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.geometry import frames
+from daemon.shared.geometry import kinematics as kin
+from daemon.shared.geometry.truck import TruckSpec
 from daemon.planning import Plan, PlanningError, finish_here, regenerate
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings import Settings
+from daemon.shared.settings import Settings
 
 # A bucket whose mouth (top face) is more than this from level pours its heaped load out once
 # it is out of the ground (rad; 20 deg, the heap's slope [E]): a pass the operator ends in the

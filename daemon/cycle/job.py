@@ -4,7 +4,7 @@
 point in the site frame (X northing, Y easting, H; H may be left to the terrain), the depth
 (None: the soil class's approximate depth, seed 3.7(1)), the soil class (seed Table 2), an
 optional tip angle, and whether the system may go on to the next start point along the design
-by itself (``advance``, off unless asked). The truck (`daemon.geometry.truck.TruckSpec`) and
+by itself (``advance``, off unless asked). The truck (`daemon.shared.geometry.truck.TruckSpec`) and
 the unloading speed (the ``[cycle]`` table's `unload_speed`) are declared where their owners
 keep them. Each figure's unit and bounds are declared once, on its field; the job file, the
 operator schema and the work cycle read them from there.
@@ -19,13 +19,13 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from daemon.cycle.settings import CycleSettings
-from daemon.errors import BackhoeError
-from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.cycle_settings import CycleSettings
+from daemon.shared.errors import BackhoeError
+from daemon.shared.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
+from daemon.shared.geometry.truck import TruckSpec
 from daemon.planning import MODES, SOIL_CLASSES
 from daemon.planning.soil import TIP_ANGLE_MAX_RAD, TIP_ANGLE_MIN_RAD
-from daemon.settings_schema import field_problems, like, load_schema, read_toml, setting, value_problems
+from daemon.shared.settings_schema import field_problems, like, load_schema, read_toml, setting, value_problems
 
 LOADING_MODE = "loading"
 DIG_MODES = tuple(m for m in MODES if m != LOADING_MODE)

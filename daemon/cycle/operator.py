@@ -18,10 +18,10 @@ from dataclasses import dataclass
 from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.job import JobError, JobRequest
 from daemon.cycle.planner import PLANNING
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.geometry.truck import TruckSpec
 from daemon.loop import Commands, TickResult
 from daemon.safety.lifecycle import Lifecycle
-from daemon.settings_schema import closed_range
+from daemon.shared.settings_schema import closed_range
 
 
 WAIT_FOR_POSE_S = 15.0

@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M
-from daemon.geometry import frames
+from daemon.shared.geometry import frames
 from daemon.planning import Polyline
-from daemon.product_model import volumes
-from daemon.product_model.section import boom_plane_section
-from daemon.product_model.terrain import EdgeSweep
+from daemon.shared.product_model import volumes
+from daemon.shared.product_model.section import boom_plane_section
+from daemon.shared.product_model.terrain import EdgeSweep
 
 SECTION_STEP_M = 0.05
 # The grade's over-dig normal to the design is looked for among this many deepest cells.

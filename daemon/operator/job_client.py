@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 from daemon.cycle.job import JobRequest
 from daemon.cycle.operator import WAIT_FOR_POSE_S, JobProgress, eased_depth
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.geometry.truck import TruckSpec
 from daemon.operator import schema
 from daemon.operator.client import OperatorClient
 from daemon.operator.schema import CommandError

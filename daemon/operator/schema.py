@@ -5,7 +5,7 @@ clock, no threads. Every payload is a JSON object with ``"v": 1`` (the schema ve
 for commands, ``"operator": "<operator_id>"`` (the id of the sender's liveliness token
 ``backhoe/<machine_id>/operator/<operator_id>``). Validation checks types, ranges (joint
 ranges and reach from the machine file; every figure's bounds those the work cycle declares
-for it, in `daemon.cycle.job`, `daemon.geometry.truck` and the ``[cycle]`` table), the seed's
+for it, in `daemon.cycle.job`, `daemon.shared.geometry.truck` and the ``[cycle]`` table), the seed's
 operation modes (Fig. 4) and soil classes (Table 2); a payload's problems are reported
 together; `validate_command` never changes anything, so an invalid command changes nothing.
 """
@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobRequest
-from daemon.cycle.settings import CycleSettings
-from daemon.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.cycle_settings import CycleSettings
+from daemon.shared.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
+from daemon.shared.geometry.truck import TruckSpec
 from daemon.planning.soil import soil_names
-from daemon.settings_schema import closed_range, scalar_problem
+from daemon.shared.settings_schema import closed_range, scalar_problem
 
 VERSION = 1
 # Backward-compatible additions within "v": 1 (docs/operator-api.md "Revisions"): a client
@@ -101,7 +101,7 @@ MACHINE_ID = OPERATOR_ID
 DEADMAN_BUDGET_S = 0.5
 MAX_OPERATOR_LEASE_MS = 300
 
-# The bounds of the figures, as the work cycle declares them (site points: daemon.geometry.frames).
+# The bounds of the figures, as the work cycle declares them (site points: daemon.shared.geometry.frames).
 DEPTH_MIN_M, DEPTH_MAX_M, _ = closed_range(JobRequest, "depth_m")  # and no deeper than the machine digs
 TIP_ANGLE_MIN_RAD, TIP_ANGLE_MAX_RAD, _ = closed_range(JobRequest, "tip_angle_rad")
 HEADING_MIN_RAD, HEADING_MAX_RAD, _ = closed_range(TruckSpec, "heading_rad")
@@ -157,7 +157,7 @@ class Limits:
 
     @classmethod
     def from_settings(cls, settings) -> "Limits":
-        from daemon.geometry.kinematics import reach_envelope
+        from daemon.shared.geometry.kinematics import reach_envelope
 
         g = settings.geometry
         envelope = reach_envelope(g, settings.joints)  # a few tens of ms, once at start
@@ -201,7 +201,7 @@ def _number(obj: dict, key: str, verb: str, lo: float, hi: float, unit: str, req
         if required:
             raise CommandError(E_INVALID, f"{_where(verb, key)} is required ({unit})")
         return None
-    # the configuration schema's check of a value, as a file's (daemon.settings_schema)
+    # the configuration schema's check of a value, as a file's (daemon.shared.settings_schema)
     kind, why, value = scalar_problem(obj[key], float, {"ge": lo, "le": hi, "unit": unit})
     if kind:
         raise CommandError(E_INVALID, f"{_where(verb, key)}: {why} (a number in [{lo:g}, {hi:g}] {unit})")

@@ -14,7 +14,7 @@ from typing import Any
 
 from daemon.cycle.job import JobError, JobRequest, check_request
 from daemon.cycle.planner import PLANNING
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.geometry.truck import TruckSpec
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
 

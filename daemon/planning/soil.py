@@ -2,9 +2,9 @@
 of excavation (3.7(1)) and the angle of the bucket tip (3.8).
 
 Table 2 gives, per class of workability, the dipper coefficient K_d (the bucket fill factor:
-the share of the heaped capacity one pass really brings up). Its ranges are reproduced
-exactly in `SOIL_CLASSES`; note the table's gap between 0.90 and 0.95 and between 0.80 and
-0.85, and that 0.70 closes one range and opens the next.
+the share of the heaped capacity one pass really brings up); the table itself is the shared
+layer's (`daemon.shared.soil`), and `SOIL_CLASSES` adds to each class the planner's depth
+and tip angle.
 
 The seed leaves the functions depth(K_d) and tip angle(K_d) "to be obtained in the future";
 the rules below are this project's engineering choices (docs/planning.md):
@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 from daemon.planning.errors import PlanningError
+from daemon.shared.soil import TABLE_2
 
 # Loose volume / bank volume of dug earth: 1.2-1.3 for common soil; one figure for every class
 # keeps the table the only soil input (the operator's depth fine-tuning covers the rest).
@@ -54,48 +55,19 @@ class SoilClass:
         return self.kd_min <= kd <= self.kd_max
 
 
-SOIL_CLASSES: tuple[SoilClass, ...] = (
-    SoilClass(
-        "easy",
-        "Easy to excavate",
-        "Packed soil, dry and fine earth and sand, loose soil, sandy clay, finely crushed rock",
-        0.95,
-        1.0,
-        1.00,
-        math.radians(40.0),
-    ),
-    SoilClass(
-        "relatively-easy",
-        "Relatively easy to excavate",
-        "Material that can be crushed without blasting but becomes porous when it is crushed, "
-        "clay, small granulated gravel, compact soil",
-        0.85,
-        0.90,
-        0.75,
-        math.radians(34.0),
-    ),
-    SoilClass(
-        "slightly-difficult",
-        "Slightly difficult to excavate",
-        "Material that can be crushed with light blasting, finely cracked limestone and sandstone, "
-        "damp clay, conglomerate with cobblestones",
-        0.70,
-        0.80,
-        0.55,
-        math.radians(27.0),
-    ),
-    SoilClass(
-        "difficult",
-        "Difficult to excavate",
-        "Blasted rock, bulky porous material, hard shale, limestone, granite, sandstone, "
-        "conglomerate, till (stiff clay)",
-        0.50,
-        0.70,
-        0.40,
-        # Larger than the class before: 3.8 notes that a larger angle helps where the soil
-        # is too hard for the edge to bite into.
-        math.radians(31.0),
-    ),
+# The project's choices per class (the seed leaves them "to be obtained in the future"): the
+# depth as a fraction of the semicircle depth d0, and the tip angle at that depth.
+_DEPTH_AND_TIP_ANGLE = {
+    "easy": (1.00, math.radians(40.0)),
+    "relatively-easy": (0.75, math.radians(34.0)),
+    "slightly-difficult": (0.55, math.radians(27.0)),
+    # Larger than the class before: 3.8 notes that a larger angle helps where the soil is too
+    # hard for the edge to bite into.
+    "difficult": (0.40, math.radians(31.0)),
+}
+
+SOIL_CLASSES: tuple[SoilClass, ...] = tuple(
+    SoilClass(c.name, c.severity, c.soils, c.kd_min, c.kd_max, *_DEPTH_AND_TIP_ANGLE[c.name]) for c in TABLE_2
 )
 
 DEFAULT_SOIL = "relatively-easy"

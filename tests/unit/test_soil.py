@@ -116,3 +116,12 @@ def test_the_terrain_ceiling_bounds_the_ground_nearby_after_cuts_and_deposits():
     assert bound_holds() and t.ceiling(-3.0, 3.0) > 10.0
     t.carve_edge(1.0, -1.0, 1.0, 1.0, 9.0)  # a cut leaves it an upper bound
     assert bound_holds()
+
+
+def test_the_simulator_and_the_planner_have_table_2s_classes_and_ranges():
+    from daemon.planning.soil import SOIL_CLASSES as PLANNED
+    from daemon.shared.soil import TABLE_2
+
+    assert list(SOIL_CLASSES) == [c.name for c in TABLE_2] == [c.name for c in PLANNED]
+    for row, planned in zip(TABLE_2, PLANNED):
+        assert SOIL_CLASSES[row.name].dipper_range == (row.kd_min, row.kd_max) == (planned.kd_min, planned.kd_max)

@@ -8,11 +8,11 @@ import math
 import pytest
 
 from daemon.cycle.job import JobError, JobRequest, check_request, load_job_file
-from daemon.errors import ConfigError
-from daemon.geometry.truck import TruckSpec
+from daemon.shared.errors import ConfigError
+from daemon.shared.geometry.truck import TruckSpec
 from daemon.operator import schema
 from daemon.operator.schema import CommandError, Limits
-from daemon.settings import CONFIG_DIR
+from daemon.shared.settings import CONFIG_DIR
 from sim import settings as sim_settings
 
 LIMITS = Limits(max_reach_m=9.88, boom_foot_forward_m=0.15, boom_foot_height_m=1.9, max_depth_m=7.06)

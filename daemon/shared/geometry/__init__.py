@@ -2,7 +2,7 @@
 body frame (`kinematics`, re-exported here), site <-> body frames (`frames`), geodesy
 (`geodesy`) and the dump truck the machine loads (`truck`). Pure maths: no I/O, no clock."""
 
-from daemon.geometry.kinematics import (
+from daemon.shared.geometry.kinematics import (
     JointAngles,
     JointLimitError,
     KinematicsError,
