@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
@@ -124,6 +125,9 @@ class Commands:
     # rad/s), followed as it stands (no ramp); it takes the place of a setpoint.
     references: dict[str, tuple[float, float]] = field(default_factory=dict)
     motion: str | None = None  # the kind of motion whose gains apply (control.modes), None: 1.0
+    # The work's own exclusion zones this tick (the truck's cab, from the work cycle): judged
+    # on the whole front with the supervisor's fixed ones.
+    work_zones: tuple = ()
 
 
 @dataclass
@@ -219,7 +223,8 @@ class ControlTick:
         self.t_last_s = t_s
         measured = {name: e.angle_rad for name, e in state.joints.items()}
         rates = {name: e.rate_rad_s for name, e in state.joints.items()}
-        if (predict_clearance is not None or self.supervisor.zones) and not commands.design_relative:
+        zones = self.supervisor.exclusion_zones + list(commands.work_zones)
+        if (predict_clearance is not None or zones) and not commands.design_relative:
             # A design is loaded or zones are fenced off in the site frame: the work is
             # site-relative, so nothing moves without the machine's pose.
             commands = replace(commands, design_relative=True)
@@ -268,7 +273,7 @@ class ControlTick:
         if "boom" in in_joint_frame:
             in_joint_frame["boom"] -= boom_plane_pitch_rad(state.pitch_rad, state.roll_rad)
         late = self.supervisor.after_control(measured, in_joint_frame, references, flows, sensors, lifecycle.may_move, t_s, state,
-                                             predict_clearance, predict_front)
+                                             predict_clearance, predict_front, zones)
         for alarm in late:
             if alarm.reaction is Reaction.INHIBIT:
                 for name in ([alarm.joint] if alarm.joint is not None else JOINT_NAMES):
@@ -441,16 +446,18 @@ class Controller:
             self.codec.expire(t_s)  # count a fast packet whose rest never came
             commands = self.operator.commands(self.last, t_s)
             resets = {name: f.implausible_resets for name, f in self.estimator.filters.items()}
-            predict = self.estimator.clearances_after if self.estimator.protection is not None else None
             c1 = clock() if clock else 0.0
             state = self.estimator.state_at(t_s)
+            # what the supervisor predicts from: this tick's estimate, handed on with it
+            predict = partial(self.estimator.clearances_after, state) if self.estimator.protection is not None else None
+            fronts = partial(self.estimator.fronts_after, state)
             c2 = clock() if clock else 0.0
             if self.cycle is not None:
                 out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)
-                commands = replace(commands, references=out.references, motion=out.motion)
-                self.tick_fn.supervisor.work_zones = self.cycle.exclusion_zones
+                commands = replace(commands, references=out.references, motion=out.motion,
+                                   work_zones=tuple(self.cycle.exclusion_zones))
             c3 = clock() if clock else 0.0
-            result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, self.estimator.fronts_after)
+            result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, fronts)
             frames = [self.codec.encode_valve_command(cmd) for cmd in result.valve_commands]
             if clock:
                 c4 = clock()

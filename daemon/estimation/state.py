@@ -48,6 +48,10 @@ class MachineState:
     tip_body: Pose | None = None  # bucket tip (x_m, z_m, phi_rad) in the body frame
     tip_site: frames.TipSitePose | None = None  # ... in the site frame, when the pose is known
     clearance_m: float | None = None  # bucket (edge and bottom, over its width) above the design
+    # The machine's pose and its body frame this estimate stands on (None without a pose or a
+    # swing angle): what `Estimator.clearances_after` and `fronts_after` predict from.
+    machine: frames.MachinePose | None = None
+    frame: frames.BodyFrame | None = None
 
 
 class Estimator:
@@ -58,9 +62,6 @@ class Estimator:
         self.protection = protection
         self.lookahead_s, self.valve_response_s = stopping_times_s(settings)
         self.brake_rad_s2 = {name: joint.max_accel_rad_s2 for name, joint in settings.joints.items()}
-        self._frame = None  # the body frame and joints of the last estimate, for clearances_after
-        self._machine = None  # the machine pose of the last estimate, for fronts_after
-        self._joints: dict[str, JointEstimate] = {}
         est = settings.estimation
         self.filters = {
             name: JointFilter(
@@ -127,43 +128,42 @@ class Estimator:
             tip_body = forward(joints["boom"].angle_rad, joints["arm"].angle_rad, joints["bucket"].angle_rad, self.geometry)
             if pose is not None and "swing" in joints:
                 machine = frames.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, joints["swing"].angle_rad, pitch, roll)
-                self._machine, self._joints = machine, joints
                 frame = frames.BodyFrame(machine, self.geometry)
                 tip_site = frame.tip_pose(*tip_body)
+                now = None
                 if self.protection is not None:
-                    self._frame = frame
-                    now = self.protection.clearance(frame, *tip_body).distance_m
-                    return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site,
-                                        now if math.isfinite(now) else None)
+                    d = self.protection.clearance(frame, *tip_body).distance_m
+                    now = d if math.isfinite(d) else None
+                return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site, now, machine, frame)
         return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site)
 
-    def _ahead(self, name: str, rates_rad_s: dict[str, float]) -> float:
+    def _ahead(self, joints: dict[str, JointEstimate], name: str, rates_rad_s: dict[str, float]) -> float:
         """A joint's angle where the commanded rate takes it in the lookahead, plus the way it
         needs to stop from its present rate: the valve's response time at that rate, then
         rate^2 / 2a at its acceleration limit (the swing of a 20 t machine coasts a long way
         after its valve closes)."""
-        joint = self._joints[name]
+        joint = joints[name]
         stop = stopping_distance_rad(joint.rate_rad_s, self.valve_response_s, self.brake_rad_s2[name])
         return joint.angle_rad + rates_rad_s.get(name, 0.0) * self.lookahead_s + stop
 
-    def fronts_after(self, rates: list[dict[str, float] | None], zones=(), margin_m: float = 0.0
+    def fronts_after(self, state: MachineState, rates: list[dict[str, float] | None], zones=(), margin_m: float = 0.0
                      ) -> list[tuple[np.ndarray, np.ndarray] | None]:
         """Site X/Y/H of the front's points (`kinematics.front_points_body`: the boom, the arm,
         the bucket's outline at both side plates) and their parts, for each set of joint rates
         (swing included): where they take the front in the lookahead time and the stopping
-        distance, from the last estimate; for None, where it is now. All None without a pose.
+        distance, from the estimate `state`; for None, where it is now. All None without a pose.
         The points are the same ones, in the same order, in every result.
 
         With `zones` (anything with x_m, y_m, radius_m): all None too when no point of the
         front can come within `margin_m` of any zone in plan at any of these poses: a bound
         from the boom plane's strip (reach and width, the tilt counted), worked out in a few
         dozen operations, so that the points are computed only when a zone is near."""
-        if self._machine is None:
+        m, joints = state.machine, state.joints
+        if m is None:
             return [None] * len(rates)
         names = ("boom", "arm", "bucket", "swing")
-        angles = [[self._joints[n].angle_rad for n in names] if r is None else [self._ahead(n, r) for n in names]
+        angles = [[joints[n].angle_rad for n in names] if r is None else [self._ahead(joints, n, r) for n in names]
                   for r in rates]
-        m = self._machine
         bodies = [frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, a[3], m.pitch_rad, m.roll_rad),
                                    self.geometry) for a in angles]
         if zones and all(self._strip_clear(f, zones, margin_m) for f in bodies):
@@ -203,24 +203,22 @@ class Estimator:
                 return False
         return True
 
-    def clearances_after(self, rates: list[dict[str, float]]) -> list[float | None]:
+    def clearances_after(self, state: MachineState, rates: list[dict[str, float]]) -> list[float | None]:
         """Clearance above the design where each set of joint rates (the swing's included)
-        takes the bucket in the lookahead time and its stopping distance, from the last
-        estimate, all in one query of design protection (None without a design, pose or
+        takes the bucket in the lookahead time and its stopping distance, from the estimate
+        `state`, all in one query of design protection (None without a design, pose or
         estimate)."""
-        if self.protection is None or self._frame is None:
+        m, joints = state.machine, state.joints
+        if self.protection is None or state.frame is None:
             return [None] * len(rates)
-        m = self._machine
-        swinging = m is not None and "swing" in self._joints
         poses = []
         for r in rates:
-            tip = forward(*(self._ahead(n, r) for n in ("boom", "arm", "bucket")), self.geometry)
-            frame = self._frame
-            if swinging:
-                # the swing too: a bucket swung sideways out of a trench goes through its wall
-                swing = self._ahead("swing", r)
-                if swing != m.swing_rad:
-                    frame = frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, swing, m.pitch_rad,
-                                                                m.roll_rad), self.geometry)
+            tip = forward(*(self._ahead(joints, n, r) for n in ("boom", "arm", "bucket")), self.geometry)
+            frame = state.frame
+            # the swing too: a bucket swung sideways out of a trench goes through its wall
+            swing = self._ahead(joints, "swing", r)
+            if swing != m.swing_rad:
+                frame = frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, swing, m.pitch_rad,
+                                                            m.roll_rad), self.geometry)
             poses.append((frame, *tip))
         return [c.distance_m if math.isfinite(c.distance_m) else None for c in self.protection.clearances(poses)]

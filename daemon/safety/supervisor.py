@@ -114,10 +114,9 @@ class Supervisor:
         self._sent: dict[str, float] = {}
         self.overrun_streak = 0
         self.deadband_pct = settings.valves.deadband_pct
-        # Set at run time by whoever knows them: fixed ones, and the work's own (the work
-        # cycle's, from the operator's truck: its cab), which the controller sets every tick.
+        # Fixed zones, set at run time by whoever knows them; the work's own (the work cycle's,
+        # from the operator's truck: its cab) come with each tick's commands (`work_zones`).
         self.exclusion_zones: list[ExclusionZone] = []
-        self.work_zones: list[ExclusionZone] = []
 
     # -- inputs the service hands over -----------------------------------------------------
 
@@ -214,10 +213,6 @@ class Supervisor:
             rates[name] = math.copysign(share * joint.max_rate_rad_s, flow)
         return rates
 
-    @property
-    def zones(self) -> list[ExclusionZone]:
-        return self.exclusion_zones + self.work_zones
-
     def _deepening_joints(self, commanded: dict[str, float], predict_clearance: Any) -> list[tuple[str, float]]:
         """The joints whose own commanded motion takes the bucket closer to (deeper under) the
         design than coasting to a stop would, each with the clearance it alone leads to."""
@@ -267,14 +262,16 @@ class Supervisor:
 
     def after_control(self, measured: dict[str, float], joint_angles: dict[str, float], references: dict[str, float], flows: dict[str, float],
                       sensors: Any, moving: bool, t_s: float, state: Any = None,
-                      predict_clearance: Any = None, predict_front: Any = None) -> list[Alarm]:
+                      predict_clearance: Any = None, predict_front: Any = None,
+                      zones: list[ExclusionZone] | None = None) -> list[Alarm]:
         """`measured` and `references` in the body frame (tracking); `joint_angles` in each
         joint's own frame (its range in the machine file). `predict_front(rates, zones,
         margin)`: for a list of joint-rate sets, the front's site points and their parts where
         each takes them (None: now), or Nones when the front cannot come near any of the zones,
         as `Estimator.fronts_after`. `predict_clearance(rates)`: for a list of joint-rate sets,
         the bucket's clearance above the design where each takes it, as
-        `Estimator.clearances_after`."""
+        `Estimator.clearances_after`. `zones`: the exclusion zones this tick judges (the
+        fixed ones and the work's; None: the fixed ones alone)."""
         alarms: list[Alarm] = []
         s = self.safety
         for name, joint in self.settings.joints.items():
@@ -337,7 +334,8 @@ class Supervisor:
             # the zones are judged on the motion left after design protection's stops: a
             # joint it stops this tick (None: every joint) counts as standing
             commanded = {n: (0.0 if None in held or n in held else r) for n, r in commanded.items()}
-        zones = self.zones
+        if zones is None:
+            zones = self.exclusion_zones
         if zones and predict_front is not None:
             margin = self.safety.exclusion_margin_m
             alarm = self._zone_alarm(zones, *predict_front([None, commanded], zones, margin), t_s)

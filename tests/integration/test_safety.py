@@ -535,7 +535,7 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
                 sim.faults.inject("valve.boom.stuck_closed", t)
                 pose = last.state.pose
                 xs, ys = np.linspace(pose.x_m - 30, pose.x_m + 30, 3), np.linspace(pose.y_m - 30, pose.y_m + 30, 3)
-                frame = fr.BodyFrame(ctl.estimator._machine, geo)
+                frame = last.state.frame
                 h = DesignProtection.from_geometry(grid_tin(xs, ys, np.zeros((3, 3))), geo).clearance(frame, *last.state.tip_body).distance_m
                 ctl.estimator.protection = DesignProtection.from_geometry(grid_tin(xs, ys, np.full((3, 3), h + tol + 0.01)), geo)
                 seen["design_at"] = t
