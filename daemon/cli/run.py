@@ -255,8 +255,9 @@ def _serve(args, settings, site, operator, protection, cycle, asbuilt):
 def _job_status_writer(cycle, path: str):
     """An on_status hook that writes the cycle's status to `path` about once a second
     (atomically: a reader never sees half a file)."""
-    import os
     import time
+
+    from daemon.shared.files import write_text_atomic
 
     last = [0.0]
 
@@ -265,9 +266,6 @@ def _job_status_writer(cycle, path: str):
         if now - last[0] < 1.0:
             return
         last[0] = now
-        tmp = f"{path}.tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(cycle.status(), f)
-        os.replace(tmp, path)
+        write_text_atomic(path, json.dumps(cycle.status()))
 
     return write

@@ -23,13 +23,13 @@ import json
 import logging
 import math
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from daemon.safety.lifecycle import Lifecycle
+from daemon.shared.files import write_text_atomic
 
 log = logging.getLogger("backhoe.state")
 
@@ -203,7 +203,7 @@ class StateStore:
             return False
         payload = json.loads(text)
         payload["saved_at_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-        write_atomic(self.path, json.dumps(payload, indent=2, sort_keys=True) + "\n")
+        write_text_atomic(self.path, json.dumps(payload, indent=2, sort_keys=True) + "\n", mode=0o640, durable=True)
         self._last_written = text
         self.writes += 1
         return True
@@ -221,29 +221,3 @@ class StateStore:
 
 def _canonical(state: ServiceState) -> str:
     return json.dumps(state.to_json(), sort_keys=True, allow_nan=False)
-
-
-def write_atomic(path: Path | str, text: str, mode: int = 0o640) -> None:
-    """Replace `path` by a file holding `text`, atomically and durably (temp, fsync, rename,
-    fsync of the directory). The directory is created if needed."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fchmod(fh.fileno(), mode)
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)

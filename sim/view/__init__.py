@@ -12,7 +12,7 @@ trace of `sim.lockstep.run_dig`; saved as `trace.json` in a run directory), both
   speed, drag to turn, shift-drag to pan, wheel to zoom.
 
 The modules: `files` reads the run directory's inputs, checked (`ViewError` when a run
-cannot be drawn), and writes outputs whole; `machine` is the machine's solid model posed by
+cannot be drawn; the outputs are written whole, `daemon.shared.files`); `machine` is the machine's solid model posed by
 its joints; `scene` is the run in display coordinates and the faces of its terrain, truck
 and load; `snapshot` and `replay` draw it; `run_dir` does it for a run directory.
 

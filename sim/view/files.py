@@ -1,13 +1,11 @@
 """The view's files: the run directory's trace.json, planned.json and design.json read and
-checked, and the view's outputs written whole (`write_atomic`)."""
+checked (the outputs are written whole, `daemon.shared.files.write_atomic`)."""
 
 from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -95,19 +93,3 @@ def load_trace(path: Path | str) -> dict:
         if key not in trace:
             raise ViewError(f"{path}: not a run trace (no '{key}')")
     return trace
-
-
-def write_atomic(path: Path, write: Callable[[str], None]) -> None:
-    """Write through a temporary file in the same directory, then rename: a reader never
-    sees half a file, and a run stopped while writing leaves the previous one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = str(path.parent / f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise

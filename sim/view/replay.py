@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.view.files import write_atomic
+from daemon.shared.files import write_atomic
 from sim.view.machine import COLOUR_NAMES, COLOURS, fourbar_pins, machine_model, struts
 from sim.view.scene import (
     DESIGN_RGBA,

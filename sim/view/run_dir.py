@@ -7,7 +7,8 @@ import json
 from pathlib import Path
 from typing import Callable
 
-from sim.view.files import ViewError, load_design, load_planned, load_trace, write_atomic
+from daemon.shared.files import write_atomic
+from sim.view.files import ViewError, load_design, load_planned, load_trace
 from sim.view.replay import replay_html
 from sim.view.scene import build_scene
 from sim.view.snapshot import snapshot_png

@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-from sim.view.files import write_atomic
+from daemon.shared.files import write_atomic
 from sim.view.machine import COLOURS, machine_faces
 from sim.view.scene import (
     DESIGN_RGBA,

@@ -11,7 +11,7 @@ from daemon.loop import Controller
 from daemon.safety.lifecycle import Lifecycle
 from daemon.shared.service_settings import ServiceSettings
 from daemon.service import state_directory
-from daemon.service.state_dir import STATE_FILE, ServiceState, StateStore, Truck, write_atomic
+from daemon.service.state_dir import STATE_FILE, ServiceState, StateStore, Truck
 from drivers.machine import codec_for
 
 
@@ -114,10 +114,6 @@ def test_save_writes_only_changes(tmp_path):
     assert data["version"] == 1 and data["job"] == {"cycles_done": 15} and "saved_at_utc" in data
     assert oct((tmp_path / STATE_FILE).stat().st_mode & 0o777) == "0o640"
 
-
-def test_write_atomic_creates_the_directory(tmp_path):
-    write_atomic(tmp_path / "a" / "b.json", "{}\n")
-    assert (tmp_path / "a" / "b.json").read_text() == "{}\n"
 
 
 def test_state_dir_defaults():
