@@ -33,9 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.shared.settings import FIX_NAMES
+from daemon.shared.settings import FIX_NAMES, JOINT_NAMES
 
-JOINTS = ("boom", "arm", "bucket", "swing")
 SILENT_SOURCES = ("slope", "gnss", "estop", "valve_flow")
 
 _SPEC = re.compile(r"^(?P<what>[a-z_]+(?:\.[a-z_]+)*?)(?:=(?P<value>[^@]+))?(?:@(?P<start>[0-9.eE+-]+?)(?:\+(?P<dur>[0-9.eE+-]+))?)?$")
@@ -85,8 +84,8 @@ def parse_spec(spec: str) -> Fault:
     target = parts[0]
     joint = None
     if target in ("encoder", "valve"):
-        if len(parts) != 3 or parts[1] not in JOINTS:
-            raise FaultError(f"{spec!r}: expected {target}.<{'|'.join(JOINTS)}>.<kind>")
+        if len(parts) != 3 or parts[1] not in JOINT_NAMES:
+            raise FaultError(f"{spec!r}: expected {target}.<{'|'.join(JOINT_NAMES)}>.<kind>")
         joint, kind = parts[1], parts[2]
     elif len(parts) == 2:
         kind = parts[1]

@@ -26,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from daemon.shared.geometry import kinematics
+from daemon.shared.settings import JOINT_NAMES
 from sim.machine import make_plant
 from sim.plant import ExcavatorPlant
 
@@ -172,7 +173,7 @@ def run_dig(machine, sim, duration_s: float, *, progress: Callable[[float, str],
     else:
         truck_swing, truck_x, truck_top_z = math.pi / 2, 5.5, -0.2
     initial_volume = terrain.volume_m3()
-    trace: dict = {"t_s": [], "joints": {n: [] for n in ("boom", "arm", "bucket", "swing")}, "tip": [], "planned": [],
+    trace: dict = {"t_s": [], "joints": {n: [] for n in JOINT_NAMES}, "tip": [], "planned": [],
                    "phase": [], "soil_force_n": [], "bucket_m3": [], "truck_m3": [], "spilled_m3": [], "removed_m3": [],
                    "pump_factor": [], "pressure_mpa": {n: [] for n in ("boom", "arm", "bucket")}, "terrain": []}
     commands = {"boom": 0.0, "arm": 0.0, "bucket": 0.0, "swing": 0.0}

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from daemon.shared.settings import JOINT_NAMES
 from sim.hydraulics import (
     CYLINDERS,
     CylinderFunction,
@@ -119,7 +120,7 @@ class ExcavatorPlant:
         self.linkages = front_linkages(machine.joints)
         self.functions: dict[str, CylinderFunction] = {}
         self.joints: dict[str, Joint] = {}
-        for name in ("boom", "arm", "bucket", "swing"):
+        for name in JOINT_NAMES:
             spec = getattr(machine.joints, name)
             spool = Spool(lag_s, deadband, delay_steps)
             angle = initial[name]

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from daemon.shared.geometry.truck import TruckSpec
 from daemon.shared.settings import CONFIG_DIR, FIX_NAMES
+from daemon.shared.soil import TABLE_2
 from daemon.shared.settings_schema import apply_overrides, like, load_schema, parse_toml, read_toml, setting
 
 DEFAULT_SIM_FILE = CONFIG_DIR / "sim.toml"
@@ -50,7 +51,7 @@ class Hydraulics:
     swing_flow_l_min: float = setting(170.0, unit="L/min", doc="swing motor flow at full speed [estimate]", gt=0.0, le=1000.0)
 
 
-SOIL_NAMES = ("easy", "relatively-easy", "slightly-difficult", "difficult")
+SOIL_NAMES = tuple(c.name for c in TABLE_2)
 
 
 @dataclass(frozen=True, kw_only=True)

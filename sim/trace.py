@@ -31,6 +31,8 @@ import math
 
 import numpy as np
 
+from daemon.shared.settings import JOINT_NAMES
+
 TRACE_VERSION = 2
 SAMPLE_PERIOD_S = 0.1
 TERRAIN_PERIOD_S = 1.0
@@ -79,7 +81,7 @@ class TraceRecorder:
         p = plant.placement
         g = plant.geometry
         self.t: list[float] = []
-        self.joints: dict[str, list[float]] = {n: [] for n in ("boom", "arm", "bucket", "swing")}
+        self.joints: dict[str, list[float]] = {n: [] for n in JOINT_NAMES}
         self.tip: list[list[float]] = []
         self.phase: list[str | None] = []
         self.volumes: dict[str, list[float]] = {k: [] for k in ("bucket_m3", "truck_m3", "spilled_m3", "removed_m3")}

@@ -61,7 +61,7 @@ def _fk(args: argparse.Namespace) -> int:
     machine = load_settings(args)
     angles = (args.theta1, args.theta2, args.theta3)
     pose = kin.forward(*angles, machine.geometry)
-    for name, angle in zip(kin.JOINTS, angles):
+    for name, angle in zip(kin.FRONT_JOINTS, angles):
         joint = getattr(machine.joints, name)
         if not joint.min_rad <= angle <= joint.max_rad:
             print(f"backhoe: note: {name} {angle:.3f} rad is outside its range "

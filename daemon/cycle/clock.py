@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 
-from daemon.cycle.machine import ARM_JOINTS
 from daemon.shared.geometry import kinematics as kin
 
 # The plan's clock slower than this share of real time counts toward a stall (and so does a
@@ -81,14 +80,14 @@ class PlanClock:
                 err, cause = e, name
         cfg = self.cfg
         speed = (cfg.stop_error_rad - err) / (cfg.stop_error_rad - cfg.slow_error_rad)
-        if all(n in refs for n in ARM_JOINTS) and tip is not None:
-            q = [refs[n][0] for n in ARM_JOINTS]
+        if all(n in refs for n in kin.FRONT_JOINTS) and tip is not None:
+            q = [refs[n][0] for n in kin.FRONT_JOINTS]
             want = kin.forward(*q, self.geometry)
             ex, ez = tip.x_m - want.x_m, tip.z_m - want.z_m
             tip_err = math.hypot(ex, ez)
             if free:
                 h = DIRECTION_STEP_S
-                ahead = kin.forward(*(a + h * ways.get(n, 0.0) for a, n in zip(q, ARM_JOINTS)), self.geometry)
+                ahead = kin.forward(*(a + h * ways.get(n, 0.0) for a, n in zip(q, kin.FRONT_JOINTS)), self.geometry)
                 dx, dz = ahead.x_m - want.x_m, ahead.z_m - want.z_m
                 norm = math.hypot(dx, dz)
                 if norm > MOVING_TIP_M_S * h:

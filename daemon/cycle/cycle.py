@@ -62,7 +62,7 @@ from typing import Any, Callable
 from daemon.cycle.clock import STALL_SPEED, PlanClock
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobError, JobRequest, check_request, check_value
 from daemon.cycle.loading import TruckApproach
-from daemon.cycle.machine import ARM_JOINTS, body_frame, swing_for
+from daemon.cycle.machine import body_frame, swing_for
 from daemon.cycle.phases import MOVING_PHASES, Phase
 from daemon.cycle.planner import Asked, InlinePlanner, PlanAsker, Planner, PlanTicket, Reply
 from daemon.cycle.records import CycleRecord, CycleRecords, PassDone, Tracking
@@ -280,7 +280,7 @@ class WorkCycle:
                 raise JobError("BAD_PHASE", f"the pass is {segment}: its depth no longer applies; end_pass lifts it out from here")
             state = self._need_state()
             tip = state.tip_body
-            rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in ARM_JOINTS))
+            rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in kin.FRONT_JOINTS))
             plan, plan_t, depth = self.plan, self.plan_t, float(depth_m)
 
             def work() -> Plan:
@@ -318,7 +318,7 @@ class WorkCycle:
         segment = self.plan.segment_at(self.plan_t)
         open_ = segment == "scooping" and kin.mouth_angle_rad(state.tip_body.phi_rad) > HOLDING_MOUTH_RAD
         if (segment not in ("scooping", "lift") or open_) and "ended_at_s" not in self.plan.info:
-            rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in ARM_JOINTS))
+            rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in kin.FRONT_JOINTS))
             plan, plan_t = self.plan, self.plan_t
 
             def work() -> Plan | None:
@@ -689,12 +689,12 @@ class WorkCycle:
             # the swing has arrived, the bucket over the truck): the reference is not moving,
             # and a rate fed forward there would drive the joints past it
             at_rest = self.plan_t >= plan.duration_s - 1e-9 or plan is self._held_plan
-            for i, name in enumerate(ARM_JOINTS):
+            for i, name in enumerate(kin.FRONT_JOINTS):
                 refs[name] = (float(q[i]), 0.0 if at_rest else float(r[i]) * moving)
                 ways[name] = 0.0 if at_rest else float(r[i])
                 self.hold[name] = float(q[i])
         else:
-            for name in ARM_JOINTS:
+            for name in kin.FRONT_JOINTS:
                 refs[name] = (self.hold[name], 0.0)
         if self.swing.ref.angle_rad is not None and (self.swing.target is not None or "swing" in self.refs):
             refs["swing"] = (self.swing.ref.angle_rad, self.swing.ref.rate_rad_s)

@@ -11,9 +11,9 @@ from types import SimpleNamespace
 
 from daemon.cycle.job import JobError
 from daemon.shared.geometry import frames
+from daemon.shared.geometry.kinematics import FRONT_JOINTS
 from daemon.shared.settings import Settings
 
-ARM_JOINTS = ("boom", "arm", "bucket")
 # Planned poses keep this far inside the supervisor's end-stop margin (joint_limit_margin_rad).
 PLAN_RANGE_MARGIN_RAD = 0.01
 
@@ -29,7 +29,7 @@ def scaled_machine(settings: Settings, share: float):
         spec = getattr(j, n)
         return replace(spec, max_rate_rad_s=share * spec.max_rate_rad_s, min_rad=spec.min_rad + inset, max_rad=spec.max_rad - inset)
 
-    joints = replace(j, **{n: planned(n) for n in ARM_JOINTS})
+    joints = replace(j, **{n: planned(n) for n in FRONT_JOINTS})
     return SimpleNamespace(geometry=settings.geometry, joints=joints)
 
 

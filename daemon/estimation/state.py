@@ -161,8 +161,7 @@ class Estimator:
         m, joints = state.machine, state.joints
         if m is None:
             return [None] * len(rates)
-        names = ("boom", "arm", "bucket", "swing")
-        angles = [[joints[n].angle_rad for n in names] if r is None else [self._ahead(joints, n, r) for n in names]
+        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else [self._ahead(joints, n, r) for n in JOINT_NAMES]
                   for r in rates]
         bodies = [frames.BodyFrame(frames.MachinePose(m.x_m, m.y_m, m.h_m, m.heading_rad, a[3], m.pitch_rad, m.roll_rad),
                                    self.geometry) for a in angles]

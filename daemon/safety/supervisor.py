@@ -79,8 +79,6 @@ class BusHealth:
     failed: str | None = None  # the receive or send error that stopped the bus
 
 
-# The joints whose motion moves the bucket against the design (the swing's sideways).
-DESIGN_JOINTS = ("boom", "arm", "bucket", "swing")
 # Below the design allowance, a joint whose own motion brings the bucket this much closer to
 # (deeper under) the design in the lookahead is stopped (m; a rounding floor, not a margin).
 DEEPER_M = 1e-4
@@ -216,7 +214,7 @@ class Supervisor:
     def _deepening_joints(self, commanded: dict[str, float], predict_clearance: Any) -> list[tuple[str, float]]:
         """The joints whose own commanded motion takes the bucket closer to (deeper under) the
         design than coasting to a stop would, each with the clearance it alone leads to."""
-        moving = [name for name in DESIGN_JOINTS if commanded.get(name, 0.0) != 0.0]
+        moving = [name for name in JOINT_NAMES if commanded.get(name, 0.0) != 0.0]
         # where the present rates coast to with every valve closed, then each joint alone
         base, *alone = predict_clearance([{}] + [{name: commanded[name]} for name in moving])
         if base is None:

@@ -10,6 +10,7 @@ from typing import Callable
 
 import numpy as np
 
+from daemon.shared.settings import JOINT_NAMES
 from sim.view.files import ViewError
 from sim.view.machine import COLOUR_NAMES, TRACK, UNDERCARRIAGE, UP, Model, forward_left, octagon
 
@@ -106,7 +107,7 @@ def build_scene(trace: dict, planned: dict | None = None, design: np.ndarray | N
 
     t = np.asarray(trace["t_s"], dtype=float)
     try:
-        joints = {k: np.asarray(trace["joints"][k], dtype=float) for k in ("boom", "arm", "bucket", "swing")}
+        joints = {k: np.asarray(trace["joints"][k], dtype=float) for k in JOINT_NAMES}
         tip = np.asarray(trace["tip"], dtype=float)
     except (KeyError, TypeError, ValueError) as exc:
         raise ViewError(f"the trace's joints or tip cannot be read ({exc!r})") from exc

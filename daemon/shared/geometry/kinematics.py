@@ -115,7 +115,7 @@ class JointAngles(NamedTuple):
     bucket_rad: float
 
 
-JOINTS = ("boom", "arm", "bucket")
+FRONT_JOINTS = ("boom", "arm", "bucket")  # the front's joints, foot to tip
 
 
 def forward(theta1: float, theta2: float, theta3: float, geometry) -> Pose:
@@ -222,7 +222,7 @@ def _too_near(x_m, z_m, phi_rad, pin_m, geometry) -> str:
 
 def _raise_limit(x_m, z_m, phi_rad, angles, joints) -> None:
     worst = None
-    for name, angle in zip(JOINTS, angles):
+    for name, angle in zip(FRONT_JOINTS, angles):
         joint = getattr(joints, name)
         if angle < joint.min_rad - LIMIT_ROUNDOFF_RAD:
             over, side, limit = joint.min_rad - angle, "min", joint.min_rad
@@ -244,7 +244,7 @@ def _raise_limit(x_m, z_m, phi_rad, angles, joints) -> None:
 
 
 def within_limits(angles, joints, tolerance_rad: float = LIMIT_ROUNDOFF_RAD) -> bool:
-    for name, angle in zip(JOINTS, angles):
+    for name, angle in zip(FRONT_JOINTS, angles):
         joint = getattr(joints, name)
         if not joint.min_rad - tolerance_rad <= angle <= joint.max_rad + tolerance_rad:
             return False
