@@ -302,7 +302,7 @@ class JobTruth:
         if h - d < BUCKET_TRUTH_NEAR_M:  # near the design: the whole bucket, as the simulator has it
             bx, bz, phi = plant.tip_body()
             body = self._bucket.samples_body(bx, bz, phi)
-            p = plant.placement  # the simulated machine stands level: no pitch, no roll
+            p = plant.placement  # its tilt neglected, as ExcavatorPlant.body_to_site does
             frame = BodyFrame(MachinePose(p.x_m, p.y_m, p.h_m, p.heading_rad, plant.joints["swing"].angle_rad),
                               BoomFoot(p.foot_forward_m, p.foot_height_m))
             clear = self._bucket.clearance_site(frame.to_site_array(body)).distance_m

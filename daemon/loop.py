@@ -1,7 +1,7 @@
 """The control tick and its timing statistics.
 
-`ControlTick.step(sensors, commands, t_s)` is the tick itself: a plain function of the
-latest readings, the operator's commands and the time, returning the four valve commands,
+`ControlTick.step(sensors, state, commands, t_s, ...)` is the tick itself: a plain function of
+the latest readings, their estimate, the operator's commands and the time, returning the four valve commands,
 the lifecycle state and the alarms. `Controller` adds the CAN side around it without touching
 a bus: it decodes frames and hands each reading, by one lookup of its type, to the sensor
 cache and the estimator, says when a complete set of joint readings has arrived (the tick's
@@ -41,7 +41,6 @@ from drivers.readings import (
     SlopeReading,
     ValveCommand,
     ValveFlowEstimate,
-    ValveState,
 )
 
 NMT_RETRY_S = 1.0
@@ -110,7 +109,7 @@ class SensorCache:
 
 @dataclass
 class Commands:
-    """What the operator (a script until the Zenoh interface) asks of the machine."""
+    """What the operator (over Zenoh, or a script) asks of the machine this tick."""
 
     enable: bool = False
     setpoints: dict[str, float] = field(default_factory=dict)  # joint -> rad; others hold

@@ -1,6 +1,6 @@
 """The codec configured for one machine: its source addresses and encoder calibration, read
-from the machine settings (`daemon.shared.settings.Settings`, passed in; drivers import no daemon
-code). The daemon and the simulator both build their codec here, so they agree by construction.
+from the machine settings (`daemon.shared.settings.Settings`, passed in; drivers import nothing of
+the daemon but its shared layer). The daemon and the simulator both build their codec here, so they agree by construction.
 """
 
 from __future__ import annotations

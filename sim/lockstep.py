@@ -175,7 +175,7 @@ def run_dig(machine, sim, duration_s: float, *, progress: Callable[[float, str],
     initial_volume = terrain.volume_m3()
     trace: dict = {"t_s": [], "joints": {n: [] for n in JOINT_NAMES}, "tip": [], "planned": [],
                    "phase": [], "soil_force_n": [], "bucket_m3": [], "truck_m3": [], "spilled_m3": [], "removed_m3": [],
-                   "pump_factor": [], "pressure_mpa": {n: [] for n in ("boom", "arm", "bucket")}, "terrain": []}
+                   "pump_factor": [], "pressure_mpa": {n: [] for n in kinematics.FRONT_JOINTS}, "terrain": []}
     commands = {"boom": 0.0, "arm": 0.0, "bucket": 0.0, "swing": 0.0}
     cycle = 0
     phases: list[Phase] = []
@@ -243,7 +243,7 @@ def run_dig(machine, sim, duration_s: float, *, progress: Callable[[float, str],
             trace["spilled_m3"].append(round(led.spilled_m3, 5))
             trace["removed_m3"].append(round(led.removed_m3, 5))
             trace["pump_factor"].append(round(plant.pump_factor, 4))
-            for name in ("boom", "arm", "bucket"):
+            for name in kinematics.FRONT_JOINTS:
                 trace["pressure_mpa"][name].append(round(plant.functions[name].state.inlet_pa / 1e6, 3))
         if record and (k % terrain_every == 0 or k == 1):
             trace["terrain"].append({"t_s": round(plant.t_s, 3), "h": terrain_view(terrain)})

@@ -24,7 +24,6 @@ from drivers.readings import (
     EncoderHeartbeat,
     EncoderReading,
     EstopStatus,
-    FailSafeMode,
     FigureOfMerit,
     GnssHeading,
     GnssPositionData,

@@ -34,7 +34,6 @@ from sim.hydraulics import (
     Spool,
     SwingDrive,
     demand,
-    pump_limit_m3_s,
     tip_force_torques_at,
 )
 from sim.linkage import front_linkages

@@ -22,7 +22,7 @@ loads the cylinders until the pressures reach relief and the machine slows by it
 3.4(2), 3.6). The plant applies P against the bucket tip's direction of motion.
 
 Classes. Seed Table 2 sorts soils into four classes by the dipper coefficient K (its ranges
-kept once, by the controller's planning: `daemon.planning.soil`). K is the bucket fill factor: the share of the heaped capacity a pass brings up,
+kept once, in the shared layer: `daemon.shared.soil.TABLE_2`). K is the bucket fill factor: the share of the heaped capacity a pass brings up,
 a planning figure (the controller sizes each pass by it). The simulated bucket itself holds
 its heaped capacity of loose soil (the rating's 1:1 heap) and spills the rest, so a pass
 planned at K leaves the 1-K margin a real bucket has for a cut a little longer or deeper than

@@ -24,7 +24,6 @@ import argparse
 import asyncio
 import json
 import logging
-import sys
 
 from daemon.cli._common import add_machine_options, add_site_option, load_settings, load_site
 

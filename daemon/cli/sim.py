@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import sys
 
 from daemon.cli._common import add_machine_options, add_site_option, load_settings, load_site
 

@@ -27,8 +27,9 @@ the machine's, run by a phase machine on the control tick.
   scripted operator for a whole job;
 - `report`: the cycle's own account of a job for the run reports, and the planned passes and
   the design written for the 3D view;
-- `settings`: the machine file's ``[cycle]`` table.
+The machine file's ``[cycle]`` table is the shared layer's (`daemon.shared.cycle_settings`).
 
-Everything but `operator` is pure (no clock, no bus); `operator` only reads the tick results.
+Everything but `operator` and `report` is pure (no clock, no bus); `operator` only reads the
+tick results, and `report.write_view_inputs` writes the 3D view's files.
 docs/work-cycle.md is the reference.
 """

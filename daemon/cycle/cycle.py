@@ -253,8 +253,8 @@ class WorkCycle:
                 "remaining_m3": self.remaining_m3}
 
     def set_truck(self, truck: TruckSpec) -> dict:
-        check_request(truck)
         self.asker.refuse_while_planning("set_truck")  # the plan being made may be the way to this truck
+        check_request(truck)
         state = self._need_state()
         point = truck.unloading_point(0, self.cfg.unload_positions)
         d = math.hypot(point[0] - state.pose.x_m, point[1] - state.pose.y_m)

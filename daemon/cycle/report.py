@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from daemon.cycle.phases import MOVING_PHASES
+from daemon.shared.files import write_text_atomic
 
 
 def cycle_report(cycle: Any) -> dict:
@@ -60,7 +61,7 @@ def write_view_inputs(cycle: Any, directory: Path | str, clock: str = "monotonic
     out.mkdir(parents=True, exist_ok=True)
     passes = [{"t_s": p["t_s"], "kind": p["kind"], "cycle": p["cycle"], "points": p["points"]} for p in cycle.planned]
     planned = out / "planned.json"
-    planned.write_text(json.dumps({"v": 1, "clock": clock, "passes": passes}) + "\n", encoding="utf-8")
+    write_text_atomic(planned, json.dumps({"v": 1, "clock": clock, "passes": passes}) + "\n")
     written = [planned]
     design = getattr(cycle.site, "design", None)
     if design is not None:
@@ -75,7 +76,6 @@ def write_view_inputs(cycle: Any, directory: Path | str, clock: str = "monotonic
             tri = tri[ids]
         corners = design.points_xyh[tri]
         path = out / "design.json"
-        path.write_text(json.dumps({"v": 1, "name": design.name, "triangles": np.round(corners, 3).tolist()}) + "\n",
-                        encoding="utf-8")
+        write_text_atomic(path, json.dumps({"v": 1, "name": design.name, "triangles": np.round(corners, 3).tolist()}) + "\n")
         written.append(path)
     return written

@@ -82,8 +82,8 @@ class SiteModel:
     # -- the region ------------------------------------------------------------------------
     def set_region(self, x0_m: float, y0_m: float, azimuth_rad: float, reach_m: float) -> Region:
         """The region dug from a swing centre at (x0, y0) toward `azimuth_rad`: the stretch of
-        the design along that line, looked for out to 2 m beyond the machine's reach (`reach_m`,
-        from the boom foot pin); set as the model's."""
+        the design along that line, looked for from the swing centre out to the machine's reach
+        (`reach_m`) and 2 m more; set as the model's."""
         self.region, self._region_block = self.region_from(x0_m, y0_m, azimuth_rad, reach_m)
         return self.region
 

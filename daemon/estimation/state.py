@@ -19,7 +19,7 @@ from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.shared.geometry import frames
 from daemon.shared.geometry.frames import boom_plane_pitch_rad
-from daemon.shared.geometry.kinematics import Pose, forward, front_points_body_many
+from daemon.shared.geometry.kinematics import FRONT_JOINTS, Pose, forward, front_points_body_many
 from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.readings import (
     EncoderReading,
@@ -124,7 +124,7 @@ class Estimator:
         tilt_known = self.pitch.t_s is not None and self.roll.t_s is not None
         pose = self.pose.estimate(t_s)
         tip_body = tip_site = None
-        if all(n in joints for n in ("boom", "arm", "bucket")):
+        if all(n in joints for n in FRONT_JOINTS):
             tip_body = forward(joints["boom"].angle_rad, joints["arm"].angle_rad, joints["bucket"].angle_rad, self.geometry)
             if pose is not None and "swing" in joints:
                 machine = frames.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, joints["swing"].angle_rad, pitch, roll)
@@ -212,7 +212,7 @@ class Estimator:
             return [None] * len(rates)
         poses = []
         for r in rates:
-            tip = forward(*(self._ahead(joints, n, r) for n in ("boom", "arm", "bucket")), self.geometry)
+            tip = forward(*(self._ahead(joints, n, r) for n in FRONT_JOINTS), self.geometry)
             frame = state.frame
             # the swing too: a bucket swung sideways out of a trench goes through its wall
             swing = self._ahead(joints, "swing", r)

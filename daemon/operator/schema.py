@@ -103,8 +103,6 @@ MAX_OPERATOR_LEASE_MS = 300
 
 # The bounds of the figures, as the work cycle declares them (site points: daemon.shared.geometry.frames).
 DEPTH_MIN_M, DEPTH_MAX_M, _ = closed_range(JobRequest, "depth_m")  # and no deeper than the machine digs
-TIP_ANGLE_MIN_RAD, TIP_ANGLE_MAX_RAD, _ = closed_range(JobRequest, "tip_angle_rad")
-HEADING_MIN_RAD, HEADING_MAX_RAD, _ = closed_range(TruckSpec, "heading_rad")
 # The cycle takes a share of the planned dump rate; the operator sends it in per cent.
 UNLOAD_SPEED_MIN_PCT, UNLOAD_SPEED_MAX_PCT = (round(100.0 * b, 9) for b in closed_range(CycleSettings, "unload_speed")[:2])
 # set_truck's bed keys -> the `TruckSpec` fields they set (height_m: the floor above the ground);

@@ -56,7 +56,7 @@ def telemetry(inbox: OperatorInbox, settings, seq: int) -> dict[str, Any]:
         j = state.joints
         tip = getattr(state, "tip_body", None)  # the estimator's, when it gives one
         site = getattr(state, "tip_site", None)
-        if tip is None and all(n in j for n in ("boom", "arm", "bucket")) and settings is not None:
+        if tip is None and all(n in j for n in kinematics.FRONT_JOINTS) and settings is not None:
             tip = kinematics.forward(j["boom"].angle_rad, j["arm"].angle_rad, j["bucket"].angle_rad, settings.geometry)
         if tip is not None:
             out["tip_body"] = {"x_m": tip.x_m, "z_m": tip.z_m, "phi_rad": tip.phi_rad}

@@ -20,6 +20,8 @@ def write_atomic(path: Path | str, write: Callable[[str], None], *, mode: int | 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = str(path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
+        if mode is not None:  # nobody reads the content before its mode is set
+            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
         write(tmp)
         if mode is not None:
             os.chmod(tmp, mode)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.shared.files import write_atomic
+from daemon.shared.files import write_text_atomic
 from sim.view.machine import COLOUR_NAMES, COLOURS, fourbar_pins, machine_model, struts
 from sim.view.scene import (
     DESIGN_RGBA,
@@ -105,7 +105,7 @@ def replay_html(trace: dict | Scene, path: Path | str, planned: dict | None = No
     page = _asset("replay.html").replace("__STYLE__", _asset("replay.css")).replace("__PAGE__", _asset("replay_page.js"))
     html = page.replace("__DATA__", data).replace("__LIB__", _asset("replay_lib.js")).replace("__START_T__", repr(float(scene.t[start])))
     path = Path(path)
-    write_atomic(path, lambda tmp: Path(tmp).write_text(html, encoding="utf-8"))
+    write_text_atomic(path, html)
     return path
 
 

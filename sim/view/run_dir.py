@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Callable
 
-from daemon.shared.files import write_atomic
+from daemon.shared.files import write_text_atomic
 from sim.view.files import ViewError, load_design, load_planned, load_trace
 from sim.view.replay import replay_html
 from sim.view.scene import build_scene
@@ -18,7 +18,7 @@ def write_run(run_dir: Path | str, summary: dict, trace: dict, progress: Callabl
     """run.json, trace.json, snapshot.png and replay.html into `run_dir`."""
     out = Path(run_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "run.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n", encoding="utf-8"))
+    write_text_atomic(out / "run.json", json.dumps(summary, indent=2, sort_keys=True) + "\n")
     return write_replay(out, trace, progress=progress)
 
 
@@ -28,7 +28,7 @@ def write_replay(run_dir: Path | str, trace: dict, progress: Callable[[float], N
     design.json drawn when present)."""
     out = Path(run_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "trace.json", lambda tmp: Path(tmp).write_text(json.dumps(trace, separators=(",", ":")), encoding="utf-8"))
+    write_text_atomic(out / "trace.json", json.dumps(trace, separators=(",", ":")))
     paths = {"trace": out / "trace.json"}
     paths.update(render_run(out, trace, t_s=t_s, progress=progress))
     return paths

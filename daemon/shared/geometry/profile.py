@@ -27,11 +27,11 @@ from daemon.shared.errors import BackhoeError
 FLAT_HALF_WIDTH_M = 60.0
 
 
-
 class ProfileError(BackhoeError):
     """A terrain or design polyline that cannot be used (bad file, x not increasing)."""
 
     exit_status = 2
+
 
 class Polyline:
     """z(x) through points with strictly increasing x; flat beyond the ends."""

@@ -2,7 +2,7 @@
  * against and the fallback where this module is not built: the same arithmetic, in the same
  * order, built with -ffp-contract=off so that no multiply-add is fused and both round alike.
  *
- * Design protection (daemon/product_model/protection.py): the signed distance of bucket
+ * Design protection (daemon/shared/product_model/protection.py): the signed distance of bucket
  * samples to a patch of the design TIN.
  *
  * clearances(points, features, K, group_size, within, inside_eps): groups of local points.
@@ -17,7 +17,7 @@
  *              when none has design under it), how many have none, and the point (local).
  *
  * sweep_sample(lowest, ni, nj, x0, y0, cell, previous, sample): the terrain's sweep
- * (daemon/product_model/terrain.py, EdgeSweep.add): one sample of the cutting edge, two
+ * (daemon/shared/product_model/terrain.py, EdgeSweep.add): one sample of the cutting edge, two
  * float64 (left and right end, site X, Y, H) each, rastered into `lowest` (a writable float64
  * buffer, one per cell of the ni x nj grid, +inf where nothing swept yet): the two triangles
  * from the previous sample (None for the first) and the cells under the edge itself, each
