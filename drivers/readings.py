@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Protocol, TypeAlias
 
+from daemon.shared.settings import FIX_NAMES
+
 NAN = float("nan")
 
 VALVE_NAMES: Mapping[int, str] = {1: "boom", 2: "arm", 3: "bucket", 4: "swing"}
@@ -122,6 +124,20 @@ class GnssMethod(IntEnum):
     ESTIMATED = 6
     MANUAL = 7
     SIMULATE = 8
+
+
+# The settings' fix names (daemon.shared.settings.FIX_NAMES) and the fix methods: the rank in
+# that list each method counts as (what a fix needs, for the controller), and the method a
+# receiver reports for each name (the first method of its rank, for the simulator).
+FIX_RANK = {
+    GnssMethod.NO_GNSS: 0,
+    GnssMethod.GNSS_FIX: 1,
+    GnssMethod.DGNSS: 2,
+    GnssMethod.PRECISE_GNSS: 2,
+    GnssMethod.RTK_FLOAT: 3,
+    GnssMethod.RTK_FIXED: 4,
+}
+FIX_METHOD = {name: next(m for m, r in FIX_RANK.items() if r == rank) for rank, name in enumerate(FIX_NAMES)}
 
 
 class EstopState(IntEnum):

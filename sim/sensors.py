@@ -14,14 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.shared.settings import FIX_NAMES
 from drivers.codec import Codec
 from drivers.frames import Frame
-from drivers.readings import EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
+from drivers.readings import FIX_METHOD, EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
 
-# The fix method the receiver reports for each of the settings' fix names, in their order.
-FIX_METHOD = dict(zip(FIX_NAMES, (GnssMethod.NO_GNSS, GnssMethod.GNSS_FIX, GnssMethod.DGNSS, GnssMethod.RTK_FLOAT,
-                                  GnssMethod.RTK_FIXED), strict=True))
 
 
 # Position noise (1 sigma, horizontal and vertical, m) of the receiver's fix types when the

@@ -304,7 +304,7 @@ def rate_lines(sources: dict[str, Heard], listen_s: float) -> list[Line]:
 
 def state_lines(settings: Any, sources: dict[str, Heard], codec: Any) -> list[Line]:
     """GNSS fix, valve nodes, inclinometer quality, e-stop and encoder NMT state, drops."""
-    from daemon.estimation.pose import FIX_RANK
+    from drivers.readings import FIX_RANK
     from daemon.shared.settings import FIX_NAMES
     from drivers.readings import EstopState, FailSafeMode, FigureOfMerit, LimitStatus, NmtState, RadioLink, ValveState
 

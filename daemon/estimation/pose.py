@@ -26,21 +26,11 @@ from filterpy.kalman import KalmanFilter
 
 from daemon.shared.geometry import frames, geodesy
 from daemon.shared.settings import FIX_NAMES, Settings, SiteSettings
-from drivers.readings import GnssHeading, GnssMethod, GnssPositionData, GnssRapidPosition
+from drivers.readings import FIX_RANK, GnssHeading, GnssMethod, GnssPositionData, GnssRapidPosition
 
 CHI2_3DOF_999 = 16.266
 CHI2_1DOF_999 = 10.828
 TWO_PI = 2.0 * math.pi
-
-# Fix methods of NMEA 2000 (129029) in the order of FIX_NAMES: what each settings name needs.
-FIX_RANK = {
-    GnssMethod.NO_GNSS: 0,
-    GnssMethod.GNSS_FIX: 1,
-    GnssMethod.DGNSS: 2,
-    GnssMethod.PRECISE_GNSS: 2,
-    GnssMethod.RTK_FLOAT: 3,
-    GnssMethod.RTK_FIXED: 4,
-}
 
 
 def settled_height_std_m(settings: Settings, period_s: float) -> float:

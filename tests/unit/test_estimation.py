@@ -158,3 +158,13 @@ def test_the_stopping_distance_is_the_run_on_then_the_braking_worked_by_hand():
     assert stopping_distance_rad(-1.1, 0.2, 0.8) == pytest.approx(-(0.22 + 0.75625), abs=1e-12)
     assert stopping_distance_rad(0.0, 0.2, 0.8) == 0.0
     assert stopping_distance_rad(0.5, 0.0, 2.0) == pytest.approx(0.5 * 0.25 / 2.0, abs=1e-12)  # v t / 2, t = v / a
+
+
+def test_each_fix_name_is_reported_as_a_method_that_counts_as_that_name():
+    """The simulator reports FIX_METHOD[name]; the controller ranks it by FIX_RANK: every
+    settings fix name comes back as itself, and DGNSS and precise GNSS count alike."""
+    from daemon.shared.settings import FIX_NAMES
+    from drivers.readings import FIX_METHOD, FIX_RANK, GnssMethod
+
+    assert [FIX_NAMES[FIX_RANK[FIX_METHOD[name]]] for name in FIX_NAMES] == list(FIX_NAMES)
+    assert FIX_RANK[GnssMethod.PRECISE_GNSS] == FIX_RANK[GnssMethod.DGNSS]
