@@ -158,9 +158,15 @@ static void group_init(Group *g)
     g->uncovered = 0;
 }
 
-static PyObject *group_value(const Group *g)
+/* The group's result as the list's item i: (signed, dv, sample, uncovered, x, y, h); -1 with
+ * an exception set when it cannot be built. */
+static int group_store(PyObject *list, Py_ssize_t i, const Group *g)
 {
-    return Py_BuildValue("(ddnnddd)", g->signed_m, g->dv_m, g->sample, g->uncovered, g->x, g->y, g->h);
+    PyObject *item = Py_BuildValue("(ddnnddd)", g->signed_m, g->dv_m, g->sample, g->uncovered, g->x, g->y, g->h);
+    if (item == NULL)
+        return -1;
+    PyList_SET_ITEM(list, i, item);
+    return 0;
 }
 
 /* clearances(points, features, K, group_size, within, eps): groups of given local points. */
@@ -188,15 +194,13 @@ static PyObject *clearances(PyObject *self, PyObject *args)
     for (g = 0; g < groups; g++) {
         const double *p = (const double *)pts.buf + 3 * g * group;
         Group r;
-        PyObject *item;
         group_init(&r);
         for (i = 0; i < group; i++)
             group_add(&r, i, &t, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
-        if ((item = group_value(&r)) == NULL) {
+        if (group_store(out, g, &r) < 0) {
             Py_CLEAR(out);
             goto done;
         }
-        PyList_SET_ITEM(out, g, item);
     }
 done:
     PyBuffer_Release(&pts);
@@ -236,7 +240,6 @@ static PyObject *pose_clearances(PyObject *self, PyObject *args)
         const double *al = (const double *)along.buf, *ac = (const double *)across.buf;
         double a = q[14] + Py_MATH_PI - bottom_offset, ca = cos(a), sa = sin(a);
         Group r;
-        PyObject *item;
         group_init(&r);
         for (i = 0; i < n; i++) {
             double bx = q[12] + al[i] * ca, by = ac[i], bz = q[13] + al[i] * sa;
@@ -245,11 +248,10 @@ static PyObject *pose_clearances(PyObject *self, PyObject *args)
             double h = q[2] + bx * q[5] + by * q[8] + bz * q[11];
             group_add(&r, i, &t, x - ox, y - oy, h);
         }
-        if ((item = group_value(&r)) == NULL) {
+        if (group_store(out, j, &r) < 0) {
             Py_CLEAR(out);
             goto done;
         }
-        PyList_SET_ITEM(out, j, item);
     }
 done:
     PyBuffer_Release(&poses);
