@@ -78,6 +78,8 @@ E_STATE = "E_STATE"  # valid command, wrong moment (e.g. start before select_pat
 E_UNREACHABLE = "E_UNREACHABLE"  # a point outside the machine's reach from where it stands
 E_NOT_AVAILABLE = "E_NOT_AVAILABLE"  # a query whose data the daemon does not have yet
 E_NO_TICK = "E_NO_TICK"  # the control loop did not take a job command in time; nothing changed
+E_TOO_LARGE = "E_TOO_LARGE"  # a payload over MAX_PAYLOAD_BYTES, refused before it is read
+E_RATE_LIMITED = "E_RATE_LIMITED"  # more commands (or queries) a second than the machine takes; nothing changed
 E_INTERNAL = "E_INTERNAL"  # a bug in the daemon; the command changed nothing
 ERROR_CODES = (
     E_INVALID,
@@ -90,11 +92,15 @@ ERROR_CODES = (
     E_UNREACHABLE,
     E_NOT_AVAILABLE,
     E_NO_TICK,
+    E_TOO_LARGE,
+    E_RATE_LIMITED,
     E_INTERNAL,
 )
+MAX_PAYLOAD_BYTES = 16384
 
 OPERATOR_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # one Zenoh key chunk, no wildcards
 MACHINE_ID = OPERATOR_ID
+SESSION_ID = OPERATOR_ID  # a client's name for one of its sessions (the Python client: its Zenoh id)
 
 # The deadman's budget (issue 9): HOLD within 0.5 s of the token going. An operator's Zenoh
 # lease must leave room for the router and the daemon inside it.
@@ -291,7 +297,7 @@ class Request:
 
 ENVELOPE_KEYS = ("v", "operator")
 ARG_KEYS: dict[str, tuple[str, ...]] = {
-    "enable": ("takeover", "lease_ms"),
+    "enable": ("takeover", "lease_ms", "session"),
     "disable": (),
     "select_pattern": ("mode", "start", "depth_m", "soil", "tip_angle_rad", "advance"),
     "set_depth": ("depth_m",),
@@ -324,14 +330,18 @@ def parse_json(payload: bytes | str | None, where: str) -> dict[str, Any]:
     return obj
 
 
-def parse_request(verb: str, payload: bytes | str | None, limits: Limits) -> Request:
-    """Validate a command's envelope and arguments (not the machine state: see the inbox)."""
+def parse_request(verb: str, payload: bytes | str | None, limits: Limits, operator_id: str | None = None) -> Request:
+    """Validate a command's envelope and arguments (not the machine state: see the inbox).
+    `operator_id` is the operator of the command's key; the payload's "operator" may be left
+    out, and must be the same when given. None: the legacy key, the payload's "operator"."""
     if verb not in VERBS:
         raise CommandError(E_UNKNOWN_VERB, f"cmd/{verb}: unknown verb (known: {', '.join(VERBS)})")
     obj = parse_json(payload, f"cmd/{verb}")
-    operator = obj.get("operator")
-    if not isinstance(operator, str) or not OPERATOR_ID.match(operator):
+    operator = obj.get("operator", operator_id)
+    if not isinstance(operator, str) or not OPERATOR_ID.fullmatch(operator):
         raise CommandError(E_INVALID, f'cmd/{verb}: "operator" must be the operator id (1-64 of A-Z a-z 0-9 _ -)')
+    if operator_id is not None and operator != operator_id:
+        raise CommandError(E_INVALID, f'cmd/{verb}: "operator": {operator!r} is not the operator of the key ({operator_id})')
     _no_unknown(obj, ENVELOPE_KEYS + ARG_KEYS[verb], f"cmd/{verb}")
     args = {k: v for k, v in obj.items() if k not in ENVELOPE_KEYS}
     return Request(verb, operator, validate_args(verb, args, limits))
@@ -341,6 +351,11 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
     """The typed, range-checked arguments of `verb` (defaults filled in)."""
     if verb == "enable":
         out: dict[str, Any] = {"takeover": _bool(args, "takeover", verb, False)}
+        session = args.get("session")
+        if session is not None:
+            if not isinstance(session, str) or not SESSION_ID.fullmatch(session):
+                raise CommandError(E_INVALID, f"{_where(verb, 'session')} must be a session id (1-64 of A-Z a-z 0-9 _ -)")
+            out["session"] = session
         # The client's declared Zenoh lease: a longer one would let the deadman take longer
         # than its budget. Optional because the daemon cannot see the lease itself.
         lease = _number(args, "lease_ms", verb, 1, MAX_OPERATOR_LEASE_MS, "ms", required=False)
