@@ -6,10 +6,12 @@ view of one machine (lifecycle, phase, joints, tip, alarms). A command prints it
 (``--json`` for the raw JSON) and exits 0; a refused one prints ``backhoe: error: CODE:
 message`` on stderr and exits 3 (4 when no machine answered).
 
-The deadman: every command declares the operator's liveliness token for as long as it
-runs, so the machine sees who sends it. A one-shot command exits at once, and with it its
-token: keep ``backhoe op watch --operator-id ID`` running (it holds the token while it runs)
-in a terminal of its own, or the machine goes to HOLD when the command exits.
+The deadman: every command runs an operator session (its liveliness token and its
+heartbeat) for as long as it runs, so the machine sees a live session of the operator who
+sends it. A one-shot command exits at once, and with it its session: keep ``backhoe op watch
+--operator-id ID`` running in a terminal of its own; a one-shot ``backhoe op enable`` then
+binds control to the watch's session (the longest-live other session of the operator), and
+without one to its own, so that the machine holds when the command exits.
 """
 
 from __future__ import annotations
@@ -165,7 +167,10 @@ def _run(args) -> int:
 
     try:
         with _client(args, operator=True) as client:
-            reply = client.command(args.verb_name, **_arguments(args))
+            arguments = _arguments(args)
+            if args.verb_name == "enable":
+                arguments["session"] = _deadman_session(client)
+            reply = client.command(args.verb_name, **arguments)
     except (CommandError, OperatorLinkError) as exc:
         return _fail(exc)
     if args.json:
@@ -181,6 +186,20 @@ def _run(args) -> int:
                   f"moved {_fmt(cycle['moved_m3'], '.2f')} m3  remaining {_fmt(cycle['remaining_m3'], '.2f')} m3"
                   + (f"  ({cycle['message']})" if cycle.get("message") else ""))
     return 0
+
+
+def _deadman_session(client) -> str:
+    """The session a one-shot `enable` binds control to: the operator's longest-live other
+    session (a `backhoe op watch` holding the deadman), else this one, which ends with the
+    command (the machine then holds: said on stderr)."""
+    sessions = client.query("status")["data"].get("sessions", {}).get(client.operator_id, [])
+    others = [s for s in sessions if s != client.session_id]
+    if others:
+        print(f"backhoe: the deadman is held by session {others[0]} of {client.operator_id} (backhoe op watch)", file=sys.stderr)
+        return others[0]
+    print(f"backhoe: no other live session of {client.operator_id}: the deadman ends with this command and the "
+          "machine holds; run `backhoe op watch` to hold it", file=sys.stderr)
+    return client.session_id
 
 
 def _query(args) -> int:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 import time
 from typing import Any, Callable
 
@@ -13,7 +14,8 @@ import zenoh
 
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
-from daemon.operator.session import keys, open_session
+from daemon.operator.presence import HEARTBEAT_PERIOD_S
+from daemon.operator.session import keys, open_session, operator_keys
 
 log = logging.getLogger("backhoe.operator")
 
@@ -23,11 +25,14 @@ E_NO_REPLY = "E_NO_REPLY"  # client side only: no machine answered within the ti
 class OperatorClient:
     """An operator (or viewer) of one machine: the `backhoe op` CLI, tests and benchmark.
 
-    `connect()` opens the session of `conf` (an operator's: `session_config(...,
-    lease_ms=schema.MAX_OPERATOR_LEASE_MS)`) and, for an operator, declares the liveliness
-    token and waits until the machine sees it; `command(verb,
-    **args)` returns the ok reply or raises `CommandError` (codes of `schema`, plus
-    E_NO_REPLY when no machine answered: absent, or the ACL denied it).
+    `connect()` opens the session of `conf` and, for an operator, declares the session's
+    liveliness token, starts its heartbeat (a put every HEARTBEAT_PERIOD_S on a thread of its
+    own: the deadman the machine times) and waits until the machine sees the session live;
+    `session_id` is the session's name in its keys (its Zenoh id). `command(verb, **args)`
+    sends the command on ``op/<operator_id>/cmd/<verb>`` and returns the ok reply or raises
+    `CommandError` (codes of `schema`, plus E_NO_REPLY when no machine answered: absent, or
+    the ACL denied it); `enable` names this session as the one holding the deadman unless
+    `session` is given.
     """
 
     def __init__(self, conf: zenoh.Config, machine_id: str, operator_id: str | None, timeout_s: float = 5.0):
@@ -37,8 +42,12 @@ class OperatorClient:
         self.timeout_s = timeout_s
         self.keys = keys(machine_id)
         self.session: zenoh.Session | None = None
+        self.session_id: str | None = None
         self.token = None
         self._subs: list[Any] = []
+        self._beat_stop = threading.Event()
+        self._beat_thread: threading.Thread | None = None
+        self.beats = 0
 
     def __enter__(self) -> "OperatorClient":
         self.connect()
@@ -49,17 +58,42 @@ class OperatorClient:
 
     def connect(self, wait_seen: bool = True) -> None:
         self.session = open_session(self.conf)
+        self.session_id = str(self.session.zid())
         if self.operator_id is not None:
-            self.token = self.session.liveliness().declare_token(f"{self.keys['base']}/operator/{self.operator_id}")
+            own = operator_keys(self.machine_id, self.operator_id, self.session_id)
+            self.token = self.session.liveliness().declare_token(own["session"])
+            publisher = self.session.declare_publisher(own["heartbeat"])
+            self._beat_thread = threading.Thread(target=self._beat, args=(publisher,), daemon=True,
+                                                 name=f"backhoe-op-heartbeat-{self.operator_id}")
+            self._beat_thread.start()
             if wait_seen:
                 self.wait_seen()
 
+    def _beat(self, publisher) -> None:
+        """The heartbeat: a put every HEARTBEAT_PERIOD_S, on time (no burst after a stall)."""
+        t_next = time.monotonic()
+        try:
+            while not self._beat_stop.is_set():
+                publisher.put(json.dumps({"v": schema.VERSION, "seq": self.beats}))
+                self.beats += 1
+                t_next = max(t_next + HEARTBEAT_PERIOD_S, time.monotonic())
+                self._beat_stop.wait(t_next - time.monotonic())
+        except Exception:  # the session closed under it
+            if not self._beat_stop.is_set():
+                log.exception("heartbeat stopped")
+        finally:
+            try:
+                publisher.undeclare()
+            except Exception:
+                pass
+
     def wait_seen(self, timeout_s: float | None = None) -> None:
-        """Until the machine's status lists this operator's token (or E_NO_DEADMAN)."""
+        """Until the machine's status lists this session live (or E_NO_DEADMAN)."""
         deadline = time.monotonic() + (timeout_s or self.timeout_s)
         while True:
             try:
-                if self.operator_id in self.query("status", timeout_s=min(2.0, self.timeout_s))["data"]["operators"]:
+                sessions = self.query("status", timeout_s=min(2.0, self.timeout_s))["data"].get("sessions", {})
+                if self.session_id in sessions.get(self.operator_id, ()):
                     return
             except CommandError as exc:
                 if exc.code not in (E_NO_REPLY,) or time.monotonic() > deadline:
@@ -69,6 +103,10 @@ class OperatorClient:
             time.sleep(0.02)
 
     def close(self) -> None:
+        self._beat_stop.set()
+        if self._beat_thread is not None:
+            self._beat_thread.join(2.0)
+            self._beat_thread = None
         for sub in self._subs:
             try:
                 sub.undeclare()
@@ -98,8 +136,11 @@ class OperatorClient:
         raise CommandError(E_NO_REPLY, f"{key}: no reply within {timeout:g} s (machine absent, or not allowed by the ACL)")
 
     def command(self, verb: str, timeout_s: float | None = None, **args: Any) -> dict[str, Any]:
+        if verb == "enable" and "session" not in args and self.session_id is not None:
+            args["session"] = self.session_id
         body = {"v": schema.VERSION, "operator": self.operator_id or "", **args}
-        reply = self._get(f"{self.keys['base']}/cmd/{verb}", json.dumps(body), timeout_s)
+        own = operator_keys(self.machine_id, self.operator_id or "", self.session_id or "")
+        reply = self._get(f"{own['cmd']}/{verb}", json.dumps(body), timeout_s)
         return _checked(reply)
 
     def query(self, name: str, timeout_s: float | None = None, params: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -1,16 +1,20 @@
 """The operator's intent, control and deadman as the control tick reads them: `OperatorInbox`.
 
 Zenoh-free (the import contract "The operator's inbox and telemetry import no Zenoh, not even
-indirectly" holds it so): fed by `handle_command(verb, payload)` and `token_appeared` /
-`token_gone(operator_id)` from whatever thread, read by the `Controller` as a `CommandSource`
+indirectly" holds it so): fed by `handle_command(verb, payload, operator_id)`, `token(operator_id,
+session_id, present)` and `heartbeat(operator_id, session_id)` from whatever thread, read by
+the `Controller` as a `CommandSource`
 (`commands()`, every tick); `daemon.operator.server.ZenohOperator` puts it on a Zenoh
 session. The handlers take the inbox lock for microseconds and never block on the control
 loop, and the tick reads an immutable snapshot, so neither waits on the other. With a work
 cycle wired, the job verbs are handed to the tick, which applies them to the cycle (see
 `OperatorInbox`).
 
-One operator holds control; when its liveliness token goes (process killed, link cut,
-process frozen past its lease) the next `commands()` asks for HOLD.
+One operator session holds control (`daemon.operator.presence`); when its liveliness token
+goes (process killed) or its heartbeat is late (frozen, link cut, whatever its lease), the
+next `commands()` asks for HOLD. Latches (an operator's e-stop, the lifecycle's FAULT or
+ESTOP) are handed to `latch_sink` to be kept over a restart, and a restored one comes up
+latched.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ from typing import Any, Callable
 
 from daemon.loop import Commands, CommandSource, TickResult
 from daemon.operator import schema, work
+from daemon.operator.guard import COMMAND_BURST, COMMAND_RATE_PER_S, RateLimiter, RefusalLog
+from daemon.operator.presence import HEARTBEAT_TIMEOUT_S, Presence
 from daemon.operator.queries import TerrainSnapshot
 from daemon.operator.schema import CommandError, Limits, MachinePosition
 
@@ -44,6 +50,8 @@ APPLY_TIMEOUT_S = 2.0
 TICK_APPLY_LIMIT_S = 30.0
 FAST_CYCLE_VERBS = ("start", "stop", "set_unload_speed")  # flags only, applied under the lock
 VIEW_PERIOD_S = 0.05  # the cycle's state for telemetry is taken this often (tick clock)
+MAX_PENDING = 16  # job verbs waiting for the tick at once; more are refused E_RATE_LIMITED
+LATCHED = ("FAULT", "ESTOP")
 
 
 @dataclass
@@ -102,8 +110,10 @@ class _Pending:
 class OperatorInbox:
     """The latest operator intent, control and deadman; a `CommandSource`.
 
-    `handle_command(verb, payload)` validates and applies one command and returns its reply
-    (a dict); `token_appeared/token_gone(operator_id)` follow the liveliness tokens;
+    `handle_command(verb, payload, operator_id)` admits (the rate limit), validates and
+    applies one command as that operator and returns its reply (a dict); `token(operator_id,
+    session_id, present)` and `heartbeat(operator_id, session_id)` follow the sessions
+    (`presence`);
     `commands(result, t_s)` is called by the controller every tick. `motion`, when given, is
     the CommandSource whose setpoints drive the machine while the operator's run state is
     "running" (the scripted moves of `backhoe run --moves`); without it the run state is
@@ -120,24 +130,42 @@ class OperatorInbox:
     (run idle, the pattern to be selected again) when the cycle ends it (job done, pass
     aborted), and a cycle still started when the operator's work is idle (disable, estop,
     reset) is stopped, so that nothing moves later without a new `start`.
+
+    `restored_latch` is a latch kept over a restart (`latch_record`'s dict, or None): the
+    inbox comes up with its e-stop latched, saying so, until a `reset`. `latch_sink(record)`
+    (record or None) is called, from whatever thread, when a latch is set (an operator's
+    e-stop before its reply; the lifecycle entering FAULT or ESTOP) and with None when the
+    lifecycle has left it after a reset; it must return at once (the service's writer keeps
+    the file off the tick).
     """
 
     def __init__(self, machine_id: str, limits: Limits, motion: CommandSource | None = None,
-                 clock: Callable[[], float] = time.monotonic, cycle: Any = None):
+                 clock: Callable[[], float] = time.monotonic, cycle: Any = None,
+                 restored_latch: dict[str, Any] | None = None,
+                 latch_sink: Callable[[dict[str, Any] | None], None] | None = None):
         self.machine_id = machine_id
         self.limits = limits
         self.motion = motion
         self.cycle = cycle
         self.clock = clock
         self._lock = threading.Lock()
-        self._alive: dict[str, float] = {}  # operator id -> when its token appeared
+        self.presence = Presence(clock)
+        self.rate = RateLimiter(COMMAND_RATE_PER_S, COMMAND_BURST, clock)
+        self.refusals = RefusalLog(log, clock)
+        self.latch_sink = latch_sink
         self._controller: str | None = None
+        self._controller_session: str | None = None  # the session whose deadman holds control
         self._enabled = False
         self._run = "idle"
         self._hold_reason = ""  # non-empty: HOLD requested (pause, deadman, takeover)
         self._deadman_lost = False
         self._estop = False
         self._estop_reason = ""
+        self.restored_latch = restored_latch
+        if restored_latch is not None:
+            self._estop = True
+            self._estop_reason = (f"latched before the restart: {restored_latch.get('kind', 'estop')} "
+                                  f"({restored_latch.get('reason') or 'no reason given'}); reset to clear")
         self._intent: dict[str, Any] = {"pattern": None, "depth_m": None, "truck": None, "unload_speed_pct": 100.0}
         self._reset_until_s = -math.inf
         self._resume_until_s = -math.inf
@@ -162,6 +190,8 @@ class OperatorInbox:
         if cycle is not None:
             self._publish_cycle(None, force=True)
         self._snap = self._build_snapshot()
+        if restored_latch is not None:
+            self._event("latch_restored", {"latch": dict(restored_latch), "estop_reason": self._estop_reason})
 
     # -- the tick side ------------------------------------------------------------------
 
@@ -173,9 +203,14 @@ class OperatorInbox:
             life = result.lifecycle.value
             if life != self._last_lifecycle:
                 self._event("lifecycle", {"from": self._last_lifecycle, "to": life, "alarm": result.alarm})
+                self._follow_latch(self._last_lifecycle, life, result.alarm)
                 self._last_lifecycle = life
             if result.alarm:
                 self._event("alarm", {"text": result.alarm})
+        controller, session = self._controller, self._controller_session
+        if controller is not None and not self._deadman_lost and not self.presence.live(controller, session):
+            self._lose_deadman(controller, session, "its heartbeat is late" if self.presence.has_token(controller, session)
+                               else "its liveliness token went")
         if self.cycle is not None:
             self._take_pending(t_s)
             self._follow_cycle(t_s)
@@ -333,35 +368,96 @@ class OperatorInbox:
 
     # -- the liveliness side -------------------------------------------------------------
 
-    def token_appeared(self, operator_id: str) -> None:
-        with self._lock:
-            self._alive[operator_id] = self.clock()
-        self._event("operator_joined", {"operator": operator_id})
+    def heartbeat(self, operator_id: str, session_id: str) -> None:
+        """A heartbeat of an operator session (timed on the inbox's clock)."""
+        self.presence.heartbeat(operator_id, session_id)
 
-    def token_gone(self, operator_id: str) -> None:
-        with self._lock:
-            self._alive.pop(operator_id, None)
-            lost = operator_id == self._controller
-            if lost:
-                self._deadman_lost = True
-                self.t_deadman_lost_s = self.clock()
-                self.t_hold_seen_s = None
-                if self._run == "running":
-                    self._run = "paused"
-                self._hold_reason = f"deadman: controlling operator {operator_id}'s liveliness token went"
-                self._snap = self._build_snapshot()
-        self._event("operator_left", {"operator": operator_id, "was_controller": lost})
+    def token(self, operator_id: str, session_id: str, present: bool) -> None:
+        """An operator session's liveliness token appeared (`present`) or went."""
+        changed = self.presence.token(operator_id, session_id, present)
+        if present:
+            if changed:
+                self._event("operator_joined", {"operator": operator_id})
+            return
+        lost = (operator_id, session_id) == (self._controller, self._controller_session) and not self._deadman_lost
+        if changed:
+            self._event("operator_left", {"operator": operator_id, "was_controller": operator_id == self._controller})
         if lost:
-            log.warning("deadman: operator %s gone; HOLD requested", operator_id)
-            self._event("deadman", {"operator": operator_id, "hold": True})
+            self._lose_deadman(operator_id, session_id, "its liveliness token went")
+
+    def _lose_deadman(self, operator_id: str, session_id: str | None, why: str) -> None:
+        """The controlling session is gone: HOLD requested until a live operator acts."""
+        with self._lock:
+            if self._deadman_lost or (operator_id, session_id) != (self._controller, self._controller_session):
+                return
+            self._deadman_lost = True
+            self.t_deadman_lost_s = self.clock()
+            self.t_hold_seen_s = None
+            if self._run == "running":
+                self._run = "paused"
+            self._hold_reason = f"deadman: controlling operator {operator_id}'s session {session_id}: {why}"
+            self._snap = self._build_snapshot()
+        log.warning("deadman: operator %s's session %s: %s; HOLD requested", operator_id, session_id, why)
+        self._event("deadman", {"operator": operator_id, "session": session_id, "reason": why, "hold": True})
+
+    # -- the latches kept over a restart -------------------------------------------------
+
+    def _latch(self, kind: str, reason: str, by: str) -> None:
+        if self.latch_sink is None:
+            return
+        try:
+            self.latch_sink(latch_record(kind, reason, by))
+        except Exception:  # the sink's own failure must not stop an e-stop
+            log.exception("the latch could not be handed over to be kept")
+
+    def _follow_latch(self, before: str | None, life: str, alarm: str | None) -> None:
+        """The lifecycle's FAULT and ESTOP kept over a restart (on the tick: the sink hands
+        the write over); cleared once a reset has brought the lifecycle out of them."""
+        if life in LATCHED and before not in LATCHED:
+            if not (life == "ESTOP" and self._estop):  # an operator's e-stop was kept when it came
+                self._latch("fault" if life == "FAULT" else "estop", alarm or life, "lifecycle")
+        elif before in LATCHED and life not in LATCHED and self.latch_sink is not None:
+            try:
+                self.latch_sink(None)
+            except Exception:
+                log.exception("the cleared latch could not be handed over")
 
     # -- the command side ----------------------------------------------------------------
 
-    def handle_command(self, verb: str, payload: bytes | str | None) -> dict[str, Any]:
-        """Validate and apply one command; the reply (ok or coded error) as a dict. With a
-        work cycle, a job verb waits for the control tick to apply it (see the class)."""
+    def admit(self, operator_id: str | None, verb: str) -> dict[str, Any] | None:
+        """The rate limit of an operator's commands (`estop` is never limited): None when
+        the command may go on, else its refusal (E_RATE_LIMITED, nothing changed)."""
+        if verb == "estop" or operator_id is None or self.rate.allow(operator_id):
+            return None
+        reply = schema.error_reply(schema.E_RATE_LIMITED, f"cmd/{verb}: operator {operator_id} sends more than "
+                                   f"{COMMAND_RATE_PER_S:g} commands a second; nothing changed, ask again later")
+        self._refused(operator_id, verb, reply)
+        return reply
+
+    def handle_command(self, verb: str, payload: bytes | str | None, operator_id: str | None) -> dict[str, Any]:
+        """Admit (`admit`), validate and apply one command as operator `operator_id` (the
+        id in the command's key; None: the legacy key ``cmd/<verb>``, where only `estop` is
+        taken); the reply (ok or coded error) as a dict. With a work cycle, a job verb waits
+        for the control tick to apply it (see the class)."""
+        return self.admit(operator_id, verb) or self.handle_admitted(verb, payload, operator_id)
+
+    def handle_admitted(self, verb: str, payload: bytes | str | None, operator_id: str | None) -> dict[str, Any]:
+        """`handle_command` of a command already admitted."""
+        reply = self._handle(verb, payload, operator_id)
+        if not reply.get("ok"):
+            self._refused(operator_id, verb, reply)
+        return reply
+
+    def _refused(self, operator_id: str | None, verb: str, reply: dict[str, Any]) -> None:
+        err = reply.get("error", {})
+        self.refusals.refused_request(operator_id or "(legacy key)", f"cmd/{verb}", err.get("code", ""), err.get("message", ""))
+
+    def _handle(self, verb: str, payload: bytes | str | None, operator_id: str | None) -> dict[str, Any]:
         try:
-            request = schema.parse_request(verb, payload, self.limits)
+            if operator_id is None and verb != "estop":
+                raise CommandError(schema.E_INVALID, f"cmd/{verb}: commands are sent on backhoe/{self.machine_id}/op/"
+                                   f"<operator_id>/cmd/{verb} since revision 7 (only estop is still taken here)")
+            request = schema.parse_request(verb, payload, self.limits, operator_id=operator_id)
             if self.cycle is not None and verb in work.CYCLE_VERBS:
                 return self._through_tick(request)
             with self._lock:
@@ -374,6 +470,8 @@ class OperatorInbox:
         except Exception as exc:  # a bug must still give a reply, and change nothing
             log.exception("cmd/%s failed", verb)
             return schema.error_reply(schema.E_INTERNAL, f"cmd/{verb}: {type(exc).__name__}: {exc}")
+        if verb == "estop":  # kept over a restart before the reply says it is latched
+            self._latch("estop", self._estop_reason, request.operator_id)
         self._event("command", {"verb": verb, "operator": request.operator_id})
         return schema.ok_reply({
             "verb": verb,
@@ -390,6 +488,9 @@ class OperatorInbox:
             self._check_job_verb(request)  # refuse at once what the inbox can tell
             if self._closed:
                 raise CommandError(schema.E_NO_TICK, f"cmd/{verb}: the daemon is stopping; nothing changed")
+            if len(self._pending) >= MAX_PENDING:
+                raise CommandError(schema.E_RATE_LIMITED, f"cmd/{verb}: {MAX_PENDING} commands already wait for the "
+                                   "control tick; nothing changed, ask again later")
             self._pending.append(pending)
         if not pending.done.wait(APPLY_TIMEOUT_S):
             with self._lock:
@@ -404,13 +505,36 @@ class OperatorInbox:
         return pending.reply
 
     def _check_sender(self, op: str, verb: str) -> None:
-        """The deadman: commands come from an operator whose liveliness token is seen."""
-        if op not in self._alive:
+        """The deadman: commands come from an operator with a live session."""
+        if not self.presence.live_sessions(op):
             raise CommandError(
                 schema.E_NO_DEADMAN,
-                f"cmd/{verb}: no liveliness token backhoe/{self.machine_id}/operator/{op} seen; "
-                "declare it (the deadman) before commanding",
+                f"cmd/{verb}: no live session of operator {op}: declare the liveliness token "
+                f"backhoe/{self.machine_id}/op/{op}/session/<session_id> and put a heartbeat on "
+                f"backhoe/{self.machine_id}/op/{op}/heartbeat/<session_id> at least every "
+                f"{HEARTBEAT_TIMEOUT_S:g} s before commanding",
             )
+
+    def _controller_alive(self) -> bool:
+        """Whether the controlling session holds its deadman (with the lock held)."""
+        return (self._controller is not None and not self._deadman_lost
+                and self.presence.live(self._controller, self._controller_session))
+
+    def _deadman_session(self, op: str, args: dict[str, Any]) -> str:
+        """The session `enable` binds control to: the one it names, or the operator's only
+        live one."""
+        named = args.get("session")
+        live = self.presence.live_sessions(op)
+        if named is not None:
+            if named not in live:
+                raise CommandError(schema.E_NO_DEADMAN, f"enable: session {named} of operator {op} is not live "
+                                   f"(its token and a heartbeat within {HEARTBEAT_TIMEOUT_S:g} s)")
+            return named
+        if len(live) != 1:
+            self._check_sender(op, "enable")
+            raise CommandError(schema.E_INVALID, f"enable: session: required (the session whose heartbeat holds "
+                               f"the deadman): operator {op} has {len(live)} live sessions")
+        return live[0]
 
     def _check_controller(self, op: str, verb: str) -> None:
         if op != self._controller:
@@ -502,32 +626,39 @@ class OperatorInbox:
         """Change the intent for a valid request, or raise CommandError (changing nothing).
         Called with the lock held; returns a sentence for the reply."""
         op, verb, args = req.operator_id, req.verb, req.args
-        latched = self._lifecycle() in ("FAULT", "ESTOP")
+        latched = self._lifecycle() in LATCHED
         if verb == "estop":
-            # Anyone who may send commands may stop the machine, controller or not.
+            # Anyone who may send commands may stop the machine, controller or not, deadman or not.
             self._estop, self._estop_reason = True, args.get("reason") or f"by {op}"
             self._enabled, self._run = False, "idle"
+            self._drop_pattern()
             return f"ESTOP latched ({self._estop_reason}); reset to clear"
         self._check_sender(op, verb)
         if verb == "enable":
+            reset_by = ("the controller, or any live operator once the controller's session has gone"
+                        if self._controller_alive() else "any live operator may")
             if self._estop:
-                raise CommandError(schema.E_STATE, "enable: ESTOP is latched; reset first")
+                raise CommandError(schema.E_STATE, f"enable: ESTOP is latched ({self._estop_reason}); reset first ({reset_by})")
             if latched:
-                raise CommandError(schema.E_STATE, f"enable: machine in {self._lifecycle()}; reset first")
+                raise CommandError(schema.E_STATE, f"enable: machine in {self._lifecycle()}; reset first ({reset_by})")
+            session = self._deadman_session(op, args)
             other = self._controller
             note = ""
             if other is not None and other != op:
-                if other in self._alive and not args["takeover"]:
+                alive = self._controller_alive()
+                if alive and not args["takeover"]:
                     raise CommandError(
                         schema.E_NOT_CONTROLLER,
                         f"enable: operator {other} holds control; send takeover: true to take it",
                     )
-                note = f"took control from {other}" + ("" if other in self._alive else " (its token had gone)")
+                note = f"took control from {other}" + ("" if alive else " (its session had gone)")
                 if self._run == "running":
                     self._run = "paused"
                     self._hold_reason = f"takeover by {op}: resume to continue"
                 self._event("takeover", {"from": other, "to": op})
-            self._controller = op
+            elif other == op and session != self._controller_session and self._controller_session is not None:
+                note = f"enabled; the deadman moved to session {session}"
+            self._controller, self._controller_session = op, session
             self._enabled = True
             if self._deadman_lost:
                 self._deadman_lost = False
@@ -536,20 +667,26 @@ class OperatorInbox:
                 elif self._hold_reason.startswith("deadman"):
                     self._hold_reason = "paused after the deadman: resume to continue"
             return note or "enabled"
-        # reset is the controller's, or anyone's while nobody holds control: a fault latched
-        # before anyone enabled would otherwise stay for good (enable is refused while latched)
-        if verb != "reset" or self._controller is not None:
+        # reset is the controller's, or any live operator's while no live session holds
+        # control: a latch from before anyone enabled, or left by a controller that has gone,
+        # would otherwise stay for good (enable is refused while latched)
+        if verb != "reset" or self._controller_alive():
             self._check_controller(op, verb)
         if verb == "reset":
+            released = self._controller
             self._estop, self._estop_reason = False, ""
             self._deadman_lost, self._hold_reason = False, ""
             self._enabled, self._run = False, "idle"
+            self._controller = self._controller_session = None
+            self._drop_pattern()
             self._reset_until_s = self.clock() + RESET_HOLD_S
-            return "reset offered to the safety supervisor; the machine comes back INACTIVE: enable again"
+            note = f" (control of {released} released)" if released not in (None, op) else ""
+            return f"reset offered to the safety supervisor; the machine comes back INACTIVE: enable again{note}"
         if self._estop:
             raise CommandError(schema.E_STATE, f"cmd/{verb}: ESTOP is latched; reset first")
         if verb == "disable":
             self._enabled, self._run, self._hold_reason = False, "idle", ""
+            self._drop_pattern()
             return "disabled: valves Block"
         if verb in work.CYCLE_VERBS:
             self._check_work(verb, args)
@@ -564,6 +701,9 @@ class OperatorInbox:
                 raise CommandError(schema.E_STATE, f"resume: work is {self._run}, not paused")
             if not self._enabled:
                 raise CommandError(schema.E_STATE, "resume: not enabled")
+            if not self.presence.live(self._controller, self._controller_session):
+                raise CommandError(schema.E_NO_DEADMAN, f"resume: the controlling session {self._controller_session} has gone; "
+                                   "enable from the session that is to hold the deadman, then resume")
             self._deadman_lost = False
             self._hold_reason = ""
             self._resume_until_s = self.clock() + RESET_HOLD_S
@@ -571,6 +711,13 @@ class OperatorInbox:
                 self._run = "running"
             return "resumed"
         raise CommandError(schema.E_UNKNOWN_VERB, f"cmd/{verb}: not handled")  # pragma: no cover
+
+    def _drop_pattern(self) -> None:
+        """The work goes idle without `stop` (estop, reset, disable): a work cycle drops its
+        plan (the tick stops it), so the intent shows no pattern (with the lock held).
+        Without a work cycle the pattern is only stored, and stays."""
+        if self.cycle is not None:
+            self._intent = {**self._intent, "pattern": None}
 
     def cancel_pending(self, why: str) -> None:
         """Refuse every job command still waiting for a tick (the daemon stops)."""
@@ -623,6 +770,7 @@ class OperatorInbox:
 
     def _status_locked(self) -> dict[str, Any]:
         s = self._snap
+        sessions = self.presence.live_operators()
         wired = self.cycle is not None
         return {
             "machine": self.machine_id,
@@ -634,9 +782,11 @@ class OperatorInbox:
             "estop": self._estop,
             "estop_reason": self._estop_reason,
             "controller": self._controller,
-            "operators": sorted(self._alive),
-            "deadman": {"controller_alive": self._controller in self._alive if self._controller else None,
-                        "lost": self._deadman_lost},
+            "operators": sorted(sessions),
+            "sessions": sessions,
+            "deadman": {"controller_alive": self._controller_alive() if self._controller else None,
+                        "lost": self._deadman_lost, "session": self._controller_session,
+                        "heartbeat_timeout_s": HEARTBEAT_TIMEOUT_S},
             "intent": dict(s.intent),
             "commands_accepted": self._seq,
             "work_cycle": wired,
@@ -664,3 +814,8 @@ class OperatorInbox:
     def loads(self) -> dict[str, Any] | None:
         view = self._cycle_view
         return None if view is None else work.loads_view(view, self._last_cycle)
+
+
+def latch_record(kind: str, reason: str, by: str) -> dict[str, Any]:
+    """What is kept of a latch over a restart (the service's latch file holds it)."""
+    return {"kind": kind, "reason": reason, "since_unix_s": time.time(), "by": by}

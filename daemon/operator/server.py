@@ -6,11 +6,18 @@ Owns the key space under ``backhoe/<machine_id>/`` (docs/operator-api.md is the 
 - ``state``: telemetry (`daemon.operator.telemetry`), JSON ``"v": 1``, published at 20 Hz
   by a thread of its own;
 - ``events``: lifecycle changes, alarms, operator and control events, completed cycles;
-- ``cmd/<verb>``: one queryable; every command gets one reply, ok (``reply``) with the
+- ``op/<operator_id>/cmd/<verb>``: one queryable; a command as that operator (the router's
+  ACL binds the id to a login); every command gets one reply, ok (``reply``) with the
   resulting intent, or a coded error (``reply_err``), and an invalid one changes nothing;
+  the legacy ``cmd/<verb>`` takes `estop` only;
 - ``query/<name>``: config and status; design, terrain and records from the product model
   (`daemon.operator.queries`) when the daemon has them;
-- liveliness ``operator/<operator_id>``: the deadman (`daemon.operator.inbox`).
+- ``op/<operator_id>/session/<session_id>`` (liveliness) and
+  ``op/<operator_id>/heartbeat/<session_id>`` (puts): the sessions and their deadman
+  (`daemon.operator.presence`).
+
+A payload is refused by its size before it is read (`schema.MAX_PAYLOAD_BYTES`), a query by
+the rate of its name (`guard`), a command by its operator's (in the inbox).
 
 Zenoh calls back on its own threads: the handlers hand each command to the inbox (job verbs
 that wait for the tick on threads of their own), reply, and release the query.
@@ -30,10 +37,13 @@ import zenoh
 
 from daemon.loop import CommandSource
 from daemon.operator import schema, work
-from daemon.operator.inbox import OperatorInbox
+from daemon.operator.guard import QUERY_BURST, QUERY_RATE_PER_S, RateLimiter
+from daemon.operator.inbox import MAX_PENDING, OperatorInbox
 from daemon.operator.queries import NOT_AVAILABLE, terrain_answer
 from daemon.operator.schema import CommandError, Limits
-from daemon.operator.session import keys, open_session
+from daemon.operator.guard import COMMAND_RATE_PER_S
+from daemon.operator.presence import HEARTBEAT_PERIOD_S, HEARTBEAT_TIMEOUT_S
+from daemon.operator.session import keys, open_session, parse_operator_key
 from daemon.operator.telemetry import telemetry
 
 log = logging.getLogger("backhoe.operator")
@@ -58,8 +68,8 @@ class ZenohOperator(OperatorInbox):
     def __init__(self, settings, conf: zenoh.Config, machine_id: str | None = None,
                  motion: CommandSource | None = None,
                  queries: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] | None = None,
-                 rate_hz: float = TELEMETRY_RATE_HZ, cycle: Any = None):
-        super().__init__(machine_id or settings.machine.id, Limits.from_settings(settings), motion, cycle=cycle)
+                 rate_hz: float = TELEMETRY_RATE_HZ, cycle: Any = None, **latches: Any):
+        super().__init__(machine_id or settings.machine.id, Limits.from_settings(settings), motion, cycle=cycle, **latches)
         self.settings = settings
         self.conf = conf
         self.keys = keys(self.machine_id)
@@ -78,6 +88,9 @@ class ZenohOperator(OperatorInbox):
         # served on threads of their own, so that no Zenoh callback thread waits and every
         # other command (an e-stop above all) is handled the moment it comes.
         self._waiters: concurrent.futures.ThreadPoolExecutor | None = None
+        self._waiting = 0  # job verbs handed to the waiters and not yet replied
+        self._waiting_lock = threading.Lock()
+        self.query_rate = RateLimiter(QUERY_RATE_PER_S, QUERY_BURST, self.clock)
 
     def __enter__(self) -> "ZenohOperator":
         self.start()
@@ -95,9 +108,11 @@ class ZenohOperator(OperatorInbox):
             self._pub_state = s.declare_publisher(self.keys["state"])
             self._pub_events = s.declare_publisher(self.keys["events"])
             self._declared += [self._pub_state, self._pub_events]
-            self._declared.append(s.declare_queryable(self.keys["cmd"], self._on_cmd))
+            self._declared.append(s.declare_queryable(self.keys["op_cmd"], self._on_cmd))
+            self._declared.append(s.declare_queryable(self.keys["legacy_cmd"], self._on_cmd))
             self._declared.append(s.declare_queryable(self.keys["query"], self._on_query))
-            self._declared.append(s.liveliness().declare_subscriber(self.keys["operators"], self._on_token, history=True))
+            self._declared.append(s.declare_subscriber(self.keys["op_heartbeats"], self._on_heartbeat))
+            self._declared.append(s.liveliness().declare_subscriber(self.keys["op_sessions"], self._on_token, history=True))
         except Exception:
             self.close()
             raise
@@ -131,30 +146,55 @@ class ZenohOperator(OperatorInbox):
         try:
             key = str(query.key_expr)
             verb = key.rsplit("/", 1)[-1]
-            payload = query.payload.to_bytes() if query.payload is not None else None
+            parsed = parse_operator_key(key)
+            operator_id = parsed[0] if parsed is not None else None
+            reply = None
             if "*" in key or "$" in key:
                 reply = schema.error_reply(schema.E_UNKNOWN_VERB, f"{key}: commands take one concrete verb, not a wildcard")
-            elif self.cycle is not None and verb in work.CYCLE_VERBS and self._waiters is not None:
-                try:
-                    self._waiters.submit(self._serve_waiting, query, key, verb, payload)
-                    handed = True
-                    return
-                except RuntimeError:  # shutting down
-                    reply = schema.error_reply(schema.E_NO_TICK, f"cmd/{verb}: the daemon is stopping; nothing changed")
+            elif operator_id is not None and not schema.OPERATOR_ID.fullmatch(operator_id):
+                reply = schema.error_reply(schema.E_INVALID, f"{key}: the operator id must be 1-64 of A-Z a-z 0-9 _ -")
             else:
-                reply = self.handle_command(verb, payload)
+                reply = _too_large(query, f"cmd/{verb}") or self.admit(operator_id, verb)
+            if reply is None:
+                payload = query.payload.to_bytes() if query.payload is not None else None
+                if self.cycle is not None and verb in work.CYCLE_VERBS and self._waiters is not None:
+                    reply = self._hand_to_waiter(query, key, verb, payload, operator_id)
+                    handed = reply is None
+                    if handed:
+                        return
+                else:
+                    reply = self.handle_admitted(verb, payload, operator_id)
             self._reply(query, key, reply)
         finally:
             if not handed:
                 query.drop()
 
-    def _serve_waiting(self, query: zenoh.Query, key: str, verb: str, payload: bytes | None) -> None:
+    def _hand_to_waiter(self, query: zenoh.Query, key: str, verb: str, payload: bytes | None,
+                        operator_id: str | None) -> dict[str, Any] | None:
+        """A job verb onto a waiter thread (None), or its refusal when too many wait already
+        or the daemon is stopping."""
+        with self._waiting_lock:
+            if self._waiting >= MAX_PENDING:
+                return schema.error_reply(schema.E_RATE_LIMITED, f"cmd/{verb}: {MAX_PENDING} commands already wait for "
+                                          "the control tick; nothing changed, ask again later")
+            self._waiting += 1
+        try:
+            self._waiters.submit(self._serve_waiting, query, key, verb, payload, operator_id)
+            return None
+        except RuntimeError:  # shutting down
+            with self._waiting_lock:
+                self._waiting -= 1
+            return schema.error_reply(schema.E_NO_TICK, f"cmd/{verb}: the daemon is stopping; nothing changed")
+
+    def _serve_waiting(self, query: zenoh.Query, key: str, verb: str, payload: bytes | None, operator_id: str | None) -> None:
         """A job verb, on a waiter thread: handled (waiting for the tick), replied, released."""
         try:
-            self._reply(query, key, self.handle_command(verb, payload))
+            self._reply(query, key, self.handle_admitted(verb, payload, operator_id))
         except Exception:  # the reply could not be sent (the session closed): nothing else to do
             log.exception("cmd/%s: the reply was not sent", verb)
         finally:
+            with self._waiting_lock:
+                self._waiting -= 1
             query.drop()
 
     def _on_query(self, query: zenoh.Query) -> None:
@@ -164,10 +204,17 @@ class ZenohOperator(OperatorInbox):
             try:
                 if "*" in key or "$" in key:
                     raise CommandError(schema.E_UNKNOWN_QUERY, f"{key}: ask for one concrete query")
+                too_large = _too_large(query, f"query/{name}")
+                if too_large is not None:
+                    raise CommandError(too_large["error"]["code"], too_large["error"]["message"])
+                if not self.query_rate.allow(name if name in schema.QUERIES else "(unknown)"):
+                    raise CommandError(schema.E_RATE_LIMITED, f"query/{name}: asked more than {QUERY_RATE_PER_S:g} times "
+                                       "a second; ask again later")
                 params = schema.parse_query(name, query.payload.to_bytes() if query.payload is not None else None)
                 reply = schema.ok_reply({"query": name, "data": self._answer(name, params)})
             except CommandError as exc:
                 reply = exc.reply()
+                self.refusals.refused_request(f"query/{name}", f"query/{name}", exc.code, exc.message)
             except Exception as exc:
                 log.exception("query/%s failed", name)
                 reply = schema.error_reply(schema.E_INTERNAL, f"query/{name}: {type(exc).__name__}: {exc}")
@@ -195,6 +242,9 @@ class ZenohOperator(OperatorInbox):
                 "error_codes": list(schema.ERROR_CODES),
                 "telemetry_rate_hz": self.rate_hz,
                 "operator_lease_ms_max": schema.MAX_OPERATOR_LEASE_MS,
+                "heartbeat": {"period_s": HEARTBEAT_PERIOD_S, "timeout_s": HEARTBEAT_TIMEOUT_S},
+                "limits_per_s": {"commands": COMMAND_RATE_PER_S, "queries": QUERY_RATE_PER_S},
+                "max_payload_bytes": schema.MAX_PAYLOAD_BYTES,
             }
         provider = self.providers.get(name)
         if provider is None:
@@ -216,11 +266,14 @@ class ZenohOperator(OperatorInbox):
             query.reply_err(text, encoding=zenoh.Encoding.APPLICATION_JSON)
 
     def _on_token(self, sample: zenoh.Sample) -> None:
-        operator = str(sample.key_expr).rsplit("/", 1)[-1]
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.token_appeared(operator)
-        else:
-            self.token_gone(operator)
+        ids = _session_ids(str(sample.key_expr), "session")
+        if ids is not None:
+            self.token(*ids, present=sample.kind == zenoh.SampleKind.PUT)
+
+    def _on_heartbeat(self, sample: zenoh.Sample) -> None:
+        ids = _session_ids(str(sample.key_expr), "heartbeat")
+        if ids is not None and sample.kind == zenoh.SampleKind.PUT:
+            self.heartbeat(*ids)
 
     # The telemetry thread ------------------------------------------------------------
 
@@ -246,6 +299,27 @@ class ZenohOperator(OperatorInbox):
                 t_next = time.monotonic()
                 delay = 0.0
             self._stop.wait(max(0.0, delay))
+
+
+def _session_ids(key: str, kind: str) -> tuple[str, str] | None:
+    """(operator id, session id) of a session's key, or None when it is not one (ids that
+    are not whole valid chunks are ignored)."""
+    parsed = parse_operator_key(key)
+    if parsed is None or parsed[1] != kind:
+        return None
+    operator_id, _, session_id = parsed
+    if not (schema.OPERATOR_ID.fullmatch(operator_id) and schema.OPERATOR_ID.fullmatch(session_id)):
+        return None
+    return operator_id, session_id
+
+
+def _too_large(query: zenoh.Query, where: str) -> dict[str, Any] | None:
+    """E_TOO_LARGE for a payload over schema.MAX_PAYLOAD_BYTES, before it is copied or read."""
+    size = len(query.payload) if query.payload is not None else 0
+    if size <= schema.MAX_PAYLOAD_BYTES:
+        return None
+    return schema.error_reply(schema.E_TOO_LARGE, f"{where}: payload of {size} bytes; at most "
+                              f"{schema.MAX_PAYLOAD_BYTES} are read")
 
 
 def _finite(obj: Any) -> Any:

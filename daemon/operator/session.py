@@ -20,16 +20,38 @@ OPERATOR_KEEP_ALIVE = 4  # keep-alives per lease (one every quarter of it)
 
 
 def keys(machine_id: str) -> dict[str, str]:
-    """The key expressions of one machine."""
+    """The key expressions of one machine (docs/operator-api.md "Key space"): the machine's
+    own (`state`, `events`, `query`), and the operators' under ``op/<operator_id>/``, where
+    the router's ACL binds an operator id to its login: `op_cmd` (commands as that operator),
+    `op_sessions` (each session's liveliness token), `op_heartbeats` (each session's
+    heartbeat); `legacy_cmd` is revision 6's command key (only `estop` is still taken there)."""
     base = f"backhoe/{machine_id}"
     return {
         "base": base,
         "state": f"{base}/state",
         "events": f"{base}/events",
-        "cmd": f"{base}/cmd/*",
         "query": f"{base}/query/*",
-        "operators": f"{base}/operator/*",
+        "op_cmd": f"{base}/op/*/cmd/*",
+        "op_sessions": f"{base}/op/*/session/*",
+        "op_heartbeats": f"{base}/op/*/heartbeat/*",
+        "legacy_cmd": f"{base}/cmd/*",
     }
+
+
+def operator_keys(machine_id: str, operator_id: str, session_id: str) -> dict[str, str]:
+    """One operator session's own keys: `cmd` (the prefix of its commands, ``cmd/<verb>``
+    after it), `session` (its liveliness token) and `heartbeat` (its heartbeat puts)."""
+    base = f"backhoe/{machine_id}/op/{operator_id}"
+    return {"cmd": f"{base}/cmd", "session": f"{base}/session/{session_id}", "heartbeat": f"{base}/heartbeat/{session_id}"}
+
+
+def parse_operator_key(key: str) -> tuple[str, str, str] | None:
+    """(operator id, kind, last chunk) of a key ``backhoe/<m>/op/<operator_id>/<kind>/<x>``
+    (kind: cmd, session or heartbeat), or None for any other shape."""
+    parts = key.split("/")
+    if len(parts) != 6 or parts[0] != "backhoe" or parts[2] != "op":
+        return None
+    return parts[3], parts[4], parts[5]
 
 
 def session_config(

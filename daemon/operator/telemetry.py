@@ -28,7 +28,7 @@ def telemetry(inbox: OperatorInbox, settings, seq: int) -> dict[str, Any]:
         "lifecycle": status["lifecycle"],
         # the work cycle's phase (select, travel, ..., done) when one is wired, else the run state
         "phase": view["phase"] if view is not None else status["run"],
-        "operator": {k: status[k] for k in ("enabled", "run", "hold", "hold_reason", "estop", "controller", "operators")},
+        "operator": {k: status[k] for k in ("enabled", "run", "hold", "hold_reason", "estop", "estop_reason", "controller", "operators")},
         "intent": status["intent"],
         "cycle": view,  # the work cycle's state (work.cycle_view), null without one
         "joints": None,

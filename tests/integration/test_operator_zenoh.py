@@ -164,7 +164,7 @@ def test_an_invalid_command_changes_nothing(machine, clients, verb, payload, cod
     alice.command("enable")
     before = machine.status()
     tick_before = machine.commands(tick_result(), 1.0)
-    replies = list(alice.session.get(f"backhoe/ex01/cmd/{verb}", payload=payload, timeout=5.0))
+    replies = list(alice.session.get(f"backhoe/ex01/op/alice/cmd/{verb}", payload=payload, timeout=5.0))
     assert len(replies) == 1 and replies[0].err is not None, "an error is a reply_err"
     body = json.loads(replies[0].err.payload.to_bytes())
     assert body["v"] == 1 and body["ok"] is False
