@@ -16,6 +16,11 @@ A work cycle's passes go to the as-built store (``--asbuilt FILE``, by default
 ``asbuilt.sqlite`` in the state directory), one transaction per pass; the store's path is
 kept in the state file, and a restart opens the same store and goes on from the terrain it
 records (docs/work-cycle.md, "The as-built record").
+
+With ``--zenoh``, the operator interface's e-stop or fault latch is kept in the state
+directory too (``latch.json``, `daemon.service.latch`): a restart while latched (kill -9, a
+watchdog restart, a power cut) comes up latched and says so, and only an operator's
+``reset`` clears it.
 """
 
 from __future__ import annotations
@@ -132,6 +137,7 @@ def _run(args: argparse.Namespace) -> int:
     recovery = store.recover()
     for line in recovery.notes:
         log.info("state: %s", line)
+    latch_store, restored_latch = _recover_latch(args, settings, store)
     state = recovery.state
     design = args.design or state.design_path
     if args.design:
@@ -165,7 +171,7 @@ def _run(args: argparse.Namespace) -> int:
     except OSError as exc:
         log.warning("state directory %s: %s; a restart will not recover this run", store.path, exc)
 
-    zenoh_operator = None
+    zenoh_operator = latch_writer = None
     try:
         if args.zenoh:
             from daemon.operator.server import ZenohOperator
@@ -177,7 +183,11 @@ def _run(args: argparse.Namespace) -> int:
 
             provided = product_model_queries(design=job_design, design_source=str(Path(design).resolve()) if design else None,
                                              zone=site.site.zone, asbuilt=asbuilt)
-            zenoh_operator = ZenohOperator(settings, conf, motion=motion, cycle=cycle, queries=provided)
+            from daemon.service.latch import LatchWriter
+
+            latch_writer = LatchWriter(latch_store)
+            zenoh_operator = ZenohOperator(settings, conf, motion=motion, cycle=cycle, queries=provided,
+                                           restored_latch=restored_latch, latch_sink=latch_writer)
             operator = zenoh_operator
             zenoh_operator.start()
             log.info("operator interface on Zenoh (%s), key space backhoe/%s/", args.zenoh, settings.machine.id)
@@ -185,6 +195,8 @@ def _run(args: argparse.Namespace) -> int:
     finally:
         if zenoh_operator is not None:
             zenoh_operator.close()
+        if latch_writer is not None:
+            latch_writer.close()  # after the interface: the last latch or reset it handed over is on disk
         if asbuilt is not None:
             asbuilt.close()  # the service closed it (no-op then), unless it never ran
     if args.report:
@@ -204,6 +216,28 @@ def _run(args: argparse.Namespace) -> int:
         log.error("%s failed: %s", "job" if args.job else "moves", script.get("reason"))
         return 1
     return 0
+
+
+def _recover_latch(args, settings, store):
+    """The operator interface's latch store (beside the state file) and, with --zenoh, the
+    e-stop or fault latch it kept before the restart (None: no latch). The interface comes up
+    with that latch, and only an operator's reset clears it. Without --zenoh nothing latches
+    or clears it: a latch saved is left for the next run that serves the operator."""
+    from daemon.service.latch import LatchStore
+
+    latch_store = LatchStore(store.directory, settings.machine.id)
+    if not args.zenoh:
+        if latch_store.path.exists():
+            log.warning("state: %s: the operator interface's latch is saved there; this run without --zenoh neither "
+                        "reads nor clears it", latch_store.path)
+        return latch_store, None
+    restored, notes = latch_store.recover()
+    for line in notes:
+        log.info("state: %s", line)
+    if restored is not None:
+        log.warning("state: %s latched before the restart (%s; by %s): the machine stays latched until an operator "
+                    "resets it", restored["kind"].upper(), restored["reason"], restored["by"])
+    return latch_store, restored
 
 
 def _open_asbuilt(args, settings, site, cycle, store, state):
