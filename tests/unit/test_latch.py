@@ -251,3 +251,26 @@ def test_a_record_that_is_not_one_is_an_error_not_retried(tmp_path):
     writer({"kind": "reboot", "reason": "", "since_unix_s": 0.0, "by": "x"})
     assert writer.errors == 1 and writer.pending == 0 and writer.last_error.startswith("ValueError: kind 'reboot'")
     assert writer.close()["written"] == 0 and not (tmp_path / LATCH_FILE).exists()
+
+
+def test_backhoe_run_recovers_the_latch_for_the_operator_interface_only(tmp_path, settings, caplog):
+    from argparse import Namespace
+
+    from daemon.cli.run import _recover_latch
+    from daemon.service.state_dir import StateStore
+
+    state = StateStore(tmp_path, settings.machine.id)
+    (tmp_path / LATCH_FILE).write_text("{torn")
+    caplog.set_level(logging.INFO, logger="backhoe.run")
+    latch_store, restored = _recover_latch(Namespace(zenoh=None), settings, state)
+    assert restored is None and latch_store.path == tmp_path / LATCH_FILE
+    assert (tmp_path / LATCH_FILE).read_text() == "{torn"  # neither read nor moved by a run without the interface
+    assert any("neither reads nor clears it" in r.getMessage() for r in caplog.records if r.levelno == logging.WARNING)
+
+    caplog.clear()
+    latch_store, restored = _recover_latch(Namespace(zenoh="config/zenoh-router.json5"), settings, state)
+    assert restored["kind"] == "estop" and restored["reason"].startswith("latch file unusable: ")
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert warnings == [f"state: ESTOP latched before the restart ({restored['reason']}; by restart): the machine "
+                        "stays latched until an operator resets it"], warnings
+    assert any("moved to latch.json.bad" in r.getMessage() for r in caplog.records if r.levelno == logging.INFO)
