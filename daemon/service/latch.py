@@ -249,15 +249,18 @@ class LatchWriter:
                 self._failed = record
                 self._error(f"{exc.strerror or exc}" + (f": {exc.filename}" if exc.filename else ""), record)
             except Exception as exc:  # noqa: BLE001 - a record that is not one: nothing reaches the caller
-                self._error(f"{type(exc).__name__}: {exc}", record)
+                self._error(f"{type(exc).__name__}: {exc}", record, retried=False)
 
-    def _error(self, text: str, record: dict[str, Any] | None) -> None:
+    def _error(self, text: str, record: dict[str, Any] | None, retried: bool = True) -> None:
         self.errors += 1
         self.last_error = text
         if text not in self._logged:  # a read-only directory fails every write the same way: one line
             self._logged.add(text)
-            what = "cleared" if record is None else "saved"
-            log.error("latch %s: not %s: %s; a restart may not come up as this run ends", self.store.path, what, text)
+            again = " (tried again on close)" if retried else ""
+            if record is None:
+                log.error("latch %s: not cleared: %s; a restart now would come up latched%s", self.store.path, text, again)
+            else:
+                log.error("latch %s: not saved: %s; a restart now would not come up latched%s", self.store.path, text, again)
 
     @property
     def pending(self) -> int:
