@@ -1,9 +1,13 @@
 """Payload schemas of the operator interface (docs/operator-api.md) and their validation.
 
 Pure: JSON text in, typed values or a `CommandError` with a stable code out; no Zenoh, no
-clock, no threads. Every payload is a JSON object with ``"v": 1`` (the schema version) and,
-for commands, ``"operator": "<operator_id>"`` (the id of the sender's liveliness token
-``backhoe/<machine_id>/operator/<operator_id>``). Validation checks types, ranges (joint
+clock, no threads. Every payload is a JSON object with ``"v": 1`` (the schema version); a
+command acts as the operator of its key (``backhoe/<machine_id>/op/<operator_id>/cmd/<verb>``),
+and its payload's ``"operator"``, optional, must name that operator when it is sent. A payload
+is bounded before it is parsed (`parse_json`: its size, strict UTF-8 without a byte order
+mark, its nesting depth) and parsed strictly (duplicate keys, NaN and Infinity, integers of
+more than 20 digits and floats beyond the float range refused), so that whatever a client
+sends ends in a `CommandError` and nothing else. Validation checks types, ranges (joint
 ranges and reach from the machine file; every figure's bounds those the work cycle declares
 for it, in `daemon.cycle.job`, `daemon.shared.geometry.truck` and the ``[cycle]`` table), the seed's
 operation modes (Fig. 4) and soil classes (Table 2); a payload's problems are reported
@@ -15,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import unicodedata
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -78,6 +83,8 @@ E_STATE = "E_STATE"  # valid command, wrong moment (e.g. start before select_pat
 E_UNREACHABLE = "E_UNREACHABLE"  # a point outside the machine's reach from where it stands
 E_NOT_AVAILABLE = "E_NOT_AVAILABLE"  # a query whose data the daemon does not have yet
 E_NO_TICK = "E_NO_TICK"  # the control loop did not take a job command in time; nothing changed
+E_TOO_LARGE = "E_TOO_LARGE"  # a payload of more than MAX_PAYLOAD_BYTES, refused before it is parsed
+E_RATE_LIMITED = "E_RATE_LIMITED"  # over the operator's (or the query's) rate, or too many job verbs waiting; nothing changed
 E_INTERNAL = "E_INTERNAL"  # a bug in the daemon; the command changed nothing
 ERROR_CODES = (
     E_INVALID,
@@ -90,11 +97,29 @@ ERROR_CODES = (
     E_UNREACHABLE,
     E_NOT_AVAILABLE,
     E_NO_TICK,
+    E_TOO_LARGE,
+    E_RATE_LIMITED,
     E_INTERNAL,
 )
 
-OPERATOR_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # one Zenoh key chunk, no wildcards
+# One Zenoh key chunk, no wildcards, matched whole: \A and \Z, not ^ and $ (which let a
+# trailing newline through with `re.match`); the code matches them with `fullmatch`.
+OPERATOR_ID = re.compile(r"\A[A-Za-z0-9_-]{1,64}\Z")
 MACHINE_ID = OPERATOR_ID
+SESSION_ID = OPERATOR_ID  # an operator's session (the Python client's: its Zenoh session id, hex)
+ID_FORM = "1-64 of A-Z a-z 0-9 _ -"
+
+# What a payload may be before it is parsed: its size in bytes and how deep its arrays and
+# objects nest (the deepest request, set_truck's bed, nests 2 deep), so that json.loads never
+# recurses far and nothing large is held; an integer literal's digits, so that no number
+# needs more than a float's range.
+MAX_PAYLOAD_BYTES = 16384
+MAX_JSON_DEPTH = 8
+MAX_INT_DIGITS = 20
+ESTOP_REASON_MAX_CHARS = 200
+# What an e-stop's reason may not hold, since it is logged and shown on one line: control and
+# format characters, lone surrogates (not text), line and paragraph separators.
+_CONTROL_CATEGORIES = frozenset(("Cc", "Cf", "Cs", "Zl", "Zp"))
 
 # The deadman's budget (issue 9): HOLD within 0.5 s of the token going. An operator's Zenoh
 # lease must leave room for the router and the daemon inside it.
@@ -291,7 +316,7 @@ class Request:
 
 ENVELOPE_KEYS = ("v", "operator")
 ARG_KEYS: dict[str, tuple[str, ...]] = {
-    "enable": ("takeover", "lease_ms"),
+    "enable": ("takeover", "lease_ms", "session"),
     "disable": (),
     "select_pattern": ("mode", "start", "depth_m", "soil", "tip_angle_rad", "advance"),
     "set_depth": ("depth_m",),
@@ -307,15 +332,109 @@ ARG_KEYS: dict[str, tuple[str, ...]] = {
 }
 
 
+# A JSON string (escapes and all), a bracket, or a quote that opens a string never closed.
+_JSON_TOKEN = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"|[\[\]{}]|"', re.DOTALL)
+
+
+def _depth_problem(text: str) -> str | None:
+    """Why `text` nests deeper than MAX_JSON_DEPTH, or None: one pass over its brackets
+    outside strings, before json.loads recurses into them."""
+    depth = 0
+    for token in _JSON_TOKEN.finditer(text):
+        c = token.group()
+        if c in "[{":
+            depth += 1
+            if depth > MAX_JSON_DEPTH:
+                return f"nested deeper than {MAX_JSON_DEPTH} (at character {token.start()})"
+        elif c in "]}":
+            depth -= 1
+        elif c == '"':  # an unterminated string: the rest is inside it, json.loads refuses it
+            return None
+    return None
+
+
+class _Refused:
+    """A number json.loads read that a request may not send, kept until the object holding
+    it can name its key."""
+
+    __slots__ = ("why",)
+
+    def __init__(self, why: str):
+        self.why = why
+
+
+def _refused_in(value: Any) -> _Refused | None:
+    """The refused number in `value`, itself or in its arrays (its objects were checked when
+    they were made), or None."""
+    if isinstance(value, _Refused):
+        return value
+    if isinstance(value, list):
+        for item in value:
+            found = _refused_in(item)
+            if found is not None:
+                return found
+    return None
+
+
+def _json_hooks(where: str) -> dict[str, Any]:
+    """json.loads's hooks that refuse what JSON text may say but a request may not, each
+    refusal naming the key."""
+
+    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+        obj: dict[str, Any] = {}
+        for key, value in items:
+            if key in obj:
+                raise CommandError(E_INVALID, f"{where}: duplicate key {key!r}")
+            refused = _refused_in(value)
+            if refused is not None:
+                raise CommandError(E_INVALID, f"{where}: {key}: {refused.why}")
+            obj[key] = value
+        return obj
+
+    def integer(literal: str) -> int | _Refused:
+        digits = len(literal) - literal.startswith("-")
+        if digits > MAX_INT_DIGITS:
+            return _Refused(f"an integer of {digits} digits (at most {MAX_INT_DIGITS})")
+        return int(literal)
+
+    def real(literal: str) -> float | _Refused:
+        value = float(literal)
+        if not math.isfinite(value):
+            return _Refused(f"{literal[:40]} is beyond the range of a number")
+        return value
+
+    def constant(name: str) -> _Refused:
+        return _Refused(f"{name} is not a number a request may send")
+
+    return {"object_pairs_hook": pairs, "parse_int": integer, "parse_float": real, "parse_constant": constant}
+
+
 def parse_json(payload: bytes | str | None, where: str) -> dict[str, Any]:
-    """The JSON object of a payload, with its version checked."""
+    """The JSON object of a payload, with its version checked. Refused before parsing: more
+    than MAX_PAYLOAD_BYTES (E_TOO_LARGE), anything but UTF-8 text, a byte order mark, nesting
+    deeper than MAX_JSON_DEPTH; refused by the parse: duplicate keys, NaN and Infinity,
+    integers of more than MAX_INT_DIGITS digits, floats beyond the float range (E_INVALID).
+    Raises nothing but CommandError."""
     if payload is None or payload in (b"", ""):
         raise CommandError(E_VERSION, f'{where}: empty payload; send a JSON object with "v": {VERSION}')
+    # a str's lone surrogates kept as bytes, for the decode below to refuse
+    data = payload.encode("utf-8", "surrogatepass") if isinstance(payload, str) else bytes(payload)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise CommandError(E_TOO_LARGE, f"{where}: payload of {len(data)} bytes; at most {MAX_PAYLOAD_BYTES}")
     try:
-        obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CommandError(E_INVALID, f"{where}: payload is not UTF-8 at byte {exc.start}") from exc
+    if text.startswith("\ufeff"):
+        raise CommandError(E_INVALID, f"{where}: payload begins with a byte order mark; send UTF-8 without one")
+    deep = _depth_problem(text)
+    if deep is not None:
+        raise CommandError(E_INVALID, f"{where}: payload {deep}")
+    try:
+        obj = json.loads(text, **_json_hooks(where))
+    except ValueError as exc:
         raise CommandError(E_INVALID, f"{where}: payload is not JSON ({exc})") from exc
-    if not isinstance(obj, dict):
+    if not isinstance(obj, dict):  # (a refused number alone or in an array is not one either)
         raise CommandError(E_INVALID, f"{where}: payload must be a JSON object")
     if "v" not in obj:
         raise CommandError(E_VERSION, f'{where}: "v" missing; this machine speaks "v": {VERSION}')
@@ -324,17 +443,34 @@ def parse_json(payload: bytes | str | None, where: str) -> dict[str, Any]:
     return obj
 
 
-def parse_request(verb: str, payload: bytes | str | None, limits: Limits) -> Request:
-    """Validate a command's envelope and arguments (not the machine state: see the inbox)."""
+def is_id(value: Any) -> bool:
+    """Whether `value` is an operator, machine or session id (a string, matched whole)."""
+    return isinstance(value, str) and OPERATOR_ID.fullmatch(value) is not None
+
+
+def parse_request(verb: str, payload: bytes | str | None, limits: Limits, operator_id: str | None = None) -> Request:
+    """Validate a command's envelope and arguments (not the machine state: see the inbox).
+
+    `operator_id` is the operator of the command's key: the request acts as it, and the
+    payload's "operator", optional, must name it when sent. None is the legacy path (the
+    key without an operator, revision <= 6): the payload's "operator" is then required and
+    taken as the sender's id."""
     if verb not in VERBS:
         raise CommandError(E_UNKNOWN_VERB, f"cmd/{verb}: unknown verb (known: {', '.join(VERBS)})")
-    obj = parse_json(payload, f"cmd/{verb}")
+    where = f"cmd/{verb}"
+    if operator_id is not None and not is_id(operator_id):
+        raise CommandError(E_INVALID, f"{where}: the key's operator id {operator_id!r} is not an id ({ID_FORM})")
+    obj = parse_json(payload, where)
     operator = obj.get("operator")
-    if not isinstance(operator, str) or not OPERATOR_ID.match(operator):
-        raise CommandError(E_INVALID, f'cmd/{verb}: "operator" must be the operator id (1-64 of A-Z a-z 0-9 _ -)')
-    _no_unknown(obj, ENVELOPE_KEYS + ARG_KEYS[verb], f"cmd/{verb}")
+    if operator_id is None:
+        if not is_id(operator):
+            raise CommandError(E_INVALID, f'{where}: "operator" must be the operator id ({ID_FORM})')
+        operator_id = operator
+    elif "operator" in obj and operator != operator_id:
+        raise CommandError(E_INVALID, f'{where}: "operator" = {operator!r} is not {operator_id}, the operator of the key')
+    _no_unknown(obj, ENVELOPE_KEYS + ARG_KEYS[verb], where)
     args = {k: v for k, v in obj.items() if k not in ENVELOPE_KEYS}
-    return Request(verb, operator, validate_args(verb, args, limits))
+    return Request(verb, operator_id, validate_args(verb, args, limits))
 
 
 def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, Any]:
@@ -343,9 +479,14 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
         out: dict[str, Any] = {"takeover": _bool(args, "takeover", verb, False)}
         # The client's declared Zenoh lease: a longer one would let the deadman take longer
         # than its budget. Optional because the daemon cannot see the lease itself.
+        # Informational since revision 7: the machine times the operator's heartbeat itself.
         lease = _number(args, "lease_ms", verb, 1, MAX_OPERATOR_LEASE_MS, "ms", required=False)
         if lease is not None:
             out["lease_ms"] = lease
+        if "session" in args:
+            if not is_id(args["session"]):
+                raise CommandError(E_INVALID, f"{_where(verb, 'session')} = {args['session']!r}: not a session id ({ID_FORM})")
+            out["session"] = args["session"]
         return out
     if verb == "select_pattern":
         check = _Problems()
@@ -382,8 +523,11 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
         return {"speed_pct": _number(args, "speed_pct", verb, UNLOAD_SPEED_MIN_PCT, UNLOAD_SPEED_MAX_PCT, "%")}
     if verb == "estop":
         reason = args.get("reason", "")
-        if not isinstance(reason, str) or len(reason) > 200:
-            raise CommandError(E_INVALID, "estop: reason must be a string of at most 200 characters")
+        if not isinstance(reason, str) or len(reason) > ESTOP_REASON_MAX_CHARS:
+            raise CommandError(E_INVALID, f"estop: reason must be a string of at most {ESTOP_REASON_MAX_CHARS} characters")
+        bad = next((i for i, c in enumerate(reason) if unicodedata.category(c) in _CONTROL_CATEGORIES), None)
+        if bad is not None:
+            raise CommandError(E_INVALID, f"estop: reason has a control character (U+{ord(reason[bad]):04X} at character {bad})")
         return {"reason": reason}
     return {}
 
@@ -395,6 +539,8 @@ def parse_query(name: str, payload: bytes | str | None) -> dict[str, Any]:
     if payload is None or payload in (b"", ""):
         return {}
     obj = parse_json(payload, f"query/{name}")
+    if "operator" in obj and not is_id(obj["operator"]):
+        raise CommandError(E_INVALID, f'query/{name}: "operator" = {obj["operator"]!r}: not an operator id ({ID_FORM})')
     _no_unknown(obj, ENVELOPE_KEYS + QUERY_KEYS[name], f"query/{name}")
     return {k: v for k, v in obj.items() if k not in ENVELOPE_KEYS}
 

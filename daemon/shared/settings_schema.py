@@ -91,7 +91,10 @@ def scalar_problem(value: Any, tp: Any, meta: dict) -> tuple[str, str, Any]:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return "type", f"expected {_type_name(tp)}, got {value!r}", None
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range
+            return "type", f"must be finite, got an integer of {value.bit_length()} bits", None
         if not math.isfinite(value):
             return "type", f"must be finite, got {value!r}", None
     elif tp is int:
