@@ -211,8 +211,12 @@ def _put_anywhere(rng: random.Random, kind: str, name: str, value: Any) -> dict[
 
 
 def _text(obj: Any, rng: random.Random) -> bytes:
-    """UTF-8 JSON text, escaped to ASCII or not (a lone surrogate written as it is)."""
-    return encode(obj, ascii_only=rng.random() < 0.5).encode("utf-8", "surrogatepass")
+    """UTF-8 JSON text, escaped to ASCII or not (a lone surrogate always escaped, so that the
+    schema sees it in a string: bad_utf8 sends its bytes)."""
+    try:
+        return encode(obj, ascii_only=rng.random() < 0.5).encode("utf-8")
+    except UnicodeEncodeError:
+        return encode(obj).encode("ascii")
 
 
 def not_json(rng: random.Random, kind: str, name: str) -> bytes:
