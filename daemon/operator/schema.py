@@ -83,8 +83,8 @@ E_STATE = "E_STATE"  # valid command, wrong moment (e.g. start before select_pat
 E_UNREACHABLE = "E_UNREACHABLE"  # a point outside the machine's reach from where it stands
 E_NOT_AVAILABLE = "E_NOT_AVAILABLE"  # a query whose data the daemon does not have yet
 E_NO_TICK = "E_NO_TICK"  # the control loop did not take a job command in time; nothing changed
-E_TOO_LARGE = "E_TOO_LARGE"  # a payload of more than MAX_PAYLOAD_BYTES, refused before it is parsed
-E_RATE_LIMITED = "E_RATE_LIMITED"  # over the operator's (or the query's) rate, or too many job verbs waiting; nothing changed
+E_TOO_LARGE = "E_TOO_LARGE"  # a payload over MAX_PAYLOAD_BYTES, refused before it is read
+E_RATE_LIMITED = "E_RATE_LIMITED"  # more commands (or queries) a second than the machine takes; nothing changed
 E_INTERNAL = "E_INTERNAL"  # a bug in the daemon; the command changed nothing
 ERROR_CODES = (
     E_INVALID,
@@ -106,7 +106,7 @@ ERROR_CODES = (
 # trailing newline through with `re.match`); the code matches them with `fullmatch`.
 OPERATOR_ID = re.compile(r"\A[A-Za-z0-9_-]{1,64}\Z")
 MACHINE_ID = OPERATOR_ID
-SESSION_ID = OPERATOR_ID  # an operator's session (the Python client's: its Zenoh session id, hex)
+SESSION_ID = OPERATOR_ID  # a client's name for one of its sessions (the Python client: its Zenoh id)
 ID_FORM = "1-64 of A-Z a-z 0-9 _ -"
 
 # What a payload may be before it is parsed: its size in bytes and how deep its arrays and
@@ -477,16 +477,16 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
     """The typed, range-checked arguments of `verb` (defaults filled in)."""
     if verb == "enable":
         out: dict[str, Any] = {"takeover": _bool(args, "takeover", verb, False)}
+        if "session" in args:  # a string that is an id; null is not one
+            if not is_id(args["session"]):
+                raise CommandError(E_INVALID, f"{_where(verb, 'session')} = {args['session']!r}: not a session id ({ID_FORM})")
+            out["session"] = args["session"]
         # The client's declared Zenoh lease: a longer one would let the deadman take longer
         # than its budget. Optional because the daemon cannot see the lease itself.
         # Informational since revision 7: the machine times the operator's heartbeat itself.
         lease = _number(args, "lease_ms", verb, 1, MAX_OPERATOR_LEASE_MS, "ms", required=False)
         if lease is not None:
             out["lease_ms"] = lease
-        if "session" in args:
-            if not is_id(args["session"]):
-                raise CommandError(E_INVALID, f"{_where(verb, 'session')} = {args['session']!r}: not a session id ({ID_FORM})")
-            out["session"] = args["session"]
         return out
     if verb == "select_pattern":
         check = _Problems()
