@@ -16,6 +16,7 @@ together; `validate_command` never changes anything, so an invalid command chang
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -332,25 +333,20 @@ ARG_KEYS: dict[str, tuple[str, ...]] = {
 }
 
 
-# A JSON string (escapes and all), a bracket, or a quote that opens a string never closed.
-_JSON_TOKEN = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"|[\[\]{}]|"', re.DOTALL)
+# A JSON string, escapes and all; and how a bracket outside strings changes the depth.
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+_JSON_BRACKET = re.compile(r"[\[\]{}]")
+_DEPTH_STEP = {"[": 1, "{": 1, "]": -1, "}": -1}
 
 
-def _depth_problem(text: str) -> str | None:
-    """Why `text` nests deeper than MAX_JSON_DEPTH, or None: one pass over its brackets
-    outside strings, before json.loads recurses into them."""
-    depth = 0
-    for token in _JSON_TOKEN.finditer(text):
-        c = token.group()
-        if c in "[{":
-            depth += 1
-            if depth > MAX_JSON_DEPTH:
-                return f"nested deeper than {MAX_JSON_DEPTH} (at character {token.start()})"
-        elif c in "]}":
-            depth -= 1
-        elif c == '"':  # an unterminated string: the rest is inside it, json.loads refuses it
-            return None
-    return None
+def _too_deep(text: str) -> bool:
+    """Whether `text`'s arrays and objects nest deeper than MAX_JSON_DEPTH: one pass over
+    its brackets outside strings, before json.loads recurses into them."""
+    if text.count("[") + text.count("{") <= MAX_JSON_DEPTH:  # too few brackets to nest deeper
+        return False
+    outside = _JSON_STRING.sub("", text).split('"', 1)[0]  # after a string never closed: inside it
+    depths = itertools.accumulate(map(_DEPTH_STEP.__getitem__, _JSON_BRACKET.findall(outside)))
+    return max(depths, default=0) > MAX_JSON_DEPTH
 
 
 class _Refused:
@@ -427,9 +423,8 @@ def parse_json(payload: bytes | str | None, where: str) -> dict[str, Any]:
         raise CommandError(E_INVALID, f"{where}: payload is not UTF-8 at byte {exc.start}") from exc
     if text.startswith("\ufeff"):
         raise CommandError(E_INVALID, f"{where}: payload begins with a byte order mark; send UTF-8 without one")
-    deep = _depth_problem(text)
-    if deep is not None:
-        raise CommandError(E_INVALID, f"{where}: payload {deep}")
+    if _too_deep(text):
+        raise CommandError(E_INVALID, f"{where}: payload nested deeper than {MAX_JSON_DEPTH}")
     try:
         obj = json.loads(text, **_json_hooks(where))
     except ValueError as exc:
