@@ -41,7 +41,11 @@ VERSION = 1
 # plan is made; cycle.planning; the events plan_late, plan_made, plan_dropped; CANCELLED).
 # 6: the figures' bounds are the work cycle's, checked here (depth_m at most 3 m; heading_rad
 # from -2pi; a start 0.5 m ahead of the boom foot); a payload's problems refused together.
-REVISION = 6
+# 7: the operator is the key's (op/<operator_id>/cmd/<verb>), sessions with a token and a
+# heartbeat the machine times (the deadman), enable's `session`, E_TOO_LARGE and
+# E_RATE_LIMITED, strict input, reset by any live operator once no live session holds
+# control, latches kept over a restart (the legacy cmd/<verb> takes estop only).
+REVISION = 7
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
 MODES = ("upward", "downward", "trench", "cut-slope", "embankment-slope", "floor", "loading")
