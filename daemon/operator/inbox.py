@@ -52,6 +52,7 @@ FAST_CYCLE_VERBS = ("start", "stop", "set_unload_speed")  # flags only, applied 
 VIEW_PERIOD_S = 0.05  # the cycle's state for telemetry is taken this often (tick clock)
 MAX_PENDING = 16  # job verbs waiting for the tick at once; more are refused E_RATE_LIMITED
 LATCHED = ("FAULT", "ESTOP")
+LEGACY_SENDER = "the legacy key cmd/<verb>"  # its senders are not known: one rate limit for them all
 
 
 @dataclass
@@ -427,10 +428,11 @@ class OperatorInbox:
     def admit(self, operator_id: str | None, verb: str) -> dict[str, Any] | None:
         """The rate limit of an operator's commands (`estop` is never limited): None when
         the command may go on, else its refusal (E_RATE_LIMITED, nothing changed)."""
-        if verb == "estop" or operator_id is None or self.rate.allow(operator_id):
+        sender = f"operator {operator_id}" if operator_id else LEGACY_SENDER
+        if verb == "estop" or self.rate.allow(sender):
             return None
-        reply = schema.error_reply(schema.E_RATE_LIMITED, f"cmd/{verb}: operator {operator_id} sends more than "
-                                   f"{COMMAND_RATE_PER_S:g} commands a second; nothing changed, ask again later")
+        reply = schema.error_reply(schema.E_RATE_LIMITED, f"cmd/{verb}: more than {COMMAND_RATE_PER_S:g} commands a "
+                                   f"second from {sender}; nothing changed, ask again later")
         self._refused(operator_id, verb, reply)
         return reply
 
@@ -450,7 +452,7 @@ class OperatorInbox:
 
     def _refused(self, operator_id: str | None, verb: str, reply: dict[str, Any]) -> None:
         err = reply.get("error", {})
-        self.refusals.refused_request(operator_id or "(legacy key)", f"cmd/{verb}", err.get("code", ""), err.get("message", ""))
+        self.refusals.refused_request(operator_id or LEGACY_SENDER, f"cmd/{verb}", err.get("code", ""), err.get("message", ""))
 
     def _handle(self, verb: str, payload: bytes | str | None, operator_id: str | None) -> dict[str, Any]:
         try:
