@@ -34,7 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="Zenoh endpoint of the router (default tcp/127.0.0.1:7447; repeatable)")
     g.add_argument("--config", metavar="FILE", help="Zenoh client config (JSON5), e.g. config/zenoh-client.json5")
     g.add_argument("--machine-id", default="ex01", help="machine id: key space backhoe/<id>/ (default ex01)")
-    g.add_argument("--operator-id", default=None, help="your operator id (the deadman token); default: your user name")
+    g.add_argument("--operator-id", default=None,
+                   help="your operator id (your keys backhoe/<machine>/op/<id>/; a site's ACL binds it to your --user); "
+                        "default: your user name")
     g.add_argument("--user", help="Zenoh user name (user/password authentication)")
     g.add_argument("--password", help="Zenoh password (prefer --password-file)")
     g.add_argument("--password-file", metavar="FILE", help="file whose first line is the password")
@@ -47,7 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.set_defaults(func=_run, verb_name=name)
         return p
 
-    p = add("enable", "take control (deadman token) and enable the machine")
+    p = add("enable", "take control, bound to the session that holds the deadman (a backhoe op watch of yours, "
+                       "else this command's), and enable the machine")
     p.add_argument("--takeover", action="store_true", help="take control from the operator who holds it")
     add("disable", "disable the machine (valves Block)")
     p = add("select_pattern", "select the operation mode and the excavation start point (site frame)")
