@@ -63,7 +63,7 @@ class OperatorCommands(Commands):
     - `enable`: the controlling operator enabled the machine and no e-stop is latched here;
     - `hold`: HOLD requested: paused, taken over while running, or the deadman lost;
     - `resume`: offered for RESET_HOLD_S after a `resume` verb (HOLD -> ACTIVE);
-    - `deadman`: False from the moment the controlling operator's liveliness token goes
+    - `deadman`: False from the moment the controlling session's token goes or its heartbeat is late
       until a live operator enables or resumes (the supervisor's DEADMAN_LOST -> HOLD);
     - `reset`: offered for RESET_HOLD_S after a `reset` verb;
     - `idle`: the operator's work is idle (not started, stopped, done): the tick keeps (or

@@ -3,7 +3,7 @@
 The decisions of `daemon.cycle.operator.JobScript` (the in-process operator of
 ``backhoe run --job`` and ``backhoe demo --lockstep``), taken from what a remote operator
 sees (telemetry ``state`` and ``events``) and carried out as commands (docs/operator-api.md)
-through an `OperatorClient`, whose liveliness token is the deadman for as long as it runs:
+through an `OperatorClient`, whose session (token and heartbeat) holds the deadman for as long as it runs:
 
 1. ``enable``; wait until the machine is READY and knows its position and the bucket tip
    (`WAIT_FOR_POSE_S` from the first telemetry);

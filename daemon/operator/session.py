@@ -1,10 +1,11 @@
 """Zenoh sessions of the operator interface: their configuration, opening one, and the key
-space of one machine (docs/operator-api.md "Key space" and "Sessions, lease and the deadman").
+space of one machine (docs/operator-api.md "Key space" and "Sessions and the deadman").
 
 The daemon's side (`daemon.operator.server`) and the operators' (`daemon.operator.client`)
 both open their sessions here. Multicast scouting is always off: the endpoints are explicit
-(DESIGN.md), e.g. tcp/127.0.0.1:7447. An operator's session has the lease of
-`schema.MAX_OPERATOR_LEASE_MS`, the deadman's detection time.
+(DESIGN.md), e.g. tcp/127.0.0.1:7447. The deadman is the session's heartbeat, which the
+machine times (`daemon.operator.presence`); an operator's session still has a short lease
+(`schema.MAX_OPERATOR_LEASE_MS`), so that its token goes soon after a cut link.
 """
 
 from __future__ import annotations
