@@ -78,7 +78,7 @@ def tick(inbox: OperatorInbox, lifecycle: Lifecycle | None = None, alarm: str | 
     return inbox.commands(result, inbox.clock())
 
 
-def in_control(inbox: OperatorInbox, clock: Clock, session_id: str = "s1") -> None:
+def in_control(inbox: OperatorInbox, session_id: str = "s1") -> None:
     live(inbox, "alice", session_id)
     ok(inbox, "enable", "alice")
     c = tick(inbox)
@@ -91,7 +91,7 @@ def in_control(inbox: OperatorInbox, clock: Clock, session_id: str = "s1") -> No
 
 @pytest.mark.safety
 def test_a_late_heartbeat_gives_hold_at_0_3_s_and_not_before(inbox, clock):
-    in_control(inbox, clock)
+    in_control(inbox)
     for _ in range(20):  # beating every 100 ms keeps control however long
         clock.step(HEARTBEAT_PERIOD_S)
         inbox.heartbeat("alice", "s1")
@@ -110,7 +110,7 @@ def test_a_late_heartbeat_gives_hold_at_0_3_s_and_not_before(inbox, clock):
 
 @pytest.mark.safety
 def test_the_token_going_gives_hold_at_once(inbox, clock):
-    in_control(inbox, clock)
+    in_control(inbox)
     inbox.token("alice", "s1", False)
     c = tick(inbox)  # the same instant: no heartbeat timeout needed
     assert c.hold and not c.deadman and "liveliness token went" in c.hold_reason
@@ -198,7 +198,7 @@ def test_the_legacy_key_takes_estop_only(inbox, clock):
 
 
 def test_the_rate_limit_per_operator_spares_estop(inbox, clock):
-    in_control(inbox, clock)
+    in_control(inbox)
     live(inbox, "bob", "b1")
     for _ in range(COMMAND_BURST - 1):  # the enable was the first
         ok(inbox, "set_unload_speed", "alice", speed_pct=50)
@@ -234,7 +234,7 @@ def demo_cycle():
 
 def test_at_most_max_pending_job_verbs_wait_for_the_tick(limits, clock, demo_cycle):
     inbox = OperatorInbox("ex01", limits, clock=clock, cycle=demo_cycle)
-    in_control(inbox, clock)
+    in_control(inbox)
     replies: list[dict] = []
     waiting = [threading.Thread(target=lambda: replies.append(inbox.handle_command("set_unload_speed", body(speed_pct=70), "alice")))
                for _ in range(MAX_PENDING)]
