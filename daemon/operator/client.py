@@ -96,7 +96,7 @@ class OperatorClient:
                 if self.session_id in sessions.get(self.operator_id, ()):
                     return
             except CommandError as exc:
-                if exc.code not in (E_NO_REPLY,) or time.monotonic() > deadline:
+                if exc.code not in (E_NO_REPLY, schema.E_RATE_LIMITED) or time.monotonic() > deadline:
                     raise
             if time.monotonic() > deadline:
                 raise CommandError(schema.E_NO_DEADMAN, f"machine {self.machine_id} does not see operator {self.operator_id}'s token")

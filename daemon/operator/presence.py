@@ -98,8 +98,11 @@ class Presence:
         return s
 
     def _prune(self, now: float) -> None:
+        """Forget half the sessions that are not live: those without a token first (a
+        session still holding its token would never be live again, its token's appearance
+        forgotten), then the longest silent."""
         stale = [k for k, s in self._sessions.items() if not s.live(now)]
-        stale.sort(key=lambda k: max(self._sessions[k].t_beat_s, self._sessions[k].t_seen_s))
+        stale.sort(key=lambda k: (self._sessions[k].token, max(self._sessions[k].t_beat_s, self._sessions[k].t_seen_s)))
         for k in stale[: max(1, len(stale) // 2)]:
             del self._sessions[k]
 

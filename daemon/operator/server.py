@@ -37,11 +37,10 @@ import zenoh
 
 from daemon.loop import CommandSource
 from daemon.operator import schema, work
-from daemon.operator.guard import QUERY_BURST, QUERY_RATE_PER_S, RateLimiter
+from daemon.operator.guard import COMMAND_RATE_PER_S, QUERY_BURST, QUERY_RATE_PER_S, RateLimiter
 from daemon.operator.inbox import MAX_PENDING, OperatorInbox
 from daemon.operator.queries import NOT_AVAILABLE, terrain_answer
 from daemon.operator.schema import CommandError, Limits
-from daemon.operator.guard import COMMAND_RATE_PER_S
 from daemon.operator.presence import HEARTBEAT_PERIOD_S, HEARTBEAT_TIMEOUT_S
 from daemon.operator.session import keys, open_session, parse_operator_key
 from daemon.operator.telemetry import telemetry

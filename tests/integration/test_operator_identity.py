@@ -268,7 +268,7 @@ def test_no_pattern_in_telemetry_after_estop_and_reset_with_a_work_cycle(setting
                 alice.subscribe("state", states.append)
                 alice.command("enable")
                 wait_for(lambda: states and states[-1]["lifecycle"] == "READY" and (states[-1]["machine_pose"] or {}).get("x_m")
-                         is not None, 20.0, "READY with the machine's position")
+                         is not None, 20.0, "READY with the machine's position " + repr(states[-1:] and {k: states[-1][k] for k in ("lifecycle", "operator", "alarm")}))
                 alice.command("set_truck", **set_truck_args(demo.job_file.truck))
                 reply = alice.command("select_pattern", **select_pattern_args(demo.job_file.job))
                 assert reply["state"]["intent"]["pattern"] is not None
