@@ -53,6 +53,7 @@ from .readings import (
     GnssPositionData,
     GnssPositionFields,
     GnssRapidPosition,
+    GnssType,
     HeadingReference,
     LimitStatus,
     NmtCommand,
@@ -81,6 +82,9 @@ DROP_FAST_PACKET_INCOMPLETE = DROP_INCOMPLETE
 DROP_FAST_PACKET_TIMEOUT = DROP_TIMEOUT
 
 PGN_POSITION_DATA = 129029
+# NMEA 2000 sequence identifiers (127250, 129029) run 0..252; 253 is reserved, 254 out of range
+# and 255 not available. The DBC's SID range must say so.
+SID_MAX = 252
 
 
 def _members(enum: type[IntEnum]) -> dict[int, Any]:
@@ -96,6 +100,7 @@ _NMT_COMMANDS = _members(NmtCommand)
 _FOMS = _members(FigureOfMerit)
 _HEADING_REFERENCES = _members(HeadingReference)
 _GNSS_METHODS = _members(GnssMethod)
+_GNSS_TYPES = _members(GnssType)
 _ESTOP_STATES = _members(EstopState)
 _RADIO_LINKS = _members(RadioLink)
 _COMPENSATIONS = _members(SlopeCompensation)
@@ -335,6 +340,7 @@ class Codec:
         layout = self._layout("N2K_VesselHeading", GnssHeading, length=8, extended=True)
         fields = (("SID", ""), ("Heading", "rad"), ("Deviation", "rad"), ("Variation", "rad"), ("Reference", ""))
         self._heading = (_sa(layout.frame_id, a.gnss), layout.writer(*fields))
+        _check_sid(self._heading[1].fields[0])
         self._route_pgn(layout, a.gnss, 8, self._decode_heading, layout.reader(*fields))
 
         layout = self._layout("N2K_GnssPositionData", GnssPositionData, length=47, extended=True)
@@ -361,6 +367,7 @@ class Codec:
         )
         self._position_data = (_sa(layout.frame_id, a.gnss), layout.writer(*fields))
         self._position_data_reader = layout.reader(*fields)
+        _check_sid(self._position_data_reader.fields[0])
         self._route_pgn(layout, a.gnss, 8, self._decode_position_data_frame, PGN_POSITION_DATA)
 
         layout = self._layout("EstopStatus", EstopStatus, length=8, extended=True)
@@ -536,7 +543,7 @@ class Codec:
         return GnssHeading(
             heading_rad,
             reference,
-            sid,
+            sid if sid <= SID_MAX else None,
             t,
             t,
             _optional(deviation, deviation_f),
@@ -570,7 +577,7 @@ class Codec:
             self._drop(DROP_OUT_OF_RANGE)
             return None
         return GnssPositionData(
-            sid=sid,
+            sid=sid if sid <= SID_MAX else None,
             date_days=date if date <= f[1].raw_max else None,
             time_of_day_s=_optional(time, f[2]),
             lat_deg=lat / f[3].divisor + f[3].offset,
@@ -583,12 +590,12 @@ class Codec:
             hdop=_optional(hdop, f[10]),
             pdop=_optional(pdop, f[11]),
             geoid_separation_m=_optional(geoid, f[12]),
+            reference_stations=stations,
+            reference_station_type=_GNSS_TYPES.get(station_type) if stations else None,
             reference_station_id=station_id if stations and station_id <= f[15].raw_max else None,
             correction_age_s=_optional(age, f[16]) if stations else NAN,
             t_sample_s=t_sample_s,
             t_rx_s=t_rx_s,
-            reference_stations=stations,
-            reference_station_type=station_type,
         )
 
     def _decode_estop(self, data: bytes, arg: tuple[int, Reader], t: float) -> EstopStatus | None:
@@ -706,19 +713,20 @@ class Codec:
     def encode_gnss_heading(
         self,
         heading_rad: float,
-        sid: int,
+        sid: int | None,
         *,
         reference: HeadingReference = HeadingReference.TRUE,
         deviation_rad: float = NAN,
         variation_rad: float = NAN,
     ) -> Frame:
-        """PGN 127250 Vessel Heading; `heading_rad` is wrapped to [0, 2*pi)."""
+        """PGN 127250 Vessel Heading; `heading_rad` is wrapped to [0, 2*pi); `sid` 0..252, or
+        None for not available."""
         if not math.isfinite(heading_rad):
             raise ValueError(f"heading_rad {heading_rad} is not finite")
         frame_id, writer = self._heading
         sid_f, heading_f, deviation_f, variation_f, _ = writer.fields
         data = writer.pack(
-            sid_f.to_raw(sid),
+            _sid_raw(sid, sid_f),
             heading_f.to_raw(heading_rad % TAU),
             _raw_or_na(deviation_rad, deviation_f),
             _raw_or_na(variation_rad, variation_f),
@@ -730,7 +738,8 @@ class Codec:
         """PGN 129029 as the frames of fast packet `sequence` (0..7).
 
         None / NaN fields are sent as not available. With `reference_stations` 0 the payload
-        is 43 bytes; otherwise it is 47 bytes with one reference station.
+        is 43 bytes; otherwise it is 47 bytes with one reference station, whose type must be a
+        `GnssType` (0..8).
         """
         return [Frame(self._position_data[0], part, True) for part in split(self.position_data_payload(data), sequence)]
 
@@ -738,12 +747,12 @@ class Codec:
         """The 47-byte (or, without reference station, 43-byte) PGN 129029 payload."""
         _, writer = self._position_data
         f = writer.fields
-        stations = int(getattr(data, "reference_stations", 1))
+        stations = data.reference_stations
         if stations not in (0, 1):
             raise ValueError(f"PGN 129029: reference_stations {stations} not 0 or 1")
-        station_type = int(getattr(data, "reference_station_type", f[14].not_available))
+        station_type = _enum_raw(data.reference_station_type, _GNSS_TYPES, "GnssType") if stations else f[14].not_available
         payload = writer.pack(
-            f[0].to_raw(data.sid),
+            _sid_raw(data.sid, f[0]),
             f[1].not_available if data.date_days is None else f[1].to_raw(data.date_days),
             _raw_or_na(data.time_of_day_s, f[2]),
             f[3].to_raw(data.lat_deg),
@@ -757,7 +766,7 @@ class Codec:
             _raw_or_na(data.pdop, f[11]),
             _raw_or_na(data.geoid_separation_m, f[12]),
             stations,
-            f[14].to_raw(station_type),
+            station_type,
             f[15].not_available if data.reference_station_id is None else f[15].to_raw(data.reference_station_id),
             _raw_or_na(data.correction_age_s, f[16]),
         )
@@ -783,6 +792,15 @@ def _optional(raw: int, f: Field) -> float:
 
 def _raw_or_na(value: float, f: Field) -> int:
     return f.not_available if math.isnan(value) else f.to_raw(value)
+
+
+def _sid_raw(sid: int | None, f: Field) -> int:
+    return f.not_available if sid is None else f.to_raw(sid)
+
+
+def _check_sid(f: Field) -> None:
+    if (f.raw_min, f.raw_max) != (0, SID_MAX):
+        raise DbcError(f"DBC message {f.message}.{f.name}: range must be [0|{SID_MAX}] (NMEA 2000 sequence identifier)")
 
 
 def _enum_raw(value: int, members: Mapping[int, Any], kind: str) -> int:

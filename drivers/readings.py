@@ -221,7 +221,7 @@ class GnssHeading:
 
     heading_rad: float
     reference: HeadingReference
-    sid: int
+    sid: int | None  # 0..252, None when not available
     t_sample_s: float
     t_rx_s: float
     deviation_rad: float = NAN
@@ -233,10 +233,14 @@ class GnssPositionData:
     """NMEA 2000 PGN 129029 (reassembled fast packet).
 
     Fields the receiver marks not available are NaN (floats) or None (integers).
-    `t_sample_s` is the receive time of the packet's first frame; `t_rx_s` of its last.
+    `date_days` and `time_of_day_s` are the fix's UTC date (days since 1970-01-01) and time
+    (seconds since midnight); `utc_s` joins them. With `reference_stations` 0 (no
+    corrections: the 43-byte payload) the station's type and id are None and its
+    `correction_age_s` NaN. `t_sample_s` is the receive time of the packet's first frame;
+    `t_rx_s` of its last.
     """
 
-    sid: int
+    sid: int | None  # 0..252, None when not available (the receiver has no fix to tie it to)
     date_days: int | None
     time_of_day_s: float
     lat_deg: float
@@ -249,12 +253,20 @@ class GnssPositionData:
     hdop: float
     pdop: float
     geoid_separation_m: float
+    reference_stations: int  # 0 or 1
+    reference_station_type: GnssType | None
     reference_station_id: int | None
     correction_age_s: float
     t_sample_s: float
     t_rx_s: float
-    reference_stations: int = 1
-    reference_station_type: int = 0xF
+
+    @property
+    def utc_s(self) -> float:
+        """The fix's time in UTC seconds since 1970-01-01 (POSIX time: days of 86400 s); NaN
+        when the date or the time is not available."""
+        if self.date_days is None:
+            return NAN
+        return self.date_days * 86400.0 + self.time_of_day_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -375,12 +387,9 @@ class ValveCommand:
 
 
 class GnssPositionFields(Protocol):
-    """What `Codec.encode_gnss_position_data` reads; a `GnssPositionData` is one.
+    """What `Codec.encode_gnss_position_data` reads; a `GnssPositionData` is one."""
 
-    `reference_stations` (0 or 1) and `reference_station_type` are optional attributes.
-    """
-
-    sid: int
+    sid: int | None
     date_days: int | None
     time_of_day_s: float
     lat_deg: float
@@ -393,5 +402,7 @@ class GnssPositionFields(Protocol):
     hdop: float
     pdop: float
     geoid_separation_m: float
+    reference_stations: int
+    reference_station_type: int | None
     reference_station_id: int | None
     correction_age_s: float

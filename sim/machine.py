@@ -37,7 +37,7 @@ from sim.faults import FaultSet, parse_specs
 from sim.hydraulics import L_MIN, MPA, Figures
 from sim.nodes import ValveNode
 from sim.plant import ExcavatorPlant, Placement
-from sim.sensors import FIX_NOISE_M, EncoderNode, EstopNode, Noise, gnss_method
+from sim.sensors import FIX_NOISE_M, EncoderNode, EstopNode, GnssNode, Noise
 from sim.settings import SimSettings
 from sim.soil import SoilModel, soil_class
 from sim.terrain import Terrain
@@ -55,7 +55,10 @@ SENT = (
     EstopStatus,
 )
 SLOPE_LATENCY_S = 0.005
-SECONDS_PER_DAY = 86400.0
+# The UTC at simulator time 0 of a run on simulated time (lockstep, replay, the tests):
+# 2026-12-14T00:00:00Z, fixed so that such a run's 129029 dates and times are the same every
+# time. The service on a real bus gives the wall clock's UTC instead (`sim.service`).
+LOCKSTEP_UTC_EPOCH_S = 1_797_206_400.0
 
 
 @dataclass
@@ -83,7 +86,7 @@ class SimMachine:
         codec: Codec,
         site: SiteSettings,
         start_time_s: float = 0.0,
-        utc_epoch_s: float = 1_797_206_400.0,
+        utc_epoch_s: float = LOCKSTEP_UTC_EPOCH_S,
     ):
         self.machine = machine
         self.sim = sim
@@ -113,7 +116,6 @@ class SimMachine:
         self.noise = Noise(sim.sim.seed)
         self.t_s = start_time_s
         self.t0_s = start_time_s
-        self.utc_epoch_s = utc_epoch_s  # UTC time at t0, for GNSS time stamps
         self.steps = 0
         self.plant = make_plant(machine, sim, self.centre.x_m, self.centre.y_m, self.centre.h_m, self.grid_heading_rad, ground)
         self.joints = self.plant.joints
@@ -134,8 +136,8 @@ class SimMachine:
         # no source is due on a step that is not a multiple of all their periods' divisor
         self._emit_every = math.gcd(*self.period_steps.values())
         self.outbox: list[Frame] = []
-        self.gnss_sequence = 0
-        self.gnss_sid = 0
+        # utc_epoch_s: the UTC (POSIX seconds) at start_time_s, for 129029's date and time
+        self.gnss_receiver = GnssNode(utc_epoch_s, start_time_s, pose.reference_station_id, pose.correction_age_s)
         self.latency = LoopLatency()
         self.commands_received = 0
         self.frames_received = 0
@@ -280,16 +282,18 @@ class SimMachine:
         heading_due = step % periods[GnssHeading] == 0
         position = step % periods[GnssPositionData] == 0
         if rapid or heading_due or position:
+            receiver = self.gnss_receiver
+            receiver.next_instant()
             lat, lon, h, azimuth = self._antenna()
-            no_fix = self.fix() == "none"
-            if rapid and not no_fix:
+            fix = self.fix()
+            if rapid and fix != "none":
                 out.append(codec.encode_gnss_rapid(lat, lon))
-            if heading_due and not no_fix:
+            if heading_due and fix != "none":
                 heading = (azimuth + self.noise.gauss(self.sim.noise.heading_rad)) % (2.0 * math.pi)
-                out.append(codec.encode_gnss_heading(heading, self.gnss_sid))
+                out.append(receiver.heading_frame(codec, heading))
             if position:
-                out.extend(self._position_frames(lat, lon, h))
-                self.gnss_sid = (self.gnss_sid + 1) % 250
+                pose = self.sim.pose
+                out.extend(receiver.position_frames(codec, self.t_s, lat, lon, h, fix, pose.satellites, pose.hdop, pose.geoid_separation_m))
 
     # -- sensors ---------------------------------------------------------------------------
 
@@ -362,32 +366,6 @@ class SimMachine:
             self.site.site.geoid_model,
         )
         return point.lat_deg, point.lon_deg, point.h_m, self.azimuth_rad()
-
-    def _position_frames(self, lat: float, lon: float, h: float) -> list[Frame]:
-        pose = self.sim.pose
-        utc = self.utc_epoch_s + (self.t_s - self.t0_s)
-        data = GnssPositionData(
-            sid=self.gnss_sid,
-            date_days=int(utc // SECONDS_PER_DAY),
-            time_of_day_s=utc % SECONDS_PER_DAY,
-            lat_deg=lat,
-            lon_deg=lon,
-            altitude_m=h,
-            gnss_type=2,  # GPS+GLONASS
-            method=gnss_method(self.fix()),
-            integrity=0,
-            satellites=pose.satellites,
-            hdop=pose.hdop,
-            pdop=pose.hdop * 1.4,
-            geoid_separation_m=pose.geoid_separation_m,
-            reference_station_id=1,
-            correction_age_s=1.0,
-            t_sample_s=self.t_s,
-            t_rx_s=self.t_s,
-        )
-        frames = self.codec.encode_gnss_position_data(data, self.gnss_sequence)
-        self.gnss_sequence = (self.gnss_sequence + 1) % 8
-        return frames
 
     # -- truth -----------------------------------------------------------------------------
 

@@ -5,18 +5,30 @@ Each node is told the truth and the time and returns the frames it would put on 
 that moment, with its resolution (through the codec) and its noise (from one seeded random
 generator, so a run is reproducible). Encoders follow the CANopen NMT state machine: they
 boot pre-operational, announce themselves with a boot-up heartbeat and send process data only
-once started. Pure: no clock, no bus.
+once started. The GNSS receiver numbers its measurement instants (the NMEA 2000 SID), stamps
+its fixes with UTC and names the reference station its corrections come from. Pure: no
+clock, no bus.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.codec import Codec
+from drivers.codec import SID_MAX, Codec
 from drivers.frames import Frame
-from drivers.readings import FIX_METHOD, EstopState, GnssMethod, NmtCommand, NmtState, RadioLink
+from drivers.readings import (
+    FIX_METHOD,
+    EstopState,
+    GnssMethod,
+    GnssPositionData,
+    GnssType,
+    NmtCommand,
+    NmtState,
+    RadioLink,
+)
 
 
 
@@ -31,6 +43,14 @@ FIX_NOISE_M = {
     "none": (5.0, 10.0),
 }
 
+
+# The constellations the simulated receiver tracks, and its RTK base's (or DGNSS station's):
+# a base of the same kind as the rover, as a site's own base or a network's usually is.
+RECEIVER_GNSS_TYPE = GnssType.GPS_GLONASS
+# The fixes made with corrections from a reference station; the others (autonomous, none)
+# report no reference station.
+CORRECTED_FIXES = frozenset({"dgnss", "rtk-float", "rtk-fixed"})
+SECONDS_PER_DAY = 86400.0
 
 _OPERATIONAL = NmtState.OPERATIONAL  # looked up once: pdo asks for every burst
 
@@ -74,6 +94,70 @@ class EncoderNode:
         if self.silent or not self._announced:
             return []
         return [codec.encode_encoder_heartbeat(self.node_id, self.state)]
+
+
+@dataclass
+class GnssNode:
+    """The NMEA 2000 GNSS receiver's numbering, clock and corrections; `sim.machine` gives it
+    what the antennas measure.
+
+    Every measurement instant (each 100 ms, when 129025 and 127250 are due) takes the next
+    sequence identifier, 0..252 and then 0 again, so successive headings never share one; the
+    129029 of the same instant carries the same SID as its heading, because NMEA 2000 ties the
+    PGNs of one instant together by it, and SID 255 (not available) without a fix. 129029's
+    date and time are the UTC of the instant: `utc_epoch_s` (POSIX seconds) at simulator time
+    `t0_s`. A corrected fix names one reference station: the base's id and the age of its
+    corrections as configured, the receiver's own GNSS type; other fixes name none (the 43-byte
+    payload).
+    """
+
+    utc_epoch_s: float
+    t0_s: float
+    reference_station_id: int
+    correction_age_s: float
+    sid: int = SID_MAX  # the last instant's; the first instant takes 0
+    sequence: int = 0  # the next 129029's fast packet sequence (0..7)
+
+    def next_instant(self) -> int:
+        """The SID of a new measurement instant."""
+        self.sid = (self.sid + 1) % (SID_MAX + 1)
+        return self.sid
+
+    def heading_frame(self, codec: Codec, heading_rad: float) -> Frame:
+        """127250 of the current instant."""
+        return codec.encode_gnss_heading(heading_rad, self.sid)
+
+    def position_frames(
+        self, codec: Codec, t_s: float, lat_deg: float, lon_deg: float, h_m: float, fix: str, satellites: int, hdop: float, geoid_separation_m: float
+    ) -> list[Frame]:
+        """129029 of the current instant (simulator time `t_s`), as the frames of one fast packet."""
+        utc = self.utc_epoch_s + (t_s - self.t0_s)
+        days = math.floor(utc / SECONDS_PER_DAY)
+        corrected = fix in CORRECTED_FIXES
+        data = GnssPositionData(
+            sid=None if fix == "none" else self.sid,
+            date_days=days,
+            time_of_day_s=utc - days * SECONDS_PER_DAY,
+            lat_deg=lat_deg,
+            lon_deg=lon_deg,
+            altitude_m=h_m,
+            gnss_type=RECEIVER_GNSS_TYPE,
+            method=gnss_method(fix),
+            integrity=0,
+            satellites=satellites,
+            hdop=hdop,
+            pdop=hdop * 1.4,
+            geoid_separation_m=geoid_separation_m,
+            reference_stations=1 if corrected else 0,
+            reference_station_type=RECEIVER_GNSS_TYPE if corrected else None,
+            reference_station_id=self.reference_station_id if corrected else None,
+            correction_age_s=self.correction_age_s if corrected else math.nan,
+            t_sample_s=t_s,
+            t_rx_s=t_s,
+        )
+        frames = codec.encode_gnss_position_data(data, self.sequence)
+        self.sequence = (self.sequence + 1) % 8
+        return frames
 
 
 @dataclass

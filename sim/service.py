@@ -72,7 +72,9 @@ async def serve(
     clock = time.monotonic
     port = CanPort(open_bus(can_bus_kwargs(settings.can)), "sim", clock)
     t0 = clock()
-    machine = SimMachine(settings, sim_settings, codec_for(settings), site, start_time_s=t0)
+    # the receiver's UTC is the wall clock's (time.time() is POSIX time, that is UTC), read
+    # at t0: a fixed date here would put 129029 days off the bus's real time
+    machine = SimMachine(settings, sim_settings, codec_for(settings), site, start_time_s=t0, utc_epoch_s=time.time())
     recorder = None
     if trace_dir is not None:
         from sim.trace import TraceRecorder

@@ -142,6 +142,8 @@ class Pose:
     satellites: int = setting(18, doc="satellites in use", ge=0, le=99)
     hdop: float = setting(0.7, doc="horizontal dilution of precision", ge=0.0, le=99.0)
     geoid_separation_m: float = setting(40.0, unit="m", doc="geoid height the receiver reports (informational)", ge=-200.0, le=200.0)
+    reference_station_id: int = setting(100, doc="id of the RTK base (or DGNSS station) the corrections come from, as 129029 reports it (12 bits; 4094 and 4095 are the error and not-available values)", ge=0, le=4093)
+    correction_age_s: float = setting(1.0, unit="s", doc="age of the corrections when a corrected fix is made (RTK or DGNSS)", ge=0.0, le=600.0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import datetime
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -14,7 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers import heartbeat
-from drivers.codec import Addresses, Codec, EncoderScale, wrap_to_pi
+from drivers.codec import SID_MAX, Addresses, Codec, EncoderScale, wrap_to_pi
 from drivers.dbc import load_dbc
 from drivers.frames import Frame, format_candump, parse_candump
 from drivers.readings import (
@@ -29,6 +30,7 @@ from drivers.readings import (
     GnssMethod,
     GnssPositionData,
     GnssRapidPosition,
+    GnssType,
     HeadingReference,
     LimitStatus,
     NmtCommand,
@@ -128,12 +130,29 @@ POSITION_DATA = GnssPositionData(
     hdop=0.8,
     pdop=1.5,
     geoid_separation_m=39.87,
+    reference_stations=1,
+    reference_station_type=GnssType.GPS_GLONASS,
     reference_station_id=1234,
     correction_age_s=1.5,
     t_sample_s=0.0,
     t_rx_s=0.006,
-    reference_stations=1,
-    reference_station_type=2,
+)
+# The same fix made without corrections (method 1, GNSS fix: byte 31 = 0x12): no reference
+# station, so the payload ends with the count, 0, at byte 42.
+POSITION_DATA_NO_STATION_HAND = POSITION_DATA_HAND[:31] + bytes([0x12]) + POSITION_DATA_HAND[32:42] + bytes([0])
+assert len(POSITION_DATA_NO_STATION_HAND) == 43
+# Fast packet sequence 3: 43 = 6 + 5 * 7 + 2, so the last frame has five 0xFF pad bytes.
+POSITION_DATA_NO_STATION_FRAMES_HAND = [bytes([0x60, 43]) + POSITION_DATA_NO_STATION_HAND[:6]] + [
+    bytes([0x60 | k]) + POSITION_DATA_NO_STATION_HAND[6 + 7 * (k - 1) : 13 + 7 * (k - 1)] for k in range(1, 7)
+]
+POSITION_DATA_NO_STATION_FRAMES_HAND[-1] += b"\xff" * 5
+POSITION_DATA_NO_STATION = dataclasses.replace(
+    POSITION_DATA,
+    method=GnssMethod.GNSS_FIX,
+    reference_stations=0,
+    reference_station_type=None,
+    reference_station_id=None,
+    correction_age_s=math.nan,
 )
 
 GOLDENS = [
@@ -259,7 +278,18 @@ GOLDENS = [
         POSITION_DATA,
         {"lat_deg": 1e-14, "lon_deg": 1e-13},
     ),
+    Golden(
+        "gnss_position_data_no_reference_station",
+        [(0x0DF8051C, True, f.hex()) for f in POSITION_DATA_NO_STATION_FRAMES_HAND],
+        lambda c: c.encode_gnss_position_data(POSITION_DATA_NO_STATION, 3),
+        POSITION_DATA_NO_STATION,
+        {"lat_deg": 1e-14, "lon_deg": 1e-13},
+    ),
 ]
+FAST_PACKETS = {
+    "gnss_position_data_fast_packet": (POSITION_DATA, POSITION_DATA_HAND),
+    "gnss_position_data_no_reference_station": (POSITION_DATA_NO_STATION, POSITION_DATA_NO_STATION_HAND),
+}
 
 
 def golden_lines(name: str) -> list[tuple[float, Frame]]:
@@ -297,16 +327,18 @@ def test_golden_decode(case: Golden, codec: Codec) -> None:
 def test_golden_agrees_with_cantools(case: Golden, codec: Codec) -> None:
     # cantools, fed the same bytes, finds the same fields and re-encodes the same bytes with
     # unused bits padded as 1.
+    if case.file in FAST_PACKETS:
+        # the reassembled payload, padded to the DBC's 47 bytes when it holds no station
+        data, hand = FAST_PACKETS[case.file]
+        message = DB.get_message_by_name("N2K_GnssPositionData")
+        payload = codec.position_data_payload(data)
+        assert payload == hand
+        padded = payload + b"\xff" * (47 - len(payload))
+        assert message.encode(message.decode(padded, decode_choices=False), padding=True, strict=False) == padded
+        return
     for _, frame in golden_lines(case.file):
-        if case.file == "gnss_position_data_fast_packet":
-            continue
         message = DB.get_message_by_frame_id(frame.arbitration_id, force_extended_id=frame.is_extended_id)
         assert message.encode(message.decode(frame.data, decode_choices=False), padding=True, strict=False) == frame.data
-    if case.file == "gnss_position_data_fast_packet":
-        message = DB.get_message_by_name("N2K_GnssPositionData")
-        payload = codec.position_data_payload(POSITION_DATA)
-        assert payload == POSITION_DATA_HAND
-        assert message.encode(message.decode(payload, decode_choices=False), padding=True, strict=False) == payload
 
 
 # ----------------------------------------------------------------------------- valve commands
@@ -561,11 +593,11 @@ def test_gnss_rapid_not_available_and_out_of_range(codec: Codec) -> None:
 
 @given(
     st.floats(-20.0, 20.0),
-    st.integers(0, 255),
+    st.one_of(st.none(), st.integers(0, SID_MAX)),
     st.one_of(st.floats(-3.14, 3.14), st.just(math.nan)),
     st.sampled_from(HeadingReference),
 )
-def test_gnss_heading_round_trip(heading: float, sid: int, deviation: float, reference: HeadingReference) -> None:
+def test_gnss_heading_round_trip(heading: float, sid: int | None, deviation: float, reference: HeadingReference) -> None:
     codec = Codec(DB)
     frame = codec.encode_gnss_heading(heading, sid, reference=reference, deviation_rad=deviation, variation_rad=-0.1)
     reading = codec.decode(frame, 1.0)
@@ -580,6 +612,23 @@ def test_gnss_heading_round_trip(heading: float, sid: int, deviation: float, ref
     assert reading.variation_rad == pytest.approx(-0.1)
 
 
+def test_sid_is_0_to_252_and_the_rest_is_not_available(codec: Codec) -> None:
+    # NMEA 2000 SIDs run 0..252; 253 is reserved, 254 out of range, 255 not available
+    assert SID_MAX == 252
+    assert codec.encode_gnss_heading(1.2345, None).data[0] == 0xFF
+    for sid in (253, 254, 255, -1):
+        with pytest.raises(ValueError, match="SID"):
+            codec.encode_gnss_heading(1.2345, sid)
+        with pytest.raises(ValueError, match="SID"):
+            codec.position_data_payload(dataclasses.replace(POSITION_DATA, sid=sid))
+    for raw in (252, 253, 254, 255):
+        heading = codec.decode(Frame(0x09F1121C, bytes([raw]) + bytes.fromhex("3930FF7FFF7FFC"), True), 0.0)
+        assert heading.sid == (252 if raw == 252 else None)
+        payload = bytes([raw]) + POSITION_DATA_HAND[1:]
+        assert codec.decode_position_data_payload(payload, 0.0, 0.0).sid == (252 if raw == 252 else None)
+    assert not codec.drops
+
+
 def test_gnss_heading_not_available(codec: Codec) -> None:
     assert codec.decode(Frame(0x09F1121C, bytes.fromhex("07FFFFFF7FFF7FFC"), True), 0.0) is None
     assert codec.decode(Frame(0x09F1121C, bytes.fromhex("073930FF7FFF7FFF"), True), 0.0) is None  # reference n/a
@@ -588,7 +637,7 @@ def test_gnss_heading_not_available(codec: Codec) -> None:
 
 position_data = st.builds(
     GnssPositionData,
-    sid=st.integers(0, 255),
+    sid=st.one_of(st.none(), st.integers(0, SID_MAX)),
     date_days=st.one_of(st.none(), st.integers(0, 65532)),
     time_of_day_s=st.one_of(st.just(math.nan), st.floats(0.0, 86400.0)),
     lat_deg=st.floats(-90.0, 90.0),
@@ -601,12 +650,12 @@ position_data = st.builds(
     hdop=st.one_of(st.just(math.nan), st.floats(-327.68, 327.66)),
     pdop=st.one_of(st.just(math.nan), st.floats(0.0, 327.66)),
     geoid_separation_m=st.one_of(st.just(math.nan), st.floats(-200.0, 200.0)),
-    reference_station_id=st.one_of(st.none(), st.integers(0, 4094)),
+    reference_stations=st.just(1),
+    reference_station_type=st.sampled_from(GnssType),
+    reference_station_id=st.one_of(st.none(), st.integers(0, 4093)),
     correction_age_s=st.one_of(st.just(math.nan), st.floats(0.0, 655.34)),
     t_sample_s=st.just(0.0),
     t_rx_s=st.just(0.0),
-    reference_stations=st.just(1),
-    reference_station_type=st.integers(0, 15),
 )
 
 
@@ -626,15 +675,44 @@ def test_gnss_position_data_round_trip(data: GnssPositionData, sequence: int) ->
 
 
 def test_gnss_position_data_without_reference_station(codec: Codec) -> None:
-    data = dataclasses.replace(POSITION_DATA, reference_stations=0)
-    payload = codec.position_data_payload(data)
+    payload = codec.position_data_payload(POSITION_DATA_NO_STATION)
     assert len(payload) == 43 and payload[42] == 0
-    frames = codec.encode_gnss_position_data(data, 0)
+    frames = codec.encode_gnss_position_data(POSITION_DATA_NO_STATION, 0)
     assert len(frames) == 7  # 43 = 6 + 5 * 7 + 2
+    assert frames[0].data[1] == 43  # the fast packet's declared length
     reading = [codec.decode(f, 0.0) for f in frames][-1]
     assert reading.reference_stations == 0
-    assert reading.reference_station_id is None and math.isnan(reading.correction_age_s)
+    assert reading.reference_station_type is None and reading.reference_station_id is None
+    assert math.isnan(reading.correction_age_s)
     assert reading.lat_deg == pytest.approx(36.125)
+    # a station's fields are not sent without a station, whatever the caller holds
+    assert codec.position_data_payload(dataclasses.replace(POSITION_DATA, reference_stations=0)) == POSITION_DATA_HAND[:42] + b"\x00"
+
+
+def test_gnss_position_data_date_and_time_decode_to_utc(codec: Codec) -> None:
+    # the golden packet: day 20000 since 1970-01-01 is 2024-10-04, 43200.0000 s is noon UTC
+    reading = [codec.decode(frame, t_s) for t_s, frame in golden_lines("gnss_position_data_fast_packet")][-1]
+    assert (reading.date_days, reading.time_of_day_s) == (20000, 43200.0)
+    assert reading.utc_s == datetime.datetime(2024, 10, 4, 12, 0, 0, tzinfo=datetime.timezone.utc).timestamp()
+    # a time of day with the field's full resolution, and no date: no UTC
+    data = dataclasses.replace(POSITION_DATA, date_days=20805, time_of_day_s=3723.4567)
+    reading = codec.decode_position_data_payload(codec.position_data_payload(data), 0.0, 0.0)
+    assert reading.utc_s == pytest.approx(datetime.datetime(2026, 12, 18, 1, 2, 3, 456700, tzinfo=datetime.timezone.utc).timestamp(), abs=1e-6)
+    reading = codec.decode_position_data_payload(codec.position_data_payload(dataclasses.replace(POSITION_DATA, date_days=None)), 0.0, 0.0)
+    assert math.isnan(reading.utc_s)
+
+
+def test_gnss_reference_station_type_is_a_gnss_type(codec: Codec) -> None:
+    # 0..8 as NMEA 2000 defines the GNSS types; 15 (not available) is no station's type
+    for bad in (9, 14, 15, None):
+        with pytest.raises(ValueError, match="GnssType"):
+            codec.position_data_payload(dataclasses.replace(POSITION_DATA, reference_station_type=bad))
+    payload = bytearray(POSITION_DATA_HAND)
+    payload[43] = (payload[43] & 0xF0) | 0x0F  # station type 15, id 1234 kept
+    reading = codec.decode_position_data_payload(bytes(payload), 0.0, 0.0)
+    assert reading.reference_station_type is None and reading.reference_station_id == 1234
+    reading = codec.decode_position_data_payload(POSITION_DATA_HAND, 0.0, 0.0)
+    assert reading.reference_station_type is GnssType.GPS_GLONASS
 
 
 def test_gnss_position_data_lost_frame_is_counted(codec: Codec) -> None:
@@ -844,7 +922,7 @@ def test_heading_agrees_with_cantools(data: bytes, heading: int, reference: Head
     frame = Frame(0x09F1121C, data, True)
     reading = Codec(DB).decode(frame, 0.0)
     ref = cantools_decode(frame)
-    assert reading.sid == ref["SID"] and reading.reference == ref["Reference"]
+    assert reading.sid == (ref["SID"] if ref["SID"] <= SID_MAX else None) and reading.reference == ref["Reference"]
     assert angle_diff(reading.heading_rad, ref["Heading"]) < 1e-12
     if abs(ref["Deviation"]) <= math.pi:
         assert reading.deviation_rad == pytest.approx(ref["Deviation"])
@@ -881,7 +959,7 @@ def test_position_data_payload_agrees_with_cantools(data: bytes, lat_raw: int, l
     assert reading.lat_deg == pytest.approx(ref["Latitude"], abs=1e-12)
     assert reading.lon_deg == pytest.approx(ref["Longitude"], abs=1e-12)
     assert (reading.sid, reading.method, reading.gnss_type, reading.integrity) == (
-        ref["SID"], ref["Method"], ref["GnssType"], ref["Integrity"])  # fmt: skip
+        ref["SID"] if ref["SID"] <= SID_MAX else None, ref["Method"], ref["GnssType"], ref["Integrity"])  # fmt: skip
     if not math.isnan(reading.altitude_m):
         assert reading.altitude_m == pytest.approx(ref["Altitude"])
     if not math.isnan(reading.hdop):
