@@ -82,8 +82,8 @@ DROP_FAST_PACKET_INCOMPLETE = DROP_INCOMPLETE
 DROP_FAST_PACKET_TIMEOUT = DROP_TIMEOUT
 
 PGN_POSITION_DATA = 129029
-# NMEA 2000 sequence identifiers (127250, 129029) run 0..252; 253 is reserved, 254 out of range
-# and 255 not available. The DBC's SID range must say so.
+# NMEA 2000 sequence identifiers (127250, 129029) run 0..252; 253 and 254 are reserved and 255
+# is not available. The DBC's SID range must say so.
 SID_MAX = 252
 
 

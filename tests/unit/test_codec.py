@@ -613,7 +613,7 @@ def test_gnss_heading_round_trip(heading: float, sid: int | None, deviation: flo
 
 
 def test_sid_is_0_to_252_and_the_rest_is_not_available(codec: Codec) -> None:
-    # NMEA 2000 SIDs run 0..252; 253 is reserved, 254 out of range, 255 not available
+    # NMEA 2000 SIDs run 0..252; 253 and 254 are reserved, 255 is not available
     assert SID_MAX == 252
     assert codec.encode_gnss_heading(1.2345, None).data[0] == 0xFF
     for sid in (253, 254, 255, -1):
