@@ -17,6 +17,7 @@ from typing import Protocol, TypeAlias
 from daemon.shared.settings import FIX_NAMES
 
 NAN = float("nan")
+SECONDS_PER_DAY = 86400.0  # a UTC day of 129029's date and time (POSIX: no leap seconds)
 
 VALVE_NAMES: Mapping[int, str] = {1: "boom", 2: "arm", 3: "bucket", 4: "swing"}
 MAX_FLOW_PCT = 100.0
@@ -266,7 +267,7 @@ class GnssPositionData:
         when the date or the time is not available."""
         if self.date_days is None:
             return NAN
-        return self.date_days * 86400.0 + self.time_of_day_s
+        return self.date_days * SECONDS_PER_DAY + self.time_of_day_s
 
 
 @dataclass(frozen=True, slots=True)

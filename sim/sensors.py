@@ -21,6 +21,7 @@ from drivers.codec import SID_MAX, Codec
 from drivers.frames import Frame
 from drivers.readings import (
     FIX_METHOD,
+    SECONDS_PER_DAY,
     EstopState,
     GnssMethod,
     GnssPositionData,
@@ -50,7 +51,6 @@ RECEIVER_GNSS_TYPE = GnssType.GPS_GLONASS
 # The fixes made with corrections from a reference station; the others (autonomous, none)
 # report no reference station.
 CORRECTED_FIXES = frozenset({"dgnss", "rtk-float", "rtk-fixed"})
-SECONDS_PER_DAY = 86400.0
 
 _OPERATIONAL = NmtState.OPERATIONAL  # looked up once: pdo asks for every burst
 
