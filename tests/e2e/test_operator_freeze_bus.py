@@ -2,9 +2,9 @@
 sim` on the example site, `backhoe run --zenoh --job config/demo-job.toml` and the operator
 as separate processes; the operator's session has Zenoh's default lease (10 s) and its
 `enable` claims no lease. It enables, sets the truck, selects the job's pattern and starts the
-work; once the controller's valve commands on the bus open valves (ACTIVE, digging), the
-operator's process is frozen with SIGSTOP, or the TCP link between it and the router is cut
-(the relay of test_operator_deadman.py black-holes both ways, every socket kept open). A
+work; once the controller's valve commands on the bus open valves (ACTIVE, the front moving),
+the operator's process is frozen with SIGSTOP, or the TCP link between it and the router is
+cut (the relay of test_operator_deadman.py black-holes both ways, every socket kept open). A
 listener on the hub in this process decodes the valve commands with the machine's codec; a
 viewer session here reads the machine's `deadman` event and telemetry.
 
@@ -26,6 +26,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 import pytest
@@ -52,7 +53,7 @@ BLOCK_AFTER_HOLD_S = 0.1
 TOTAL_BUDGET_S = schema.DEADMAN_BUDGET_S + BLOCK_AFTER_HOLD_S  # signal to every valve Blocked
 UP_TIMEOUT_S = 60.0  # the daemon loads the design and terrain before its interface answers
 MOVING_TIMEOUT_S = 40.0  # from `start` to the first open valve command (the first pass planned)
-MOVING_FOR_S = 0.5  # valves opening this long before the operator is frozen: the machine digs
+MOVING_FOR_S = 0.5  # valves opening this long before the operator is frozen: the work is under way
 
 # The operator: argv endpoint, machine id, job file. Zenoh's default lease (no lease_ms) and an
 # `enable` that claims none; prints "started" once `start` is accepted, then waits to be frozen.
@@ -91,7 +92,7 @@ class ValveBus:
 
     def __init__(self, settings, transport):
         self.codec = codec_for(settings)
-        self.valves = {j.valve for _, j in settings.joints.items()}
+        self.joint_of_valve = {j.valve: name for name, j in settings.joints.items()}
         self.bus = transport.bus()
         self.latest: dict[int, ValveCommandReading] = {}
         self.t_open: float | None = None  # the last command that opened a valve
@@ -109,17 +110,21 @@ class ValveBus:
                 continue
             t = time.monotonic()
             reading = self.codec.decode(frame, t)
-            if not isinstance(reading, ValveCommandReading) or reading.valve not in self.valves:
+            if not isinstance(reading, ValveCommandReading) or reading.valve not in self.joint_of_valve:
                 continue
             self.frames += 1
             self.latest[reading.valve] = reading
             if opens(reading):
                 self.t_open, self.t_blocked = t, None
-            elif self.t_blocked is None and len(self.latest) == len(self.valves) and not any(map(opens, self.latest.values())):
+            elif self.t_blocked is None and len(self.latest) == len(self.joint_of_valve) and not self.open_now():
                 self.t_blocked = t
 
     def open_now(self) -> bool:
         return any(map(opens, self.latest.values()))
+
+    def open_flows(self) -> dict[str, float]:
+        """The valves open now: joint name, commanded flow in %."""
+        return {self.joint_of_valve[r.valve]: r.flow_pct for r in list(self.latest.values()) if opens(r)}
 
     def close(self) -> None:
         self._stop.set()
@@ -191,7 +196,7 @@ def start_operator(endpoint: str, machine_id: str, tmp_path) -> Child:
     return proc
 
 
-def wait_digging(valves: ValveBus, viewer: Viewer, run: Child) -> None:
+def wait_moving(valves: ValveBus, viewer: Viewer, run: Child) -> None:
     """Until the valve commands have opened valves for MOVING_FOR_S with the machine ACTIVE,
     and one is open now."""
     def what() -> str:
@@ -205,9 +210,22 @@ def wait_digging(valves: ValveBus, viewer: Viewer, run: Child) -> None:
              and (viewer.latest or {}).get("lifecycle") == "ACTIVE", 10.0, what)
 
 
-def measure(valves: ValveBus, viewer: Viewer, act: Callable[[], None]) -> tuple[float, float]:
-    """Seconds from `act()` to HOLD requested (the deadman event's stamp) and to every valve
-    Blocked on the bus, none opened again within half a second of that."""
+@dataclass
+class Measured:
+    """Seconds from the signal (or the cut) to HOLD requested and to every valve Blocked on
+    the bus; the cycle's phase and the valves open (joint: flow %) at the signal."""
+
+    hold_s: float
+    blocked_s: float
+    phase: str | None
+    open_flows: dict[str, float]
+
+
+def measure(valves: ValveBus, viewer: Viewer, act: Callable[[], None]) -> Measured:
+    """`act()`, then the HOLD (the deadman event's stamp) and the first valve command after
+    which every valve is Blocked, none opened again within half a second of it."""
+    phase = (viewer.latest or {}).get("phase")
+    open_flows = valves.open_flows()
     t0_unix, t0 = time.time(), time.monotonic()
     act()
     wait_for(lambda: viewer.deadman is not None, 5.0, lambda: "the machine's deadman event")
@@ -215,17 +233,21 @@ def measure(valves: ValveBus, viewer: Viewer, act: Callable[[], None]) -> tuple[
     time.sleep(0.5)
     t_blocked = valves.t_blocked
     assert t_blocked is not None, f"a valve opened again after the Block ({valves.latest})"
-    return viewer.deadman["stamp_unix_s"] - t0_unix, t_blocked - t0
+    return Measured(viewer.deadman["stamp_unix_s"] - t0_unix, t_blocked - t0, phase, open_flows)
 
 
-def assert_deadman_blocked(viewer: Viewer, hold_s: float, blocked_s: float, what: str) -> None:
-    print(f"\n{what}: HOLD requested {1e3 * hold_s:.0f} ms after it, every valve Blocked on the bus "
-          f"{1e3 * blocked_s:.0f} ms after it ({1e3 * (blocked_s - hold_s):.0f} ms after the HOLD)")
+def assert_deadman_blocked(viewer: Viewer, m: Measured, what: str) -> None:
+    flows = ", ".join(f"{name} {flow:.0f} %" for name, flow in sorted(m.open_flows.items()))
+    print(f"\n{what} in phase {m.phase} ({flows} open): HOLD requested {1e3 * m.hold_s:.0f} ms after it, every "
+          f"valve Blocked on the bus {1e3 * m.blocked_s:.0f} ms after it ({1e3 * (m.blocked_s - m.hold_s):.0f} ms "
+          f"after the HOLD)")
+    assert m.open_flows, f"{what}: no valve open at the signal"
     reason = viewer.deadman["reason"]
     assert viewer.deadman["operator"] == OPERATOR_ID and reason == "its heartbeat is late", viewer.deadman
-    assert 0.0 < hold_s < schema.DEADMAN_BUDGET_S, f"{what}: HOLD requested {hold_s:.3f} s after it"
-    assert 0.0 <= blocked_s - hold_s < BLOCK_AFTER_HOLD_S, f"{what}: Blocked {blocked_s - hold_s:.3f} s after the HOLD"
-    assert blocked_s < TOTAL_BUDGET_S, f"{what}: Blocked {blocked_s:.3f} s after it"
+    assert 0.0 < m.hold_s < schema.DEADMAN_BUDGET_S, f"{what}: HOLD requested {m.hold_s:.3f} s after it"
+    assert 0.0 <= m.blocked_s - m.hold_s < BLOCK_AFTER_HOLD_S, \
+        f"{what}: every valve Blocked {m.blocked_s - m.hold_s:.3f} s after the HOLD"
+    assert m.blocked_s < TOTAL_BUDGET_S, f"{what}: every valve Blocked {m.blocked_s:.3f} s after it"
     wait_for(lambda: (viewer.latest or {}).get("lifecycle") == "HOLD", 2.0,
              lambda: f"telemetry's lifecycle HOLD (latest {(viewer.latest or {}).get('lifecycle')})")
     op = viewer.latest["operator"]
@@ -272,9 +294,9 @@ def test_a_frozen_default_lease_operator_blocks_every_valve_on_the_bus(working, 
     valves, viewer, endpoint, run = working
     proc = start_operator(endpoint, settings.machine.id, tmp_path)
     try:
-        wait_digging(valves, viewer, run)
-        hold_s, blocked_s = measure(valves, viewer, lambda: os.kill(proc.pid, signal.SIGSTOP))
-        assert_deadman_blocked(viewer, hold_s, blocked_s, "operator (default lease) frozen with SIGSTOP")
+        wait_moving(valves, viewer, run)
+        measured = measure(valves, viewer, lambda: os.kill(proc.pid, signal.SIGSTOP))
+        assert_deadman_blocked(viewer, measured, "operator (default lease) frozen with SIGSTOP")
     finally:
         stop_operator(proc)
 
@@ -284,9 +306,9 @@ def test_a_cut_link_to_a_default_lease_operator_blocks_every_valve_on_the_bus(wo
     with Relay(int(endpoint.rsplit(":", 1)[1])) as relay:
         proc = start_operator(f"tcp/127.0.0.1:{relay.port}", settings.machine.id, tmp_path)
         try:
-            wait_digging(valves, viewer, run)
-            hold_s, blocked_s = measure(valves, viewer, relay.cut)
+            wait_moving(valves, viewer, run)
+            measured = measure(valves, viewer, relay.cut)
             assert relay.dropped_bytes > 0, "the operator kept sending into the cut link"
-            assert_deadman_blocked(viewer, hold_s, blocked_s, "link to the operator (default lease) cut")
+            assert_deadman_blocked(viewer, measured, "link to the operator (default lease) cut")
         finally:
             stop_operator(proc)
