@@ -57,6 +57,7 @@ MOVING_FOR_S = 0.5  # valves opening this long before the operator is frozen: th
 
 # The operator: argv endpoint, machine id, job file. Zenoh's default lease (no lease_ms) and an
 # `enable` that claims none; prints "started" once `start` is accepted, then waits to be frozen.
+# Its session is closed on any way out, so that a failure ends the process.
 OPERATOR = r"""
 import sys, threading, time
 from daemon.cycle.job import load_job_file
@@ -64,25 +65,31 @@ from daemon.operator.client import OperatorClient
 from daemon.operator.job_client import connect_when_up
 from daemon.operator.session import session_config
 from daemon.operator.work import select_pattern_args, set_truck_args
-endpoint, machine, job_path = sys.argv[1:4]
+endpoint, machine, job_path, timeout_s = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
 job = load_job_file(job_path)
-client = connect_when_up(lambda: OperatorClient(session_config("client", connect=[endpoint]), machine, "alice"), 60.0)
-latest = {}
-ready = threading.Event()
-def on_state(sample):
-    pose = sample.get("machine_pose") or {}
-    if sample.get("lifecycle") == "READY" and pose.get("x_m") is not None and sample.get("tip_body") is not None:
-        ready.set()
-client.subscribe("state", on_state)
-client.command("enable")
-if not ready.wait(30.0):
-    sys.exit("the machine did not come READY with its position within 30 s")
-client.command("set_truck", **set_truck_args(job.truck))
-client.command("select_pattern", **select_pattern_args(job.job))
-client.command("start")
-print("started", flush=True)
-time.sleep(300)
+def make():
+    return OperatorClient(session_config("client", connect=[endpoint]), machine, "alice", timeout_s=timeout_s)
+client = connect_when_up(make, 60.0)
+try:
+    ready = threading.Event()
+    def on_state(sample):
+        pose = sample.get("machine_pose") or {}
+        if sample.get("lifecycle") == "READY" and pose.get("x_m") is not None and sample.get("tip_body") is not None:
+            ready.set()
+    client.subscribe("state", on_state)
+    client.command("enable")
+    if not ready.wait(30.0):
+        sys.exit("the machine did not come READY with its position within 30 s")
+    client.command("set_truck", **set_truck_args(job.truck))
+    client.command("select_pattern", **select_pattern_args(job.job))
+    client.command("start")
+    print("started", flush=True)
+    time.sleep(300)
+finally:
+    client.close()
 """
+COMMAND_TIMEOUT_S = 15.0  # the operator's wait for a reply: a loaded host answers late, not never
+START_TIMEOUT_S = 60.0  # from the operator's process to its `start` accepted
 
 
 class ValveBus:
@@ -187,27 +194,40 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, what: Callable[[],
 
 def start_operator(endpoint: str, machine_id: str, tmp_path) -> Child:
     """The operator's process once its `start` was accepted; stopped with SIGKILL."""
-    proc = Child("operator", [sys.executable, "-c", OPERATOR, endpoint, machine_id, str(JOB)], tmp_path / "operator.log",
-                 stdout=subprocess.PIPE, stop_signal=signal.SIGKILL)
-    line = proc.ready_line(90.0)
-    if line != "started":
+    argv = [sys.executable, "-c", OPERATOR, endpoint, machine_id, str(JOB), str(COMMAND_TIMEOUT_S)]
+    proc = Child("operator", argv, tmp_path / "operator.log", stdout=subprocess.PIPE, stop_signal=signal.SIGKILL)
+    try:
+        line = proc.ready_line(START_TIMEOUT_S)
+        assert line == "started", f"the operator did not start the work: {line!r}; {proc.tail(20)}"
+    except BaseException:
         proc.stop()
-        raise AssertionError(f"the operator did not start the work: {line!r}; {proc.tail(20)}")
+        raise
     return proc
 
 
 def wait_moving(valves: ValveBus, viewer: Viewer, run: Child) -> None:
     """Until the valve commands have opened valves for MOVING_FOR_S with the machine ACTIVE,
-    and one is open now."""
+    and one is open now; an error at once when the machine stops meanwhile (a deadman lost
+    before the signal: the host held the heartbeat up for 0.3 s)."""
+    def moving(ready: Callable[[], bool]) -> Callable[[], bool]:
+        def check() -> bool:
+            sample = viewer.latest or {}
+            assert viewer.deadman is None, f"the deadman was lost before the signal: {viewer.deadman}; {run.tail(10)}"
+            stopped = sample.get("lifecycle") in ("FAULT", "ESTOP", "HOLD")
+            assert not stopped, (f"the machine stopped before the signal: {sample.get('lifecycle')}, "
+                                 f"{sample.get('alarm')}; {run.tail(10)}")
+            return ready()
+        return check
+
     def what() -> str:
         sample = viewer.latest or {}
         return (f"the valves to open (lifecycle {sample.get('lifecycle')}, phase {sample.get('phase')}, "
                 f"{valves.frames} valve commands seen); {run.tail(10)}")
 
-    wait_for(lambda: valves.open_now(), MOVING_TIMEOUT_S, what)
+    wait_for(moving(valves.open_now), MOVING_TIMEOUT_S, what)
     t_moving = time.monotonic()
-    wait_for(lambda: time.monotonic() - t_moving >= MOVING_FOR_S and valves.open_now()
-             and (viewer.latest or {}).get("lifecycle") == "ACTIVE", 10.0, what)
+    wait_for(moving(lambda: time.monotonic() - t_moving >= MOVING_FOR_S and valves.open_now()
+                    and (viewer.latest or {}).get("lifecycle") == "ACTIVE"), 10.0, what)
 
 
 @dataclass
@@ -258,7 +278,8 @@ def assert_deadman_blocked(viewer: Viewer, m: Measured, what: str) -> None:
 @pytest.fixture
 def working(transport, settings, tmp_path):
     """The hub (`transport`), the simulator on the example site, the daemon with the demo's
-    job and its embedded router; yields the valve listener, the viewer, the router's endpoint
+    job, its embedded router and a state directory of its own (no latch, no as-built record
+    of another test); yields the valve listener, the viewer, the router's endpoint
     and the daemon's process."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     site = [x for o in EXAMPLE_SITE_OVERRIDES for x in ("--sim-set", o)]
@@ -267,8 +288,8 @@ def working(transport, settings, tmp_path):
     try:
         valves = ValveBus(settings, transport)
         run = Child("run", backhoe_command() + ["run"] + transport.set_args() + [
-            "--job", str(JOB), "--zenoh", str(CONFIG_DIR / "zenoh-router.json5"), "--zenoh-listen", endpoint],
-            tmp_path / "run.log")
+            "--set", f"service.state_dir={tmp_path / 'state'}", "--job", str(JOB),
+            "--zenoh", str(CONFIG_DIR / "zenoh-router.json5"), "--zenoh-listen", endpoint], tmp_path / "run.log")
         viewer = Viewer(endpoint, settings.machine.id, run)
         viewer.wait_answering(run)
         yield valves, viewer, endpoint, run
