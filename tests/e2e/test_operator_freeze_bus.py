@@ -15,8 +15,9 @@ docs/safety.md), with the heartbeat late as its reason (the default lease keeps 
 token for 10 s, so only the machine's own timing of the heartbeat can catch this), and Block
 on the bus within BLOCK_AFTER_HOLD_S of the HOLD: the supervisor's reaction is the next tick
 (10 ms; tests/integration/test_safety.py::test_deadman_lost_holds asserts Block within 15 ms
-in lockstep), here with the loopback hub's delay on top (34-66 ms measured over the hub for
-kill -9 in issue 23). The total, signal to Blocked, is then within 0.6 s."""
+in lockstep), here with the loopback hub's delay under load on top (issue 23's black-box runs
+over the hub saw Blocked valves on the bus 34-66 ms after a kill -9). The total, signal to
+Blocked, is then within 0.6 s."""
 
 from __future__ import annotations
 
@@ -207,8 +208,8 @@ def start_operator(endpoint: str, machine_id: str, tmp_path) -> Child:
 
 def wait_moving(valves: ValveBus, viewer: Viewer, run: Child) -> None:
     """Until the valve commands have opened valves for MOVING_FOR_S with the machine ACTIVE,
-    and one is open now; an error at once when the machine stops meanwhile (a deadman lost
-    before the signal: the host held the heartbeat up for 0.3 s)."""
+    and one is open now; an error at once when the machine stops meanwhile (a fault, or a
+    deadman lost before the signal: a heartbeat 0.3 s late on a loaded host)."""
     def moving(ready: Callable[[], bool]) -> Callable[[], bool]:
         def check() -> bool:
             sample = viewer.latest or {}
