@@ -148,13 +148,17 @@ class ZenohOperator(OperatorInbox):
             verb = key.rsplit("/", 1)[-1]
             parsed = parse_operator_key(key)
             operator_id = parsed[0] if parsed is not None else None
-            reply = None
+            bad_key = "*" in key or "$" in key or (operator_id is not None and not schema.OPERATOR_ID.fullmatch(operator_id))
             if "*" in key or "$" in key:
                 reply = schema.error_reply(schema.E_UNKNOWN_VERB, f"{key}: commands take one concrete verb, not a wildcard")
-            elif operator_id is not None and not schema.OPERATOR_ID.fullmatch(operator_id):
+            elif bad_key:
                 reply = schema.error_reply(schema.E_INVALID, f"{key}: the operator id must be 1-64 of A-Z a-z 0-9 _ -")
             else:
-                reply = _too_large(query, f"cmd/{verb}") or self.admit(operator_id, verb)
+                reply = _too_large(query, f"cmd/{verb}")
+            if reply is not None:  # refused before the inbox: logged as the inbox logs its refusals
+                self._refused("(not a command's key)" if bad_key else operator_id, verb, reply)
+            else:
+                reply = self.admit(operator_id, verb)
             if reply is None:
                 payload = query.payload.to_bytes() if query.payload is not None else None
                 if self.cycle is not None and verb in work.CYCLE_VERBS and self._waiters is not None:
@@ -162,6 +166,7 @@ class ZenohOperator(OperatorInbox):
                     handed = reply is None
                     if handed:
                         return
+                    self._refused(operator_id, verb, reply)  # too many waiting, or stopping
                 else:
                     reply = self.handle_admitted(verb, payload, operator_id)
             self._reply(query, key, reply)
