@@ -4,6 +4,8 @@ A daemon-side `ZenohOperator` embedding a router on 127.0.0.1, driven by a 100 H
 that calls `commands()` as the control loop does (so telemetry is built from live tick
 results while commands arrive), and an `OperatorClient` in the same process sending
 `set_depth` commands one after the other (each a validated command with its full reply).
+The daemon's per-operator rate limit (20 commands a second) is raised for the run: this
+measures the interface, not the limit.
 Figures: round trip p50/p99/max (target p99 < 20 ms) and the telemetry rate a subscriber
 receives (target 20 Hz).
 """
@@ -24,12 +26,14 @@ def _measure(settings, n: int, hold_s: float, cycle=None):
     verbs to the work cycle in that tick, as the service does)."""
     from daemon.cli._processes import free_port
     from daemon.operator.client import OperatorClient
+    from daemon.operator.guard import RateLimiter
     from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
     from daemon.operator.server import ZenohOperator
     from daemon.operator.session import session_config
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     daemon = ZenohOperator(settings, session_config("router", listen=[endpoint]), cycle=cycle)
+    daemon.rate = RateLimiter(1e9, 10**9, daemon.clock)  # back to back, as fast as the interface replies
     daemon.start()
     stop = threading.Event()
 
