@@ -16,4 +16,6 @@ class Figure:
 
     def line(self) -> str:
         target = f"  (target {self.target})" if self.target else ""
-        return f"  {self.name:<58} {self.value:>12.4g} {self.unit}{target}"
+        whole = float(self.value).is_integer() and abs(self.value) < 1e12  # a count: every digit
+        return f"  {self.name:<58} {self.value:>12.0f} {self.unit}{target}" if whole else \
+            f"  {self.name:<58} {self.value:>12.4g} {self.unit}{target}"
