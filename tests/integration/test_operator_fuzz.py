@@ -250,18 +250,21 @@ def test_at_the_real_rate_limit_the_fuzzer_is_refused_and_another_operator_gets_
     fuzz_tally, bob_tally = Tally(), Tally()
     commands = (r for r in fuzzing.malformed_requests(seed=2323, n=100_000) if r[0] == "cmd" and r[1] != "estop")
     t0 = time.monotonic()
-    for i in range(120):
+    sent = bob_sent = 0
+    while sent < 400 and fuzz_tally.codes[schema.E_RATE_LIMITED] < 50:
         _, verb, payload = next(commands)
-        fuzz_tally.check(f"fuzz #{i} cmd/{verb}", ask(fuzz, f"backhoe/{m}/op/fuzz/cmd/{verb}", payload))
-        if i % 10 == 0:  # bob, within his own limit, meanwhile: valid commands, not his to give
-            bob_tally.check(f"bob #{i}", ask(bob, f"backhoe/{m}/op/bob/cmd/disable", b'{"v":1}'))
+        fuzz_tally.check(f"fuzz #{sent} cmd/{verb}", ask(fuzz, f"backhoe/{m}/op/fuzz/cmd/{verb}", payload))
+        if sent % 10 == 0:  # bob meanwhile, within his own limit: valid commands, not his to give
+            bob_tally.check(f"bob #{bob_sent}", ask(bob, f"backhoe/{m}/op/bob/cmd/disable", b'{"v":1}'))
+            bob_sent += 1
+        sent += 1
     elapsed_s = time.monotonic() - t0
     assert not fuzz_tally.wrong and not bob_tally.wrong, fuzz_tally.wrong[:10] + bob_tally.wrong[:10]
     limited = fuzz_tally.codes[schema.E_RATE_LIMITED]
-    assert limited > 0, fuzz_tally.codes
-    admitted = 120 - limited - fuzz_tally.codes[schema.E_TOO_LARGE]  # too large: refused before the limit is asked
-    assert admitted <= COMMAND_BURST + COMMAND_RATE_PER_S * elapsed_s + 1, (fuzz_tally.codes, elapsed_s)
-    assert bob_tally.codes == {schema.E_NOT_CONTROLLER: 12}, bob_tally.codes  # past the limiter, to the inbox
+    assert limited == 50, (fuzz_tally.codes, elapsed_s)
+    admitted = sent - limited - fuzz_tally.codes[schema.E_TOO_LARGE]  # too large: refused before the limit is asked
+    assert COMMAND_BURST <= admitted <= COMMAND_BURST + COMMAND_RATE_PER_S * elapsed_s + 1, (fuzz_tally.codes, elapsed_s)
+    assert bob_tally.codes == {schema.E_NOT_CONTROLLER: bob_sent}, bob_tally.codes  # past the limiter, to the inbox
     status = machine.status()
     assert status["commands_accepted"] == accepted and status["controller"] == fuzzing.FUZZ_OPERATOR
     assert run.lifecycle() is Lifecycle.READY
