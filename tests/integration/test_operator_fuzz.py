@@ -240,7 +240,6 @@ def test_malformed_requests_get_one_coded_refusal_each_and_nothing_moves(fuzz_ma
     assert machine.refusals.refused - refused == sum(tally.codes.values())  # each refusal logged (or counted in the next line)
 
 
-@pytest.mark.safety
 def test_at_the_real_rate_limit_the_fuzzer_is_refused_and_another_operator_gets_through(fuzz_machine, caplog):
     machine, run, fuzz, bob = fuzz_machine
     caplog.set_level(logging.INFO, logger="backhoe.operator")
