@@ -113,7 +113,6 @@ def _measure(n: int, trace: bool = False):
     from daemon.cli._processes import free_port
     from daemon.operator import schema
     from daemon.operator.client import OperatorClient
-    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
     from daemon.operator.session import session_config
     from tests import fuzzing
 
@@ -122,8 +121,9 @@ def _measure(n: int, trace: bool = False):
     ours, theirs = ctx.Pipe()
     child = ctx.Process(target=_daemon, args=(endpoint, theirs), name="bench-fuzz-daemon")
     child.start()
-    client = OperatorClient(session_config("client", connect=[endpoint], lease_ms=MAX_OPERATOR_LEASE_MS),
-                            "ex01", fuzzing.FUZZ_OPERATOR)
+    # Zenoh's default lease: the deadman is the heartbeat, and a host too busy to keep a
+    # 300 ms lease would drop the link and leave the requests meanwhile without a machine
+    client = OperatorClient(session_config("client", connect=[endpoint]), "ex01", fuzzing.FUZZ_OPERATOR)
     try:
         if not ours.poll(60.0) or ours.recv() != "ready":
             raise RuntimeError("the daemon's child process did not come up")
