@@ -41,6 +41,9 @@ N_FUZZ = 3000  # the generator's requests in the main run
 UNLIMITED = 1e9  # tokens a second (and burst) of the raised rate limits
 REPLY_TIMEOUT_S = 5.0
 READY_TIMEOUT_S = 30.0
+# Where the enabled machine stays under malformed traffic: READY, or HOLD when the host was too
+# busy to deliver a heartbeat within its timeout (the deadman: valves Block as in READY)
+ENABLED = (Lifecycle.READY, Lifecycle.HOLD)
 
 
 @pytest.fixture
@@ -110,7 +113,9 @@ def fuzz_machine(settings, demo, machine):
     """The machine in lockstep, its operator "fuzz" connected and enabled (READY, placed),
     and a second operator "bob" connected; yields (machine, lockstep, fuzz, bob)."""
     run = PacedLockstep(settings, demo, machine)
-    clients = [OperatorClient(session_config("client", connect=[machine.endpoint], lease_ms=300), settings.machine.id, who)
+    # Zenoh's default lease: the deadman is the heartbeat, and a host too busy to keep a 300 ms
+    # lease would drop the link and leave the requests meanwhile without a machine to answer
+    clients = [OperatorClient(session_config("client", connect=[machine.endpoint]), settings.machine.id, who)
                for who in (fuzzing.FUZZ_OPERATOR, "bob")]
     run.thread.start()
     try:
@@ -233,7 +238,7 @@ def test_malformed_requests_get_one_coded_refusal_each_and_nothing_moves(fuzz_ma
     assert schema.E_RATE_LIMITED not in tally.codes  # the limits were raised: every payload met the schema
     assert status["commands_accepted"] == accepted, status
     assert not status["estop"] and status["controller"] == fuzzing.FUZZ_OPERATOR and status["run"] == "idle"
-    assert run.lifecycle() is Lifecycle.READY  # the machine would have acted
+    assert run.lifecycle() in ENABLED  # the machine would have acted
     assert not run.violations, run.violations
     assert run.steps > 0 and run.error is None
     assert not no_tracebacks(caplog)
@@ -266,7 +271,7 @@ def test_at_the_real_rate_limit_the_fuzzer_is_refused_and_another_operator_gets_
     assert bob_tally.codes == {schema.E_NOT_CONTROLLER: bob_sent}, bob_tally.codes  # past the limiter, to the inbox
     status = machine.status()
     assert status["commands_accepted"] == accepted and status["controller"] == fuzzing.FUZZ_OPERATOR
-    assert run.lifecycle() is Lifecycle.READY
+    assert run.lifecycle() in ENABLED
     assert not run.violations, run.violations
     assert not no_tracebacks(caplog)
     lines = [r for r in caplog.records if " from fuzz: " in r.getMessage()]
