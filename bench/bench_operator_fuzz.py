@@ -7,7 +7,8 @@ rate limits are raised in the child, so that every payload reaches the schema (t
 the interface, not the limit). In this process an operator "fuzz", connected and enabled,
 sends the payloads of `tests.fuzzing.malformed_requests` raw, one after the other, each on
 its verb's command key or its query's key (the payloads made beforehand in batches, outside
-the timing).
+the timing). Its session keeps Zenoh's default lease: the deadman is the heartbeat, and a
+short lease on a busy host drops the link, which would measure the host.
 
 Figures: replies per second, the reply time p50/p99/max, the replies by error code (and the
 count of requests not answered by one coded refusal, and of E_INTERNAL: both targets 0), and
@@ -33,8 +34,9 @@ UNLIMITED = 1e9
 
 
 def _daemon(endpoint: str, conn) -> None:
-    """The child: the daemon's side of the interface until told to stop; "rss" and, with
-    "trace", the top memory growths since "mark" (tracemalloc) are answered over `conn`."""
+    """The child: the daemon's side of the interface until "stop" comes over `conn`; it
+    answers "status" (the refusals counted and the sizes of its bounded tables), "mark"
+    (tracemalloc started, a snapshot taken) and "trace" (the top growths since the mark)."""
     import threading
     import tracemalloc
 
@@ -110,6 +112,8 @@ def ask(session, key: str, payload: bytes) -> str:
 
 
 def _measure(n: int, trace: bool = False):
+    """(reply times in ms, replies by code, requests not answered by one coded refusal, the
+    child's RSS in MB before/after/idle, the child's status, with `trace` its top growths)."""
     from daemon.cli._processes import free_port
     from daemon.operator import schema
     from daemon.operator.client import OperatorClient
