@@ -52,6 +52,7 @@ FAST_CYCLE_VERBS = ("start", "stop", "set_unload_speed")  # flags only, applied 
 VIEW_PERIOD_S = 0.05  # the cycle's state for telemetry is taken this often (tick clock)
 MAX_PENDING = 16  # job verbs waiting for the tick at once; more are refused E_RATE_LIMITED
 LATCHED = ("FAULT", "ESTOP")
+DAEMON_STALL_S = 0.05  # no tick for this long: the daemon itself stalled (five periods)
 LEGACY_SENDER = "the legacy key cmd/<verb>"  # its senders are not known: one rate limit for them all
 
 
@@ -156,6 +157,8 @@ class OperatorInbox:
         self.latch_sink = latch_sink
         self._controller: str | None = None
         self._controller_session: str | None = None  # the session whose deadman holds control
+        self._t_judged_s = -math.inf  # the tick's last judgement of the deadman (the inbox's clock)
+        self._judgement_waited = False
         self._enabled = False
         self._run = "idle"
         self._hold_reason = ""  # non-empty: HOLD requested (pause, deadman, takeover)
@@ -208,10 +211,7 @@ class OperatorInbox:
                 self._last_lifecycle = life
             if result.alarm:
                 self._event("alarm", {"text": result.alarm})
-        controller, session = self._controller, self._controller_session
-        if controller is not None and not self._deadman_lost and not self.presence.live(controller, session):
-            self._lose_deadman(controller, session, "its heartbeat is late" if self.presence.has_token(controller, session)
-                               else "its liveliness token went")
+        self._judge_deadman()
         if self.cycle is not None:
             self._take_pending(t_s)
             self._follow_cycle(t_s)
@@ -385,6 +385,25 @@ class OperatorInbox:
             self._event("operator_left", {"operator": operator_id, "was_controller": operator_id == self._controller})
         if lost:
             self._lose_deadman(operator_id, session_id, "its liveliness token went")
+
+    def _judge_deadman(self) -> None:
+        """On the tick: HOLD when the controlling session is no longer live. After a stall
+        of the daemon itself (no tick for DAEMON_STALL_S) the judgement waits one tick, so
+        that the heartbeats that waited in the transport meanwhile are taken first: the
+        machine's stall is not the operator's. It never waits two ticks running."""
+        now = self.clock()
+        stalled = now - self._t_judged_s > DAEMON_STALL_S
+        self._t_judged_s = now
+        controller, session = self._controller, self._controller_session
+        if controller is None or self._deadman_lost or self.presence.live(controller, session, now):
+            self._judgement_waited = False
+            return
+        if stalled and not self._judgement_waited:
+            self._judgement_waited = True
+            return
+        self._judgement_waited = False
+        self._lose_deadman(controller, session, "its heartbeat is late" if self.presence.has_token(controller, session)
+                           else "its liveliness token went")
 
     def _lose_deadman(self, operator_id: str, session_id: str | None, why: str) -> None:
         """The controlling session is gone: HOLD requested until a live operator acts."""

@@ -109,6 +109,23 @@ def test_a_late_heartbeat_gives_hold_at_0_3_s_and_not_before(inbox, clock):
 
 
 @pytest.mark.safety
+def test_a_stall_of_the_daemon_itself_lets_the_waiting_heartbeats_in_first(inbox, clock):
+    in_control(inbox)
+    tick(inbox)
+    clock.step(0.5)  # no tick for 0.5 s: the daemon stalled, the beats waited in the transport
+    assert not tick(inbox).hold, "the first tick after the daemon's own stall judged the operator"
+    inbox.heartbeat("alice", "s1")  # taken by the transport's thread right after
+    clock.step(0.01)
+    assert not tick(inbox).hold
+    # ... but only once: without a beat the next tick holds, however slowly the ticks come.
+    clock.step(0.5)
+    assert not tick(inbox).hold
+    clock.step(0.5)
+    c = tick(inbox)
+    assert c.hold and "heartbeat is late" in c.hold_reason
+
+
+@pytest.mark.safety
 def test_the_token_going_gives_hold_at_once(inbox, clock):
     in_control(inbox)
     inbox.token("alice", "s1", False)
@@ -152,6 +169,8 @@ def test_only_the_controlling_session_keeps_the_deadman(inbox, clock):
     inbox.heartbeat("alice", "s2")  # s2 beats on, s1 does not
     clock.step(0.2)
     inbox.heartbeat("alice", "s2")
+    tick(inbox)  # the first tick after 0.4 s without one waits for the transport (a stall of the daemon's own)
+    clock.step(0.01)
     c = tick(inbox)
     assert c.hold and not c.deadman and "s1" in c.hold_reason
     # s2 rebinds control to itself and resumes.
