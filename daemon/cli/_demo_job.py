@@ -139,8 +139,7 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
     from daemon.shared.errors import BackhoeError
     from daemon.operator.job_client import JobClient, connect_when_up
     from daemon.operator.client import OperatorClient
-    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
-    from daemon.operator.session import session_config
+    from daemon.operator.session import OPERATOR_LEASE_MS, session_config
     from daemon.shared.settings import CONFIG_DIR
     from sim.settings import EXAMPLE_SITE_OVERRIDES
 
@@ -155,7 +154,7 @@ def _job_processes(settings, job_path: Path, out: Path, args: argparse.Namespace
 
     def make_client() -> OperatorClient:
         conf = session_config("client", connect=[endpoint], config_file=CONFIG_DIR / "zenoh-client.json5",
-                              lease_ms=MAX_OPERATOR_LEASE_MS)
+                              lease_ms=OPERATOR_LEASE_MS)
         return OperatorClient(conf, settings.machine.id, DEMO_OPERATOR)
 
     script = client = None

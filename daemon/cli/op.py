@@ -105,8 +105,7 @@ def _client(args, operator: bool):
     import getpass
 
     from daemon.operator.client import OperatorClient
-    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
-    from daemon.operator.session import session_config
+    from daemon.operator.session import OPERATOR_LEASE_MS, session_config
 
     password = args.password
     if args.password_file:
@@ -114,7 +113,7 @@ def _client(args, operator: bool):
             password = fh.readline().rstrip("\n")
     connect = args.connect or ([] if args.config else ["tcp/127.0.0.1:7447"])
     conf = session_config("client", connect=connect, config_file=args.config, user=args.user, password=password,
-                          lease_ms=MAX_OPERATOR_LEASE_MS)
+                          lease_ms=OPERATOR_LEASE_MS)
     operator_id = (args.operator_id or args.user or getpass.getuser()) if operator else args.operator_id
     return OperatorClient(conf, args.machine_id, operator_id, timeout_s=args.timeout)
 
@@ -131,11 +130,9 @@ def _fail(exc) -> int:
 
 
 def _arguments(args) -> dict:
-    from daemon.operator.schema import MAX_OPERATOR_LEASE_MS
-
     v = args.verb_name
     if v == "enable":
-        return {"takeover": args.takeover, "lease_ms": MAX_OPERATOR_LEASE_MS}
+        return {"takeover": args.takeover}
     if v == "select_pattern":
         start = {"x_m": args.x, "y_m": args.y}
         if args.h is not None:

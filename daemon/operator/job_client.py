@@ -140,7 +140,7 @@ class JobClient:
         p = self.progress
         self._wait_state(lambda s: True, TELEMETRY_SILENCE_S, f"no telemetry from backhoe/{self.client.machine_id}/state")
         # 1. control; the tick goes READY once every sensor is fresh
-        self._command("enable", lease_ms=schema.MAX_OPERATOR_LEASE_MS)
+        self._command("enable")
         self._wait_state(_knows_where_it_is, WAIT_FOR_POSE_S, f"no machine position (GNSS) within {WAIT_FOR_POSE_S:g} s")
         # 2. the job, on the terrain the machine knows (the operator's confirmation, Table 1)
         self._confirm_terrain()

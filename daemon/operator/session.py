@@ -4,8 +4,8 @@ space of one machine (docs/operator-api.md "Key space" and "Sessions and the dea
 The daemon's side (`daemon.operator.server`) and the operators' (`daemon.operator.client`)
 both open their sessions here. Multicast scouting is always off: the endpoints are explicit
 (DESIGN.md), e.g. tcp/127.0.0.1:7447. The deadman is the session's heartbeat, which the
-machine times (`daemon.operator.presence`); an operator's session still has a short lease
-(`schema.MAX_OPERATOR_LEASE_MS`), so that its token goes soon after a cut link.
+machine times (`daemon.operator.presence`); an operator's session has a lease of
+OPERATOR_LEASE_MS, so that its token goes soon after a cut link.
 """
 
 from __future__ import annotations
@@ -18,6 +18,10 @@ import zenoh
 from daemon.shared.errors import BackhoeError, ConfigError
 
 OPERATOR_KEEP_ALIVE = 4  # keep-alives per lease (one every quarter of it)
+# The Zenoh lease an operator's session announces: not the deadman (the heartbeat is), short
+# enough that a cut link drops the session and its token within a second, long enough that a
+# busy computer does not drop a live one (300 ms did, under load).
+OPERATOR_LEASE_MS = 1000
 
 
 def keys(machine_id: str) -> dict[str, str]:
