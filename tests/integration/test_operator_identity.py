@@ -17,9 +17,7 @@ import threading
 import time
 
 import pytest
-import zenoh
 
-from daemon.cli._processes import free_port
 from daemon.lockstep import run_lockstep
 from daemon.operator import schema
 from daemon.operator.client import E_NO_REPLY
@@ -30,7 +28,7 @@ from daemon.operator.work import select_pattern_args, set_truck_args
 from daemon.safety.lifecycle import Lifecycle
 from sim import settings as sim_config
 from tests.integration.test_operator_cycle import DemoJob, Lockstep, ground, wait_for  # noqa: F401 (ground: a fixture)
-from tests.integration.test_operator_zenoh import CONFIG, START, clients, tick_result  # noqa: F401 (clients: a fixture)
+from tests.integration.test_operator_zenoh import START, acl_router, clients, tick_result  # noqa: F401 (clients: a fixture)
 
 PASSWORDS = {"alice": "change-me-alice", "carol": "change-me-carol"}
 
@@ -39,14 +37,7 @@ PASSWORDS = {"alice": "change-me-alice", "carol": "change-me-carol"}
 def site_router(settings, tmp_path, **parts):
     """The shipped ACL router on a free loopback port and machine ex01 (`parts`: its
     ZenohOperator keyword arguments, e.g. a work cycle) as its client: (endpoint, machine)."""
-    port = free_port()
-    cred = tmp_path / "credentials.txt"
-    cred.write_text((CONFIG / "zenoh-credentials.example.txt").read_text())
-    cred.chmod(0o600)
-    conf = session_config("router", listen=[f"tcp/127.0.0.1:{port}"], config_file=CONFIG / "zenoh-acl.json5")
-    conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(cred)))
-    router = zenoh.open(conf)
-    endpoint = f"tcp/127.0.0.1:{port}"
+    router, endpoint = acl_router(tmp_path)
     machine = None
     try:
         machine = ZenohOperator(settings, session_config("client", connect=[endpoint], user="machine-ex01",

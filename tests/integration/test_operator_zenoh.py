@@ -301,18 +301,22 @@ def test_telemetry_20_hz_and_events(machine, clients):
 # Security and fleet: the shipped ACL config on a site router, two machines as its clients
 
 
-@pytest.fixture
-def site(settings, tmp_path):
-    """The shipped config/zenoh-acl.json5 router (user/password + ACL) with machines ex01 and
-    ex02 as clients of it, on a free loopback port; credentials from the shipped example."""
+def acl_router(tmp_path) -> tuple[zenoh.Session, str]:
+    """The shipped config/zenoh-acl.json5 router (user/password + ACL) on a free loopback
+    port, with the shipped example's credentials: (session, endpoint)."""
     port = free_port()
     cred = tmp_path / "credentials.txt"
     cred.write_text((CONFIG / "zenoh-credentials.example.txt").read_text())
     cred.chmod(0o600)
     conf = session_config("router", listen=[f"tcp/127.0.0.1:{port}"], config_file=CONFIG / "zenoh-acl.json5")
     conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(cred)))
-    router = zenoh.open(conf)
-    endpoint = f"tcp/127.0.0.1:{port}"
+    return zenoh.open(conf), f"tcp/127.0.0.1:{port}"
+
+
+@pytest.fixture
+def site(settings, tmp_path):
+    """The `acl_router` with machines ex01 and ex02 as clients of it."""
+    router, endpoint = acl_router(tmp_path)
     machines = {}
     try:
         for mid in ("ex01", "ex02"):
