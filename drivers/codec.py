@@ -39,7 +39,6 @@ from .errors import DbcError
 from .fastpacket import DEFAULT_TIMEOUT_S, DROP_INCOMPLETE, DROP_TIMEOUT, Assembler, split
 from .frames import Frame
 from .readings import (
-    MAX_FLOW_PCT,
     NAN,
     ControllerHeartbeat,
     EncoderHeartbeat,
@@ -266,7 +265,7 @@ class Codec:
         self._avc: dict[int, tuple[int, Writer]] = {}
         for valve, name in enumerate(_AVC_MESSAGES, start=1):
             layout = self._layout(name, ValveCommandReading, length=8, extended=True)
-            fields = (("PortFlowCommand", "%"), ("ValveState", ""), ("FailSafeMode", ""), ("ExtPortFlowCommand", "%"))
+            fields = (("PortFlowCommand", "%"), ("ValveState", ""), ("FailSafeMode", ""))
             self._avc[valve] = (_sa(layout.frame_id, a.controller), layout.writer(*fields))
             self._route_pgn(layout, a.controller, 8, self._decode_avc, (valve, layout.reader(*fields)))
 
@@ -410,21 +409,18 @@ class Codec:
 
     def _decode_avc(self, data: bytes, arg: tuple[int, Reader], t: float) -> ValveCommandReading | None:
         valve, reader = arg
-        port, state_raw, fail_safe_raw, extended = reader.read(data)
-        port_f, _, _, ext_f = reader.fields
-        if extended <= ext_f.raw_max:
-            flow_pct = extended / ext_f.divisor + ext_f.offset
-        elif port <= port_f.raw_max:
-            flow_pct = port / port_f.divisor + port_f.offset
-        else:
+        # byte 0 is the flow, as a standard valve reads it; the reserved bytes are not looked at
+        port, state_raw, fail_safe_raw = reader.read(data)
+        port_f = reader.fields[0]
+        if port > port_f.raw_max:
             self._drop(DROP_NOT_AVAILABLE)
             return None
         state = _VALVE_STATES.get(state_raw)
         fail_safe = _FAIL_SAFE_MODES.get(fail_safe_raw)
-        if state is None or fail_safe is None or flow_pct > MAX_FLOW_PCT:
+        if state is None or fail_safe is None:
             self._drop(DROP_OUT_OF_RANGE)
             return None
-        return ValveCommandReading(valve, flow_pct, state, fail_safe, t, t)
+        return ValveCommandReading(valve, port / port_f.divisor + port_f.offset, state, fail_safe, t, t)
 
     def _decode_avef(self, data: bytes, arg: tuple[int, Reader], t: float) -> ValveFlowEstimate | None:
         valve, reader = arg
@@ -605,12 +601,10 @@ class Codec:
     # ---------------------------------------------------------------- encoding
 
     def encode_valve_command(self, cmd: ValveCommand) -> Frame:
-        """Auxiliary Valve Command for `cmd.valve`, with both the 0.4 % and the extended flow."""
+        """Auxiliary Valve Command for `cmd.valve`: its flow to the nearest 0.4 % in byte 0, the
+        reserved bits all 1 (bytes 1 and 3-7 0xFF)."""
         frame_id, writer = self._avc[cmd.valve]
-        port_f, _, _, ext_f = writer.fields
-        data = writer.pack(
-            port_f.to_raw(cmd.flow_pct), int(cmd.state), int(cmd.fail_safe), ext_f.to_raw(cmd.flow_pct)
-        )
+        data = writer.pack(writer.fields[0].to_raw(cmd.flow_pct), int(cmd.state), int(cmd.fail_safe))
         return Frame(frame_id, data, True)
 
     def encode_valve_flow(

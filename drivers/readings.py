@@ -287,7 +287,7 @@ class EstopStatus:
 class ValveCommandReading:
     """A decoded Auxiliary Valve Command, as a valve node sees it.
 
-    `flow_pct` is the extended flow command when present, else the 0.4 % one.
+    `flow_pct` is the port flow command of byte 0, in 0.4 % steps: the message's only flow.
     """
 
     valve: int

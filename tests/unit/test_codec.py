@@ -140,26 +140,26 @@ GOLDENS = [
     Golden(
         "avc_boom_extend_50",
         # flow 50 / 0.4 = 125 = 0x7D; byte 1 reserved; byte 2 = Extend 1 | reserved bits 4-5
-        # (0x30) | fail-safe Block 0 << 6 = 0x31; extended 50 / 0.0025 = 20000 = 0x4E20.
-        [(0x0CFE3180, True, "7D FF 31 20 4E FF FF FF")],
+        # (0x30) | fail-safe Block 0 << 6 = 0x31; bytes 3-7 reserved.
+        [(0x0CFE3180, True, "7D FF 31 FF FF FF FF FF")],
         lambda c: c.encode_valve_command(ValveCommand(1, 50.0, ValveState.EXTEND)),
         ValveCommandReading(1, 50.0, ValveState.EXTEND, FailSafeMode.BLOCK, 0.0, 0.0),
         {},
     ),
     Golden(
         "avc_bucket_block",
-        [(0x0CFE3380, True, "00 FF 30 00 00 FF FF FF")],
+        [(0x0CFE3380, True, "00 FF 30 FF FF FF FF FF")],
         lambda c: c.encode_valve_command(ValveCommand.block(3)),
         ValveCommandReading(3, 0.0, ValveState.BLOCK, FailSafeMode.BLOCK, 0.0, 0.0),
         {},
     ),
     Golden(
         "avc_swing_retract_12p5_float",
-        # 12.5 / 0.4 = 31.25 -> 31 = 0x1F (12.4 %); byte 2 = Retract 2 | 0x30 | Float 1 << 6
-        # = 0x72; extended 12.5 / 0.0025 = 5000 = 0x1388, which wins on decoding.
-        [(0x0CFE3480, True, "1F FF 72 88 13 FF FF FF")],
+        # 12.5 / 0.4 = 31.25 -> 31 = 0x1F, which decodes as 12.4 %; byte 2 = Retract 2 | 0x30 |
+        # Float 1 << 6 = 0x72.
+        [(0x0CFE3480, True, "1F FF 72 FF FF FF FF FF")],
         lambda c: c.encode_valve_command(ValveCommand.from_signed(4, -12.5, FailSafeMode.FLOAT)),
-        ValveCommandReading(4, 12.5, ValveState.RETRACT, FailSafeMode.FLOAT, 0.0, 0.0),
+        ValveCommandReading(4, 12.4, ValveState.RETRACT, FailSafeMode.FLOAT, 0.0, 0.0),
         {},
     ),
     Golden(
@@ -348,16 +348,28 @@ def test_valve_command_round_trip(valve: int, signed: float, fail_safe: FailSafe
     reading = codec.decode(codec.encode_valve_command(cmd), 1.0)
     assert isinstance(reading, ValveCommandReading)
     assert (reading.valve, reading.state, reading.fail_safe) == (valve, cmd.state, fail_safe)
-    assert abs(reading.flow_pct - cmd.flow_pct) <= 0.0025 / 2 + 1e-12
+    assert abs(reading.flow_pct - cmd.flow_pct) <= 0.4 / 2 + 1e-12
     assert 0.0 <= reading.flow_pct <= 100.0
     if not math.isfinite(signed) or signed == 0.0:
         assert reading.state is ValveState.BLOCK and reading.flow_pct == 0.0
 
 
-def test_valve_command_falls_back_to_the_coarse_flow(codec: Codec) -> None:
-    frame = Frame(0x0CFE3180, bytes.fromhex("7DFF31FFFFFFFFFF"), True)  # extended not available
-    reading = codec.decode(frame, 0.0)
-    assert isinstance(reading, ValveCommandReading) and reading.flow_pct == 50.0
+@given(st.integers(1, 4), st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(FailSafeMode))
+def test_every_valve_command_has_its_reserved_bits_all_one(valve: int, signed: float, fail_safe: FailSafeMode) -> None:
+    # ISO 11783-7: byte 1, bits 4-5 of byte 2 and bytes 3-7 are reserved and sent as 1
+    data = Codec(DB).encode_valve_command(ValveCommand.from_signed(valve, signed, fail_safe)).data
+    assert len(data) == 8
+    assert data[1] == 0xFF and data[3:] == b"\xff" * 5
+    assert data[2] & 0x30 == 0x30
+
+
+@given(st.integers(0, 250), st.sampled_from(ValveState), st.sampled_from(FailSafeMode), st.binary(min_size=6, max_size=6))
+def test_the_reserved_bytes_of_a_valve_command_are_not_read(port: int, state: ValveState, fail_safe: FailSafeMode, garbage: bytes) -> None:
+    # a 16-bit flow (or anything else) in bytes 3-4, as the controller once sent, changes nothing
+    clean = Frame(0x0CFE3180, bytes([port, 0xFF, 0x30 | state | fail_safe << 6]) + b"\xff" * 5, True)
+    dirty = Frame(0x0CFE3180, bytes([port, garbage[0], 0x30 | state | fail_safe << 6]) + garbage[1:], True)
+    assert Codec(DB).decode(dirty, 0.0) == Codec(DB).decode(clean, 0.0)
+    assert Codec(DB).decode(clean, 0.0).flow_pct == pytest.approx(port * 0.4)
 
 
 def test_valve_command_without_any_flow_is_not_available(codec: Codec) -> None:
@@ -365,10 +377,11 @@ def test_valve_command_without_any_flow_is_not_available(codec: Codec) -> None:
     assert codec.drops == {"not available": 1}
 
 
-def test_valve_command_above_100_percent_is_out_of_range(codec: Codec) -> None:
-    # extended flow 40001 * 0.0025 = 100.0025 %
-    assert codec.decode(Frame(0x0CFE3180, bytes.fromhex("FAFF31419CFFFFFF"), True), 0.0) is None
-    assert codec.drops == {"out of range": 1}
+def test_valve_command_above_100_percent_is_not_available(codec: Codec) -> None:
+    # 250 * 0.4 = 100 % is the highest flow; 251-255 are reserved or not available
+    assert codec.decode(Frame(0x0CFE3180, bytes.fromhex("FAFF31FFFFFFFFFF"), True), 0.0).flow_pct == 100.0
+    assert codec.decode(Frame(0x0CFE3180, bytes.fromhex("FBFF31FFFFFFFFFF"), True), 0.0) is None
+    assert codec.drops == {"not available": 1}
 
 
 @given(
@@ -772,22 +785,19 @@ def cantools_decode(frame: Frame) -> dict[str, float]:
     st.integers(1, 4),
     st.binary(min_size=8, max_size=8),
     st.integers(0, 255),
-    st.one_of(st.integers(0, 40000), st.integers(64256, 65535)),
     st.sampled_from(ValveState),
     st.sampled_from(FailSafeMode),
 )
-def test_avc_agrees_with_cantools(valve, data, port, extended, state, fail_safe) -> None:
-    # random reserved bits; flows from valid to not available, where the extended one may
-    # be absent and the coarse one then decides
-    data = bytes([port, data[1], (data[2] & 0x30) | state | fail_safe << 6]) + extended.to_bytes(2, "little") + data[5:]
+def test_avc_agrees_with_cantools(valve, data, port, state, fail_safe) -> None:
+    # random reserved bits; flows from valid to not available
+    data = bytes([port, data[1], (data[2] & 0x30) | state | fail_safe << 6]) + data[3:]
     frame = Frame(0x0CFE3080 + (valve << 8), data, True)
     reading = Codec(DB).decode(frame, 0.0)
     ref = cantools_decode(frame)
-    if extended > 64255 and port > 250:
+    if port > 250:
         assert reading is None
         return
-    expected_flow = ref["ExtPortFlowCommand"] if extended <= 64255 else ref["PortFlowCommand"]
-    assert reading.flow_pct == pytest.approx(expected_flow)
+    assert reading.flow_pct == pytest.approx(ref["PortFlowCommand"])
     assert (reading.state, reading.fail_safe) == (ref["ValveState"], ref["FailSafeMode"])
 
 

@@ -162,12 +162,10 @@ def test_named_value_tables_are_declared(db) -> None:
 
 def test_unused_bits_are_ones_in_cantools_padding(db) -> None:
     # cantools pads unused bits with 1 when asked: check the DBC leaves exactly the reserved
-    # bits of the AVC unused (byte 1, bits 4-5 of byte 2, bytes 5-7).
+    # bits of the AVC unused (byte 1, bits 4-5 of byte 2, bytes 3-7), as ISO 11783-7 reserves them.
     message = db.get_message_by_name("AuxValveCmd_Boom")
-    data = message.encode(
-        {"PortFlowCommand": 0, "ValveState": 0, "FailSafeMode": 0, "ExtPortFlowCommand": 0}, padding=True
-    )
-    assert data == bytes.fromhex("00FF300000FFFFFF")
+    data = message.encode({"PortFlowCommand": 0, "ValveState": 0, "FailSafeMode": 0}, padding=True)
+    assert data == bytes.fromhex("00FF30FFFFFFFFFF")
 
 
 def test_cantools_dump_command() -> None:
