@@ -632,6 +632,13 @@ class Codec:
         )
         return Frame(frame_id, data, True)
 
+    @property
+    def valve_flow_step_pct(self) -> float:
+        """The step (%) of the flows in the Auxiliary Valve Estimated Flow: a flow below half of
+        it is sent as no flow."""
+        _, writer = self._avef[1]
+        return writer.fields[0].scale
+
     def encode_heartbeat(self, sequence: int) -> Frame:
         """Controller heartbeat: `sequence` 0..250 cycling, 251 first, 254 error, 255 shutdown."""
         if not heartbeat.is_sequence(sequence):

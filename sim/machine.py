@@ -127,6 +127,7 @@ class SimMachine:
             period_s=machine.control.period_s,
             command_timeout_periods=machine.valves.command_timeout_periods,
             heartbeat_timeout_s=machine.valves.heartbeat_timeout_s,
+            flow_step_pct=codec.valve_flow_step_pct,
         )
         self.estop = EstopNode()
         # Each kind of frame the nodes send, every so many physics steps: its period is the DBC's.

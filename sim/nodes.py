@@ -1,11 +1,13 @@
 """The simulated valve block: an ISO 11783-7 auxiliary valve node for valves 1-4.
 
-It obeys Auxiliary Valve Command frames and goes to its fail-safe mode (Block) by itself
+It obeys Auxiliary Valve Command frames as a standard valve does, by the 0.4 % flow of
+byte 0 alone (the codec reads no other flow), and goes to its fail-safe mode (Block) by itself
 when a valve's commands stop for `command_timeout_periods` periods or the controller's
 heartbeat stops for `heartbeat_timeout_s`; a heartbeat whose sequence number does not advance
 counts as no heartbeat, and so do the "sender error" and "shutdown" values. Until both a
 command and a heartbeat have been heard it stays Blocked. It reports each valve's estimated
-flow, state and limit status.
+flow, the state its spool is actually in (Extend or Retract while a flow goes out, whatever
+was commanded; Block or Float only with none) and its limit status.
 
 Pure: frames come in already decoded with their receive time; nothing reads a clock.
 """
@@ -35,8 +37,18 @@ class ValveChannel:
 
 
 class ValveNode:
-    def __init__(self, valves: list[int], period_s: float, command_timeout_periods: int, heartbeat_timeout_s: float):
+    def __init__(
+        self,
+        valves: list[int],
+        period_s: float,
+        command_timeout_periods: int,
+        heartbeat_timeout_s: float,
+        flow_step_pct: float,
+    ):
+        """`flow_step_pct`: the step of the estimated-flow message's flows (the codec's
+        `valve_flow_step_pct`); a spool whose flow would be sent as none is reported closed."""
         self.channels = {v: ValveChannel(v) for v in valves}
+        self.closed_below_pct = flow_step_pct / 2.0
         self.command_timeout_s = period_s * command_timeout_periods
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.t_heartbeat_s: float | None = None
@@ -82,18 +94,24 @@ class ValveNode:
         return 0.0 if channel.forced_block else channel.command
 
     def status(self, valve: int, spool: float, end_stop: int) -> tuple[float, float, ValveState, FailSafeMode, LimitStatus]:
-        """(extend %, retract %, state, fail-safe mode, limit) for the estimated-flow message."""
+        """(extend %, retract %, state, fail-safe mode, limit) for the estimated-flow message.
+
+        The state is the spool's, not the command's: after a Block (commanded, or the fail-safe)
+        the spool goes on opening for the transport delay and then closes over its lag, and
+        while a flow is sent it is Extend or Retract by the side the flow goes out. A spool
+        nearer its centre than half the message's flow step is sent as closed (no flow) and
+        reported Block, or Float when Float is commanded and in force.
+        """
         channel = self.channels[valve]
-        extend = max(spool, 0.0) * 100.0
-        retract = max(-spool, 0.0) * 100.0
-        if channel.forced_block:
-            state = _BLOCK
-        elif spool > 0.0:
-            state = _EXTEND if channel.command > 0.0 else channel.state
-        elif spool < 0.0:
-            state = _RETRACT if channel.command < 0.0 else channel.state
+        extend = spool * 100.0 if spool > 0.0 else 0.0
+        retract = -spool * 100.0 if spool < 0.0 else 0.0
+        if extend >= self.closed_below_pct:
+            state = _EXTEND
+        elif retract >= self.closed_below_pct:
+            state = _RETRACT
         else:
-            state = channel.state
+            extend = retract = 0.0
+            state = _FLOAT if channel.state == _FLOAT and not channel.forced_block else _BLOCK
         if end_stop > 0:
             limit = _LIMITED_HIGH
         elif end_stop < 0:

@@ -1,5 +1,5 @@
-"""The plant's end stops and swing wrap, the spool overlap, and the simulated valve node's
-fail-safe timeouts."""
+"""The plant's end stops and swing wrap, the spool overlap, and the simulated valve node: its
+fail-safe timeouts, the flow it reads from the valve command and the state it reports."""
 
 from __future__ import annotations
 
@@ -7,11 +7,17 @@ import dataclasses
 import math
 
 import pytest
+from hypothesis import given, settings as hypothesis_settings
+from hypothesis import strategies as st
 
-from drivers.readings import FailSafeMode, ValveState
-from sim.hydraulics import flow_share
+from drivers.codec import Codec
+from drivers.dbc import load_dbc
+from drivers.readings import FailSafeMode, ValveCommand, ValveState
+from sim.hydraulics import Spool, flow_share
 from sim.machine import make_plant
 from sim.nodes import ValveNode
+
+DB = load_dbc()
 
 
 def unloaded(settings, sim_settings, **initial):
@@ -66,7 +72,7 @@ def test_the_swing_is_continuous_and_wraps(settings, sim_settings):
 
 
 def live_node(t_s=0.0):
-    node = ValveNode([1, 2], period_s=0.01, command_timeout_periods=3, heartbeat_timeout_s=0.3)
+    node = ValveNode([1, 2], period_s=0.01, command_timeout_periods=3, heartbeat_timeout_s=0.3, flow_step_pct=0.4)
     node.on_heartbeat(251, t_s)
     node.on_command(1, 50.0, ValveState.EXTEND, FailSafeMode.BLOCK, t_s)
     node.update(t_s)
@@ -74,7 +80,7 @@ def live_node(t_s=0.0):
 
 
 def test_valve_node_blocks_until_it_has_heard_command_and_heartbeat():
-    node = ValveNode([1], period_s=0.01, command_timeout_periods=3, heartbeat_timeout_s=0.3)
+    node = ValveNode([1], period_s=0.01, command_timeout_periods=3, heartbeat_timeout_s=0.3, flow_step_pct=0.4)
     node.on_command(1, 50.0, ValveState.EXTEND, FailSafeMode.BLOCK, 0.0)
     node.update(0.0)
     assert node.output(1) == 0.0
@@ -127,3 +133,80 @@ def test_retract_and_block_states():
     assert node.output(1) == -0.3
     node.on_command(1, 30.0, ValveState.BLOCK, FailSafeMode.BLOCK, 0.002)
     assert node.output(1) == 0.0
+
+
+def test_the_simulated_valve_block_reads_the_flow_of_byte_0_alone(settings, sim_settings):
+    # ISO 11783-7 reserves bytes 1 and 3-7 of the Auxiliary Valve Command: whatever is in them
+    # (here the 16-bit flow the controller once sent in bytes 3-4), a standard valve obeys
+    # byte 0, 0.4 % a step
+    from daemon.shared.settings import load_site_file
+    from drivers.frames import Frame
+    from drivers.machine import codec_for
+    from sim.machine import SimMachine
+
+    outputs = []
+    for data in ("5FFF31FFFFFFFFFF", "5FFF31833BFFFFFF", "5F0031DEADBEEF00"):
+        sim = SimMachine(settings, sim_settings, codec_for(settings), load_site_file())
+        sim.receive(codec_for(settings).encode_heartbeat(251), 0.0)
+        sim.receive(Frame(0x0CFE3180, bytes.fromhex(data), True), 0.0)
+        sim.advance_to(0.001)
+        outputs.append(sim.valve_outputs()["boom"])
+    assert outputs == [pytest.approx(0x5F * 0.4 / 100.0)] * 3
+
+
+def _reports(node, spool, codec, steps):
+    """Run `steps` (signed command %, or None for a silent controller) of 1 ms each through
+    `node` and `spool`; the estimated flows the node sends every 20 ms, decoded."""
+    out = []
+    t = 0.0
+    for k, signed in enumerate(steps, start=1):
+        t = k * 0.001
+        if k % 100 == 0:
+            node.on_heartbeat(k // 100 % 251, t)
+        if signed is not None and k % 10 == 0:
+            cmd = ValveCommand.from_signed(1, signed)
+            node.on_command(1, cmd.flow_pct, cmd.state, cmd.fail_safe, t)
+        node.update(t)
+        spool.step(node.output(1), 0.001)
+        if k % 20 == 0:
+            extend, retract, state, fail_safe, limit = node.status(1, spool.position, 0)
+            out.append(codec.decode(codec.encode_valve_flow(1, extend, retract, state, fail_safe, limit), t))
+    return out
+
+
+def _spool_and_node(codec):
+    node = ValveNode([1], period_s=0.01, command_timeout_periods=3, heartbeat_timeout_s=0.3,
+                     flow_step_pct=codec.valve_flow_step_pct)  # fmt: skip
+    node.on_heartbeat(251, 0.0)
+    return Spool(lag_s=0.06, deadband=0.1, delay_steps=5), node
+
+
+def test_the_estimated_flow_says_extend_while_the_spool_still_opens_after_a_block():
+    # The controller commands Block while the spool is opening: for the transport delay it
+    # opens further, then closes over its lag. The report follows the spool: Extend while any
+    # flow goes out of the extend port, Block once none does (the node once said Block at once,
+    # `0CFE1190#4100301F` with 26 % still rising).
+    codec = Codec(DB)
+    spool, node = _spool_and_node(codec)
+    reports = _reports(node, spool, codec, [60.0] * 50 + [0.0] * 1450)
+    after_block = reports[2:]  # the first report after the Block command at 50 ms
+    assert after_block[0].extend_flow_pct > reports[1].extend_flow_pct  # still rising
+    assert after_block[0].state is ValveState.EXTEND
+    assert all(r.state is ValveState.EXTEND for r in after_block if r.extend_flow_pct > 0.0)
+    assert after_block[-1].state is ValveState.BLOCK and after_block[-1].extend_flow_pct == 0.0
+
+
+@hypothesis_settings(deadline=None, max_examples=60)  # up to 2.4 s of 1 ms steps an example
+@given(st.lists(st.tuples(st.one_of(st.none(), st.floats(-100.0, 100.0), st.just(0.0)), st.integers(1, 200)), max_size=12))
+def test_the_estimated_flow_is_never_block_with_a_flow(segments):
+    # commands of any flow and side, Block, and silences long enough for the fail-safe
+    codec = Codec(DB)
+    spool, node = _spool_and_node(codec)
+    steps = [signed for signed, ms in segments for _ in range(ms)] + [0.0] * 40
+    for r in _reports(node, spool, codec, steps):
+        if r.extend_flow_pct > 0.0:
+            assert r.state is ValveState.EXTEND, r
+        elif r.retract_flow_pct > 0.0:
+            assert r.state is ValveState.RETRACT, r
+        else:
+            assert r.state is ValveState.BLOCK, r
