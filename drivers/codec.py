@@ -617,7 +617,8 @@ class Codec:
         limit: LimitStatus,
         reason_code: int = 31,
     ) -> Frame:
-        """Auxiliary Valve Estimated Flow for `valve` (1..4); a NaN flow is sent as not available."""
+        """Auxiliary Valve Estimated Flow for `valve` (1..4), each port's flow signed (-125..125 %,
+        out of the port positive); a NaN flow is sent as not available."""
         if valve not in self._avef:
             raise ValueError(f"valve {valve} not in 1..4")
         frame_id, writer = self._avef[valve]

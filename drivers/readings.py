@@ -259,7 +259,11 @@ class GnssPositionData:
 
 @dataclass(frozen=True, slots=True)
 class ValveFlowEstimate:
-    """ISO 11783-7 Auxiliary Valve Estimated Flow; flows NaN when the valve does not say."""
+    """ISO 11783-7 Auxiliary Valve Estimated Flow; flows NaN when the valve does not say.
+
+    Each port's flow (%, -125..125) is signed: out of the port positive, returning through it
+    negative (an extending valve reports +x on the extend port and -x, or 0, on the retract one).
+    """
 
     valve: int
     extend_flow_pct: float

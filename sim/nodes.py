@@ -94,7 +94,8 @@ class ValveNode:
         return 0.0 if channel.forced_block else channel.command
 
     def status(self, valve: int, spool: float, end_stop: int) -> tuple[float, float, ValveState, FailSafeMode, LimitStatus]:
-        """(extend %, retract %, state, fail-safe mode, limit) for the estimated-flow message.
+        """(extend %, retract %, state, fail-safe mode, limit) for the estimated-flow message;
+        the flows are signed, out of the port positive.
 
         The state is the spool's, not the command's: after a Block (commanded, or the fail-safe)
         the spool goes on opening for the transport delay and then closes over its lag, and
@@ -103,15 +104,17 @@ class ValveNode:
         reported Block, or Float when Float is commanded and in force.
         """
         channel = self.channels[valve]
-        extend = spool * 100.0 if spool > 0.0 else 0.0
-        retract = -spool * 100.0 if spool < 0.0 else 0.0
+        # ISO 11783-7 signs each port's flow: out of the port positive, returning through it
+        # negative, so the two ports report the same flow with opposite signs
+        extend = spool * 100.0
         if extend >= self.closed_below_pct:
             state = _EXTEND
-        elif retract >= self.closed_below_pct:
+        elif extend <= -self.closed_below_pct:
             state = _RETRACT
         else:
-            extend = retract = 0.0
+            extend = 0.0
             state = _FLOAT if channel.state == _FLOAT and not channel.forced_block else _BLOCK
+        retract = -extend
         if end_stop > 0:
             limit = _LIMITED_HIGH
         elif end_stop < 0:

@@ -306,8 +306,11 @@ class Supervisor:
             estimate = sensors.valve_flows.get(joint.valve)
             if estimate is not None:
                 commanded = self._sent.get(name, 0.0)
-                reported = (0.0 if math.isnan(estimate.extend_flow_pct) else estimate.extend_flow_pct) - (
-                    0.0 if math.isnan(estimate.retract_flow_pct) else estimate.retract_flow_pct)
+                # each port's flow is signed (out positive, returning negative); a valve may
+                # give the returning flow or leave it at 0, so the larger of the two tells
+                extend = 0.0 if math.isnan(estimate.extend_flow_pct) else estimate.extend_flow_pct
+                retract = 0.0 if math.isnan(estimate.retract_flow_pct) else estimate.retract_flow_pct
+                reported = extend if abs(extend) >= abs(retract) else -retract
                 if abs(commanded - reported) > s.valve_disagreement_pct:
                     since = self._disagree_since.setdefault(joint.valve, t_s)
                     if t_s - since >= s.valve_disagreement_time_s:

@@ -164,11 +164,12 @@ GOLDENS = [
     ),
     Golden(
         "avef_arm_extend_40",
-        # extend 40 / 0.4 = 100 = 0x64, retract 0; byte 2 = 0x31 as above; byte 3 = reason
+        # 1 %/bit, offset -125 %: 40 % out of the extend port = 165 = 0xA5, the 40 % returning
+        # through the retract port -40 % = 85 = 0x55; byte 2 = 0x31 as above; byte 3 = reason
         # 31 (not used) | not limited 0 << 5 = 0x1F.
-        [(0x0CFE1290, True, "64 00 31 1F FF FF FF FF")],
-        lambda c: c.encode_valve_flow(2, 40.0, 0.0, ValveState.EXTEND, FailSafeMode.BLOCK, LimitStatus.NOT_LIMITED),
-        ValveFlowEstimate(2, 40.0, 0.0, ValveState.EXTEND, FailSafeMode.BLOCK, LimitStatus.NOT_LIMITED, 31, 0.0, 0.0),
+        [(0x0CFE1290, True, "A5 55 31 1F FF FF FF FF")],
+        lambda c: c.encode_valve_flow(2, 40.0, -40.0, ValveState.EXTEND, FailSafeMode.BLOCK, LimitStatus.NOT_LIMITED),
+        ValveFlowEstimate(2, 40.0, -40.0, ValveState.EXTEND, FailSafeMode.BLOCK, LimitStatus.NOT_LIMITED, 31, 0.0, 0.0),
         {},
     ),
     Golden(
@@ -386,8 +387,8 @@ def test_valve_command_above_100_percent_is_not_available(codec: Codec) -> None:
 
 @given(
     st.integers(1, 4),
-    st.one_of(st.floats(0.0, 100.0), st.just(math.nan)),
-    st.one_of(st.floats(0.0, 100.0), st.just(math.nan)),
+    st.one_of(st.floats(-125.0, 125.0), st.just(math.nan)),
+    st.one_of(st.floats(-125.0, 125.0), st.just(math.nan)),
     st.sampled_from(ValveState),
     st.sampled_from(FailSafeMode),
     st.sampled_from(LimitStatus),
@@ -398,7 +399,7 @@ def test_valve_flow_round_trip(valve, extend, retract, state, fail_safe, limit, 
     frame = codec.encode_valve_flow(valve, extend, retract, state, fail_safe, limit, reason)
     reading = codec.decode(frame, 2.0)
     expected = ValveFlowEstimate(valve, extend, retract, state, fail_safe, limit, reason, 2.0, 2.0)
-    assert_reading(reading, expected, {"extend_flow_pct": 0.2 + 1e-9, "retract_flow_pct": 0.2 + 1e-9})
+    assert_reading(reading, expected, {"extend_flow_pct": 0.5 + 1e-9, "retract_flow_pct": 0.5 + 1e-9})
 
 
 # ----------------------------------------------------------------------------- heartbeats, NMT
@@ -818,7 +819,7 @@ def test_avef_agrees_with_cantools(valve: int, data: bytes, state: ValveState, l
         assert reading is None
         return
     for ours, theirs in ((reading.extend_flow_pct, "ExtendPortEstFlow"), (reading.retract_flow_pct, "RetractPortEstFlow")):
-        assert math.isnan(ours) if ref[theirs] > 100 else ours == pytest.approx(ref[theirs])
+        assert math.isnan(ours) if ref[theirs] > 125 else ours == pytest.approx(ref[theirs])
     assert (reading.state, reading.fail_safe, reading.limit, reading.reason_code) == (
         ref["ValveState"], ref["FailSafeMode"], ref["LimitStatus"], ref["ExitReasonCode"])  # fmt: skip
 

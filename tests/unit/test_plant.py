@@ -204,6 +204,7 @@ def test_the_estimated_flow_is_never_block_with_a_flow(segments):
     spool, node = _spool_and_node(codec)
     steps = [signed for signed, ms in segments for _ in range(ms)] + [0.0] * 40
     for r in _reports(node, spool, codec, steps):
+        assert r.retract_flow_pct == -r.extend_flow_pct  # the flow out of one port returns through the other
         if r.extend_flow_pct > 0.0:
             assert r.state is ValveState.EXTEND, r
         elif r.retract_flow_pct > 0.0:
