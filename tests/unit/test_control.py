@@ -177,3 +177,31 @@ def test_the_lead_s_reference_acceleration_is_over_a_period_at_least_and_within_
     assert reference_accel(0.3, 0.0, 0.0, 0.010, limit) == limit
     lead = settings.control.feedforward_lead_s
     assert lead * limit / settings.joints.boom.max_rate_rad_s < 0.2  # the lead's kick: under a fifth of the valve
+
+
+@pytest.mark.parametrize("joint", ["boom", "arm", "bucket", "swing"])
+def test_each_joint_settles_on_its_target_through_the_valve_command_s_0p4_percent_steps(settings, joint):
+    # The PID's command goes out in an Auxiliary Valve Command, whose byte 0 carries the flow
+    # in 0.4 % steps, to a spool with its lag and overlap (the simulator's); the joint still
+    # comes to rest within its tolerance of the target, the valve closed.
+    from drivers.codec import Codec
+    from drivers.readings import ValveCommand, ValveState
+    from sim.hydraulics import Spool
+
+    spec = getattr(settings.joints, joint)
+    pid = JointPid(getattr(settings.control.pid, joint), spec, settings.valves)
+    codec = Codec()
+    valve = ValveCommand.from_signed(spec.valve, 0.0).valve
+    spool = Spool(lag_s=0.06, deadband=settings.valves.deadband_pct / 100.0, delay_steps=5)
+    angle, target = 0.0, 0.05
+    sent = set()
+    for tick in range(300):  # 3 s of 10 ms ticks, 1 ms physics steps
+        flow = pid.step(target, 0.0, angle, 0.01)
+        reading = codec.decode(codec.encode_valve_command(ValveCommand.from_signed(valve, flow)), 0.0)
+        signed = {ValveState.EXTEND: 1.0, ValveState.RETRACT: -1.0}.get(reading.state, 0.0) * reading.flow_pct
+        sent.add(round(signed / 0.4, 6))
+        for _ in range(10):
+            angle += spool.step(signed / 100.0, 0.001) * spec.max_rate_rad_s * 0.001
+    assert all(step == int(step) for step in sent)  # the valve saw 0.4 % steps only
+    assert abs(target - angle) <= getattr(settings.control.pid, joint).tolerance_rad + 1e-6
+    assert flow == 0.0 and abs(spool.position) < 0.01
