@@ -601,15 +601,10 @@ class Codec:
     # ---------------------------------------------------------------- encoding
 
     def encode_valve_command(self, cmd: ValveCommand) -> Frame:
-        """Auxiliary Valve Command for `cmd.valve`: its flow in byte 0 as the 0.4 % step at or
-        above it, the reserved bits all 1 (bytes 1 and 3-7 0xFF)."""
+        """Auxiliary Valve Command for `cmd.valve`: its flow to the nearest 0.4 % in byte 0, the
+        reserved bits all 1 (bytes 1 and 3-7 0xFF)."""
         frame_id, writer = self._avc[cmd.valve]
-        port_f = writer.fields[0]
-        # Up, not to the nearest: the controller asks a flow just past the spool's overlap for
-        # a small demand, and a flow rounded down could land on the overlap and pass nothing
-        # (the joint then rests off its target until the integral has grown a step).
-        port = math.ceil((cmd.flow_pct - port_f.offset) * port_f.divisor - 1e-9)
-        data = writer.pack(port, int(cmd.state), int(cmd.fail_safe))
+        data = writer.pack(writer.fields[0].to_raw(cmd.flow_pct), int(cmd.state), int(cmd.fail_safe))
         return Frame(frame_id, data, True)
 
     def encode_valve_flow(

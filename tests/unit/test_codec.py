@@ -155,11 +155,11 @@ GOLDENS = [
     ),
     Golden(
         "avc_swing_retract_12p5_float",
-        # 12.5 / 0.4 = 31.25, sent as the step above, 32 = 0x20, which decodes as 12.8 %;
-        # byte 2 = Retract 2 | 0x30 | Float 1 << 6 = 0x72.
-        [(0x0CFE3480, True, "20 FF 72 FF FF FF FF FF")],
+        # 12.5 / 0.4 = 31.25 -> 31 = 0x1F, which decodes as 12.4 %; byte 2 = Retract 2 | 0x30 |
+        # Float 1 << 6 = 0x72.
+        [(0x0CFE3480, True, "1F FF 72 FF FF FF FF FF")],
         lambda c: c.encode_valve_command(ValveCommand.from_signed(4, -12.5, FailSafeMode.FLOAT)),
-        ValveCommandReading(4, 12.8, ValveState.RETRACT, FailSafeMode.FLOAT, 0.0, 0.0),
+        ValveCommandReading(4, 12.4, ValveState.RETRACT, FailSafeMode.FLOAT, 0.0, 0.0),
         {},
     ),
     Golden(
@@ -349,7 +349,7 @@ def test_valve_command_round_trip(valve: int, signed: float, fail_safe: FailSafe
     reading = codec.decode(codec.encode_valve_command(cmd), 1.0)
     assert isinstance(reading, ValveCommandReading)
     assert (reading.valve, reading.state, reading.fail_safe) == (valve, cmd.state, fail_safe)
-    assert cmd.flow_pct - 1e-9 <= reading.flow_pct < cmd.flow_pct + 0.4  # the step at or above
+    assert abs(reading.flow_pct - cmd.flow_pct) <= 0.4 / 2 + 1e-12
     assert 0.0 <= reading.flow_pct <= 100.0
     if not math.isfinite(signed) or signed == 0.0:
         assert reading.state is ValveState.BLOCK and reading.flow_pct == 0.0

@@ -182,8 +182,10 @@ def test_the_lead_s_reference_acceleration_is_over_a_period_at_least_and_within_
 @pytest.mark.parametrize("joint", ["boom", "arm", "bucket", "swing"])
 def test_each_joint_settles_on_its_target_through_the_valve_command_s_0p4_percent_steps(settings, joint):
     # The PID's command goes out in an Auxiliary Valve Command, whose byte 0 carries the flow
-    # in 0.4 % steps, to a spool with its lag and overlap (the simulator's); the joint still
-    # comes to rest within its tolerance of the target, the valve closed.
+    # to the nearest 0.4 %, to a spool with its lag and overlap (the simulator's); the joint
+    # still comes to rest within its tolerance of the target, the valve closed. A demand under
+    # 0.22 % is sent as the overlap's edge and passes nothing, so the last fraction of a mrad
+    # can take the integral several seconds (the bucket 9.7 s; 0.8 s unquantized).
     from drivers.codec import Codec
     from drivers.readings import ValveCommand, ValveState
     from sim.hydraulics import Spool
@@ -195,7 +197,7 @@ def test_each_joint_settles_on_its_target_through_the_valve_command_s_0p4_percen
     spool = Spool(lag_s=0.06, deadband=settings.valves.deadband_pct / 100.0, delay_steps=5)
     angle, target = 0.0, 0.05
     sent = set()
-    for tick in range(300):  # 3 s of 10 ms ticks, 1 ms physics steps
+    for tick in range(1500):  # 15 s of 10 ms ticks, 1 ms physics steps
         flow = pid.step(target, 0.0, angle, 0.01)
         reading = codec.decode(codec.encode_valve_command(ValveCommand.from_signed(valve, flow)), 0.0)
         signed = {ValveState.EXTEND: 1.0, ValveState.RETRACT: -1.0}.get(reading.state, 0.0) * reading.flow_pct
