@@ -272,7 +272,11 @@ class GnssPositionData:
 
 @dataclass(frozen=True, slots=True)
 class ValveFlowEstimate:
-    """ISO 11783-7 Auxiliary Valve Estimated Flow; flows NaN when the valve does not say."""
+    """ISO 11783-7 Auxiliary Valve Estimated Flow; flows NaN when the valve does not say.
+
+    Each port's flow (%, -125..125) is signed: out of the port positive, returning through it
+    negative (an extending valve reports +x on the extend port and -x, or 0, on the retract one).
+    """
 
     valve: int
     extend_flow_pct: float
@@ -300,7 +304,7 @@ class EstopStatus:
 class ValveCommandReading:
     """A decoded Auxiliary Valve Command, as a valve node sees it.
 
-    `flow_pct` is the extended flow command when present, else the 0.4 % one.
+    `flow_pct` is the port flow command of byte 0, in 0.4 % steps: the message's only flow.
     """
 
     valve: int
