@@ -531,8 +531,11 @@ def test_the_demo_operator_over_zenoh_eases_a_stalled_pass(demo, lockstep, machi
         job_file = demo.job_file
         script = JobClient(op.client, job_file.job, job_file.truck, job_file.unload_speed)
         script.start()
-        answered = wait_for(lambda: [e for e in list(op.events) if e["kind"] in ("depth_set", "pass_ended")] or script.finished,
-                            60.0, "the scripted operator's answer to a stall on events")
+        # the event and the command's reply come by two ways (events, the reply to the
+        # scripted operator's query), in either order: wait for both
+        answered = wait_for(lambda: ([e for e in list(op.events) if e["kind"] in ("depth_set", "pass_ended")]
+                                     if script.depth_eased + script.passes_ended >= 1 else None) or script.finished,
+                            60.0, "the scripted operator's answer to a stall, on events and in its count")
         assert script.progress.state == "working", script.progress.reason
         assert script.depth_eased + script.passes_ended >= 1
         assert demo.cycle.job == job_file.job and demo.cycle.truck == job_file.truck
