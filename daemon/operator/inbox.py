@@ -53,6 +53,7 @@ VIEW_PERIOD_S = 0.05  # the cycle's state for telemetry is taken this often (tic
 MAX_PENDING = 16  # job verbs waiting for the tick at once; more are refused E_RATE_LIMITED
 LATCHED = ("FAULT", "ESTOP")
 DAEMON_STALL_S = 0.05  # no tick for this long: the daemon itself stalled (five periods)
+STALL_GRACE_S = 0.05  # after it, the heartbeats it kept back have this long to come
 LEGACY_SENDER = "the legacy key cmd/<verb>"  # its senders are not known: one rate limit for them all
 
 
@@ -158,7 +159,8 @@ class OperatorInbox:
         self._controller: str | None = None
         self._controller_session: str | None = None  # the session whose deadman holds control
         self._t_judged_s = -math.inf  # the tick's last judgement of the deadman (the inbox's clock)
-        self._judgement_waited = False
+        self._judge_from_s = -math.inf  # after a stall of the daemon's own, no judgement before this
+        self._stalled_last = False
         self._enabled = False
         self._run = "idle"
         self._hold_reason = ""  # non-empty: HOLD requested (pause, deadman, takeover)
@@ -388,20 +390,22 @@ class OperatorInbox:
 
     def _judge_deadman(self) -> None:
         """On the tick: HOLD when the controlling session is no longer live. After a stall
-        of the daemon itself (no tick for DAEMON_STALL_S) the judgement waits one tick, so
-        that the heartbeats that waited in the transport meanwhile are taken first: the
-        machine's stall is not the operator's. It never waits two ticks running."""
+        of the daemon itself (no tick for DAEMON_STALL_S) the judgement waits STALL_GRACE_S,
+        so that the heartbeats the stall kept back (in the transport, or in an operator
+        stalled with it on the same computer) come first: the machine's stall is not the
+        operator's. A stall that follows a stall does not wait again, so however slowly the
+        ticks come, every other one judges."""
         now = self.clock()
         stalled = now - self._t_judged_s > DAEMON_STALL_S
+        if stalled and not self._stalled_last:
+            self._judge_from_s = now + STALL_GRACE_S
+        self._stalled_last = stalled
         self._t_judged_s = now
         controller, session = self._controller, self._controller_session
         if controller is None or self._deadman_lost or self.presence.live(controller, session, now):
-            self._judgement_waited = False
             return
-        if stalled and not self._judgement_waited:
-            self._judgement_waited = True
+        if now < self._judge_from_s:
             return
-        self._judgement_waited = False
         self._lose_deadman(controller, session, "its heartbeat is late" if self.presence.has_token(controller, session)
                            else "its liveliness token went")
 

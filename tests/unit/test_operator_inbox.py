@@ -15,7 +15,7 @@ import pytest
 from daemon.loop import TickResult
 from daemon.operator import schema
 from daemon.operator.guard import COMMAND_BURST
-from daemon.operator.inbox import MAX_PENDING, OperatorInbox, latch_record
+from daemon.operator.inbox import MAX_PENDING, STALL_GRACE_S, OperatorInbox, latch_record
 from daemon.operator.presence import HEARTBEAT_PERIOD_S, MAX_SESSIONS
 from daemon.operator.schema import Limits
 from daemon.safety.lifecycle import Lifecycle
@@ -114,6 +114,8 @@ def test_a_stall_of_the_daemon_itself_lets_the_waiting_heartbeats_in_first(inbox
     tick(inbox)
     clock.step(0.5)  # no tick for 0.5 s: the daemon stalled, the beats waited in the transport
     assert not tick(inbox).hold, "the first tick after the daemon's own stall judged the operator"
+    clock.step(0.04)  # the ticks come again, the beat not yet: within the grace
+    assert not tick(inbox).hold
     inbox.heartbeat("alice", "s1")  # taken by the transport's thread right after
     clock.step(0.01)
     assert not tick(inbox).hold
@@ -169,8 +171,8 @@ def test_only_the_controlling_session_keeps_the_deadman(inbox, clock):
     inbox.heartbeat("alice", "s2")  # s2 beats on, s1 does not
     clock.step(0.2)
     inbox.heartbeat("alice", "s2")
-    tick(inbox)  # the first tick after 0.4 s without one waits for the transport (a stall of the daemon's own)
-    clock.step(0.01)
+    tick(inbox)  # the first tick after 0.4 s without one gives the transport STALL_GRACE_S (a stall of the daemon's own)
+    clock.step(STALL_GRACE_S)
     c = tick(inbox)
     assert c.hold and not c.deadman and "s1" in c.hold_reason
     # s2 rebinds control to itself and resumes.
