@@ -26,9 +26,11 @@ from daemon.shared.geometry.frames import boom_plane_pitch_rad
 from daemon.safety.lifecycle import Lifecycle
 from daemon.safety.supervisor import Alarm, BusHealth, Reaction, Supervisor
 from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings
-from drivers import heartbeat
+from drivers import address_claim, heartbeat
+from drivers.address_claim import AddressTable, Claimer
 from drivers.codec import Codec
 from drivers.frames import Frame
+from drivers.machine import name_for
 from drivers.readings import (
     EncoderHeartbeat,
     EncoderReading,
@@ -79,6 +81,10 @@ class SensorCache:
         self.gnss_position: GnssPositionData | None = None
         self.valve_flows: dict[int, ValveFlowEstimate] = {}
         self.estop: EstopStatus | None = None
+        # the address claims heard on the bus, and what keeps the controller's own from being
+        # good (None: claimed, its 250 ms over)
+        self.claims = AddressTable()
+        self.own_claim_problem: str | None = "address not claimed yet"
 
     def ages(self, t_s: float) -> dict[str, tuple[float | None, float]]:
         """Per source: (seconds since its last frame or None if never heard, its period)."""
@@ -349,6 +355,9 @@ class Controller:
         self.t_heartbeat_due_s: float | None = None  # when the next heartbeat is due (its own 100 ms schedule)
         self.heartbeat_sequence = heartbeat.INITIAL
         self.nmt_sent_s: dict[int, float] = {}
+        self.claimer = Claimer(name_for(settings.can.name), settings.can.addresses.controller)
+        self.valve_block_address = settings.can.addresses.valve_block
+        self.claim_out: list[Frame] = []  # answers to claims and requests, sent with the next tick
         self.last: TickResult | None = None
         self.ticks = 0
         self.alarms: list[tuple[float, str]] = []
@@ -413,6 +422,13 @@ class Controller:
 
     def on_frame(self, frame: Frame, t_rx_s: float) -> bool:
         """Take a received frame; True when it completes a fresh set of joint readings."""
+        if frame.is_extended_id:
+            message = address_claim.parse(frame)
+            if message is not None:
+                if isinstance(message, address_claim.Claim):
+                    self.sensors.claims.on_claim(message)
+                self.claim_out.extend(self.claimer.on_message(message, t_rx_s))
+                return False
         reading = self.codec.decode(frame, t_rx_s)
         if reading is None:
             return False
@@ -424,9 +440,11 @@ class Controller:
         return len(self.fresh) == len(JOINT_NAMES)
 
     def startup_frames(self, t_s: float) -> list[Frame]:
-        """Block on every valve, the first heartbeat, and NMT start for every encoder."""
-        frames = self._block_frames()
-        frames.extend(self._heartbeat(t_s, force=True))
+        """The controller's address claim, a request for every node's, and NMT start for every
+        encoder (CANopen: no address to claim). The valve commands and the heartbeat wait
+        for the claim's 250 ms (`address_claim.CLAIM_WAIT_S`)."""
+        frames = self.claimer.start(t_s)
+        frames.append(address_claim.request_frame(self.settings.can.addresses.controller))
         frames.append(self.codec.encode_nmt(NmtCommand.START, 0))
         for _, joint in self.settings.joints.items():
             self.nmt_sent_s[joint.encoder_node] = t_s
@@ -456,8 +474,11 @@ class Controller:
                 commands = replace(commands, references=out.references, motion=out.motion,
                                    work_zones=tuple(self.cycle.exclusion_zones))
             c3 = clock() if clock else 0.0
+            self.sensors.own_claim_problem = self._claim_problem(t_s)
             result = self.tick_fn.step(self.sensors, state, commands, t_s, self.bus, resets, predict, fronts)
-            frames = [self.codec.encode_valve_command(cmd) for cmd in result.valve_commands]
+            frames = self._claim_answers()
+            if self._may_command(t_s):
+                frames.extend(self.codec.encode_valve_command(cmd) for cmd in result.valve_commands)
             if clock:
                 c4 = clock()
                 self.stages_s = {"operator": c1 - c0, "estimate": c2 - c1, "cycle": c3 - c2, "control": c4 - c3}
@@ -475,18 +496,50 @@ class Controller:
             self.overdig_max_m = max(self.overdig_max_m, -result.state.clearance_m)
         self.last = result
         self.ticks += 1
-        frames.extend(self._heartbeat(t_s))
+        if self._claimed(t_s):
+            frames.extend(self._heartbeat(t_s))
         frames.extend(self._nmt_restarts(t_s))
         return frames
 
     def safe_frames(self, t_s: float, final: bool = False) -> list[Frame]:
-        """Block on every valve (and, when `final`, the heartbeat's shutdown value)."""
-        frames = self._block_frames()
+        """Block on every valve (and, when `final`, the heartbeat's shutdown value), as far as
+        the address claims allow: nothing J1939 before the controller's claim is good, no
+        valve command to a valve node that does not hold its address."""
+        frames = self._claim_answers()
+        if not self._claimed(t_s):
+            return frames
+        if self._may_command(t_s):
+            frames.extend(self._block_frames())
         if final:
             frames.append(self.codec.encode_heartbeat(heartbeat.SHUTDOWN))
         else:
             frames.extend(self._heartbeat(t_s))
         return frames
+
+    def _claim_answers(self) -> list[Frame]:
+        frames, self.claim_out = self.claim_out, []
+        return frames
+
+    def _claim_problem(self, t_s: float) -> str | None:
+        """What keeps the controller from sending J1939 messages now; None: nothing."""
+        claimer = self.claimer
+        if claimer.address is None:
+            return f"cannot claim an address: {self.sensors.claims.describe(claimer.preferred_address)}"
+        if claimer.address != claimer.preferred_address:
+            return f"lost address {claimer.preferred_address:#04x}, which the valve nodes listen to, and claimed {claimer.address:#04x}"
+        if not claimer.ready(t_s):
+            return f"claiming address {claimer.address:#04x} (the standard's {1e3 * address_claim.CLAIM_WAIT_S:.0f} ms)"
+        return None
+
+    def _claimed(self, t_s: float) -> bool:
+        """Whether the controller holds its configured address, claimed 250 ms ago or more."""
+        return self.claimer.ready(t_s) and self.claimer.address == self.claimer.preferred_address
+
+    def _may_command(self, t_s: float) -> bool:
+        """Whether valve commands go out: the controller's claim is good and the valve node
+        holds its address by its own claim (ISO 11783-5: a node that has not claimed is not
+        addressed)."""
+        return self._claimed(t_s) and self.sensors.claims.status(self.valve_block_address) is address_claim.ClaimStatus.CLAIMED
 
     def _block_frames(self) -> list[Frame]:
         return [self.codec.encode_valve_command(ValveCommand.block(valve)) for valve in self.valves]

@@ -5,9 +5,11 @@ the daemon but its shared layer). The daemon and the simulator both build their 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
+from drivers.address_claim import Name
 from drivers.codec import Addresses, Codec, EncoderScale
 from drivers.dbc import load_dbc
 
@@ -37,3 +39,8 @@ def codec_for(settings: Any) -> Codec:
         for _, joint in j.items()
     }
     return Codec(shipped_dbc(), addresses=addresses, encoders=encoders)
+
+
+def name_for(table: Any) -> Name:
+    """The NAME of a settings table of NAME fields (`daemon.shared.settings.J1939Name`)."""
+    return Name(**dataclasses.asdict(table))

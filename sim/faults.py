@@ -20,6 +20,8 @@ A fault is written as a spec, from the simulator file (`[faults] inject`, specs 
 | `valve.<joint>.stuck_open[=SHARE]` | that spool is driven to SHARE (signed, default 0.5) whatever is commanded |
 | `valve.<joint>.stuck_closed` | that spool stays closed whatever is commanded |
 | `estop.pressed` | the e-stop receiver reports the button pressed |
+| `address.<node>.never_claims` | that node (`valve_block`, `inclinometer`, `gnss`, `estop`) sends no address claim and answers no request, from the start, and sends its messages all the same |
+| `address.<node>.conflict[=NAME]` | another device claims that node's address with NAME (an integer; default: the node's NAME less 1, which wins); the node defends it against a higher NAME, and against a lower one sends Cannot Claim and falls silent (the valve node Blocks its valves) |
 
 A fault is active from START (default: at once) for DURATION (default: for good). The random
 draws of frame loss and garbling come from their own generator, seeded from the simulator's
@@ -36,6 +38,8 @@ import numpy as np
 from daemon.shared.settings import FIX_NAMES, JOINT_NAMES
 
 SILENT_SOURCES = ("slope", "gnss", "estop", "valve_flow")
+# The nodes that claim addresses (the encoders are CANopen), by their [can.addresses] key.
+ADDRESS_NODES = ("valve_block", "inclinometer", "gnss", "estop")
 
 _SPEC = re.compile(r"^(?P<what>[a-z_]+(?:\.[a-z_]+)*?)(?:=(?P<value>[^@]+))?(?:@(?P<start>[0-9.eE+-]+?)(?:\+(?P<dur>[0-9.eE+-]+))?)?$")
 
@@ -47,7 +51,7 @@ class FaultError(ValueError):
 @dataclass(frozen=True)
 class Fault:
     target: str  # "encoder", "slope", "gnss", "estop", "valve_flow", "frames", "bus", "valve"
-    joint: str | None
+    joint: str | None  # the joint; for an address fault, the node
     kind: str
     value: float | str | None
     start_s: float = 0.0
@@ -87,6 +91,10 @@ def parse_spec(spec: str) -> Fault:
         if len(parts) != 3 or parts[1] not in JOINT_NAMES:
             raise FaultError(f"{spec!r}: expected {target}.<{'|'.join(JOINT_NAMES)}>.<kind>")
         joint, kind = parts[1], parts[2]
+    elif target == "address":
+        if len(parts) != 3 or parts[1] not in ADDRESS_NODES:
+            raise FaultError(f"{spec!r}: expected address.<{'|'.join(ADDRESS_NODES)}>.<kind>")
+        joint, kind = parts[1], parts[2]
     elif len(parts) == 2:
         kind = parts[1]
     elif len(parts) == 1 and target in ("frames", "bus"):
@@ -102,6 +110,7 @@ def parse_spec(spec: str) -> Fault:
         "valve_flow": ("silent",),
         "frames": ("lost",),
         "bus": ("errors",),
+        "address": ("never_claims", "conflict"),
     }
     if target not in allowed or kind not in allowed[target]:
         known = ", ".join(f"{t}.{k}" for t, ks in allowed.items() for k in ks)
@@ -121,6 +130,13 @@ def parse_spec(spec: str) -> Fault:
             raise FaultError(f"{spec!r}: stuck_open share must lie in -1..1")
     elif kind == "stuck":
         value = _number(raw, spec)
+    elif kind == "conflict":
+        try:
+            value = None if raw is None else int(raw, 0)
+        except ValueError:
+            raise FaultError(f"{spec!r}: a NAME is an integer (0x... or decimal)") from None
+        if value is not None and not 0 <= value < 1 << 64:
+            raise FaultError(f"{spec!r}: a NAME is 64 bits")
     else:
         if raw is not None:
             raise FaultError(f"{spec!r}: {kind} takes no value")

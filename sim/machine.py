@@ -17,8 +17,11 @@ import numpy as np
 from daemon.shared.geometry import frames, geodesy
 from daemon.shared.geometry.truck import TruckSpec
 from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings
+from drivers import address_claim
+from drivers.address_claim import Claimer
 from drivers.codec import Codec
 from drivers.frames import Frame
+from drivers.machine import name_for
 from drivers.readings import (
     ControllerHeartbeat,
     EncoderHeartbeat,
@@ -33,7 +36,7 @@ from drivers.readings import (
     ValveCommandReading,
     ValveFlowEstimate,
 )
-from sim.faults import FaultSet, parse_specs
+from sim.faults import ADDRESS_NODES, FaultSet, parse_specs
 from sim.hydraulics import L_MIN, MPA, Figures
 from sim.nodes import ValveNode
 from sim.plant import ExcavatorPlant, Placement
@@ -148,7 +151,15 @@ class SimMachine:
         self._fault_silenced: set[str] = set()
         self._estop_by_fault = False
         self._commands = {name: 0.0 for name in JOINT_NAMES}
+        # The J1939 / ISO 11783 / NMEA 2000 nodes, each with its NAME and address: each sends
+        # its messages from its claim's 250 ms on, and none while it has no address.
+        addresses = machine.can.addresses
+        self.claimers = {node: Claimer(name_for(getattr(sim.names, node)), getattr(addresses, node)) for node in ADDRESS_NODES}
+        self._conflicts_made: set[str] = set()
         # Boot: every node announces itself at power-on.
+        for node, claimer in self.claimers.items():
+            if self.faults.find(0.0, "address", "never_claims", node) is None:
+                self.outbox.extend(claimer.start(start_time_s))
         for _, node in self.encoders.values():
             self.outbox.extend(node.boot_frames(codec))
 
@@ -157,12 +168,19 @@ class SimMachine:
     def receive(self, frame: Frame, t_s: float) -> None:
         """A frame seen on the bus at `t_s` (the plant first catches up to `t_s`)."""
         self.advance_to(t_s)
+        if frame.is_extended_id:
+            message = address_claim.parse(frame)
+            if message is not None:
+                self._on_claim_message(message, t_s)
+                return
         reading = self.codec.decode(frame, t_s)
         if reading is None:
             return
         self.frames_received += 1
         if isinstance(reading, ValveCommandReading):
             self.commands_received += 1
+            if not self.speaks("valve_block", t_s):
+                return  # a node without an address takes no commands: its valves stay Blocked
             self.valves.on_command(reading.valve, reading.flow_pct, reading.state, reading.fail_safe, t_s)
             self.latency.command(t_s)
         elif isinstance(reading, ControllerHeartbeat):
@@ -171,6 +189,24 @@ class SimMachine:
             for _, node in self.encoders.values():
                 node.on_nmt(reading.command, reading.node_id)
                 self.outbox.extend(node.boot_frames(self.codec))
+
+    def _on_claim_message(self, message, t_s: float) -> None:
+        for node, claimer in self.claimers.items():
+            if not claimer.started:
+                continue  # a node that never claims answers no request either
+            was = claimer.address
+            self.outbox.extend(claimer.on_message(message, t_s))
+            if node == "valve_block" and was is not None and claimer.address is None:
+                self.valves.lose_address()
+
+    def speaks(self, node: str, t_s: float) -> bool:
+        """Whether `node` sends its messages (and the valve node obeys commands) at `t_s`: from
+        its claim's 250 ms on while it holds its address; always when it never claims (a
+        node that does not follow the standard)."""
+        claimer = self.claimers[node]
+        if not claimer.started:
+            return True
+        return claimer.ready(t_s)
 
     def take_frames(self) -> list[Frame]:
         frames, self.outbox = self.outbox, []
@@ -226,6 +262,15 @@ class SimMachine:
             elif source in self._fault_silenced:
                 self.silenced.discard(source)
                 self._fault_silenced.discard(source)
+        for node, claimer in self.claimers.items():
+            conflict = faults.find(t, "address", "conflict", node)
+            if conflict is not None and node not in self._conflicts_made:
+                # another device claims the node's address: by default with the next lower NAME, which wins
+                self._conflicts_made.add(node)
+                name = int(conflict.value) if conflict.value is not None else claimer.name_value - 1
+                frame = address_claim.claim_frame(name, claimer.preferred_address)
+                self.outbox.append(frame)
+                self._on_claim_message(address_claim.parse(frame), self.t_s)
         from drivers.readings import EstopState
 
         pressed = faults.find(t, "estop", "pressed") is not None
@@ -268,16 +313,17 @@ class SimMachine:
             for _, node in self.encoders.values():
                 out.extend(node.heartbeat(codec))
         silenced = self.silenced
-        if step % periods[SlopeReading] == 0 and "slope" not in silenced:
+        t_s = self.t_s
+        if step % periods[SlopeReading] == 0 and "slope" not in silenced and self.speaks("inclinometer", t_s):
             out.append(self._slope_frame())
-        if step % periods[ValveFlowEstimate] == 0 and "valve_flow" not in silenced:
+        if step % periods[ValveFlowEstimate] == 0 and "valve_flow" not in silenced and self.speaks("valve_block", t_s):
             for valve, name in self.valve_of.items():
                 joint = self.joints[name]
                 extend, retract, state, fail_safe, limit = self.valves.status(valve, joint.spool, joint.at_end_stop)
                 out.append(codec.encode_valve_flow(valve, extend, retract, state, fail_safe, limit))
-        if step % periods[EstopStatus] == 0 and "estop" not in silenced:
+        if step % periods[EstopStatus] == 0 and "estop" not in silenced and self.speaks("estop", t_s):
             out.append(self.estop.frame(codec))
-        if "gnss" in silenced:
+        if "gnss" in silenced or not self.speaks("gnss", t_s):
             return
         rapid = step % periods[GnssRapidPosition] == 0
         heading_due = step % periods[GnssHeading] == 0

@@ -3,7 +3,7 @@
 It obeys Auxiliary Valve Command frames as a standard valve does, by the 0.4 % flow of
 byte 0 alone (the codec reads no other flow), and goes to its fail-safe mode (Block) by itself
 when a valve's commands stop for `command_timeout_periods` periods or the controller's
-heartbeat stops for `heartbeat_timeout_s`; a heartbeat whose sequence number does not advance
+heartbeat stops for `heartbeat_timeout_s`, and at once when it loses its address (`lose_address`); a heartbeat whose sequence number does not advance
 counts as no heartbeat, and so do the "sender error" and "shutdown" values. Until both a
 command and a heartbeat have been heard it stays Blocked. It reports each valve's estimated
 flow, the state its spool is actually in (Extend or Retract while a flow goes out, whatever
@@ -76,6 +76,13 @@ class ValveNode:
         channel.state = state if state in _ACTED_ON else _BLOCK
         channel.fail_safe = fail_safe
         channel.t_command_s = t_s
+
+    def lose_address(self) -> None:
+        """The node lost its address (Cannot Claim): every valve to its fail-safe Block at once,
+        and held there, since the commands it hears are no longer addressed to it."""
+        for channel in self.channels.values():
+            channel.t_command_s = None
+            channel.command = 0.0
 
     def update(self, t_s: float) -> None:
         """Apply the timeouts at time `t_s`."""

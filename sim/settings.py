@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from daemon.shared.geometry.truck import TruckSpec
-from daemon.shared.settings import CONFIG_DIR, FIX_NAMES
+from daemon.shared.settings import CONFIG_DIR, FIX_NAMES, J1939Name
 from daemon.shared.soil import TABLE_2
 from daemon.shared.settings_schema import apply_overrides, like, load_schema, parse_toml, read_toml, setting
 
@@ -147,6 +147,43 @@ class Pose:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ValveBlockName(J1939Name):
+    identity_number: int = setting(0x000090, doc="the maker's serial number of the device (21 bits)", ge=0, le=0x1FFFFF)
+    function: int = setting(129, doc="function code: 0-127 global, 128-254 by industry group and vehicle system", ge=0, le=255)
+
+
+@dataclass(frozen=True, kw_only=True)
+class InclinometerName(J1939Name):
+    identity_number: int = setting(0x0000E2, doc="the maker's serial number of the device (21 bits)", ge=0, le=0x1FFFFF)
+    function: int = setting(131, doc="function code: 0-127 global, 128-254 by industry group and vehicle system", ge=0, le=255)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GnssName(J1939Name):
+    identity_number: int = setting(0x00001C, doc="the maker's serial number of the device (21 bits)", ge=0, le=0x1FFFFF)
+    function: int = setting(145, doc="function code: 0-127 global, 128-254 by industry group and vehicle system", ge=0, le=255)
+    vehicle_system: int = setting(60, doc="vehicle system (NMEA 2000: device class) of the industry group (7 bits)", ge=0, le=127)
+    industry_group: int = setting(4, doc="industry group: 0 global, 1 on-highway, 2 agriculture and forestry, 3 construction, 4 marine, 5 industrial", ge=0, le=7)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstopName(J1939Name):
+    identity_number: int = setting(0x0000E0, doc="the maker's serial number of the device (21 bits)", ge=0, le=0x1FFFFF)
+    function: int = setting(132, doc="function code: 0-127 global, 128-254 by industry group and vehicle system", ge=0, le=255)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Names:
+    """The simulated J1939 / ISO 11783 / NMEA 2000 nodes' NAMEs, each claimed at start for its
+    address of the machine file's [can.addresses] (docs/can-bus.md)."""
+
+    valve_block: ValveBlockName = setting(ValveBlockName)
+    inclinometer: InclinometerName = setting(InclinometerName)
+    gnss: GnssName = setting(GnssName)
+    estop: EstopName = setting(EstopName)
+
+
+@dataclass(frozen=True, kw_only=True)
 class SimSettings:
     sim: SimCore = setting(SimCore)
     plant: Plant = setting(Plant)
@@ -158,6 +195,7 @@ class SimSettings:
     terrain: TerrainSettings = setting(TerrainSettings)
     truck: Truck = setting(Truck)
     faults: Faults = setting(Faults)
+    names: Names = setting(Names)
 
 
 def load_string(text: str, source: str = "<string>", overrides: typing.Iterable[str] = ()) -> SimSettings:

@@ -2,7 +2,7 @@
 detects it.
 
 `Supervisor.before_control(...)` looks at what the tick starts from (sensor ages and states,
-the e-stop receiver, the valve nodes' status, the bus, the operator's deadman, the GNSS fix
+the e-stop receiver, the address claims of the controller and the valve node, the valve nodes' status, the bus, the operator's deadman, the GNSS fix
 when the work is design-relative, the filters' jump resets, tick overruns) and
 `Supervisor.after_control(...)` at what the control stage asks for (tracking error, valves that
 do not do what they are told, joints driven into their end zones). Each finding is an `Alarm`
@@ -27,6 +27,7 @@ import numpy as np
 
 from daemon.shared.geometry.kinematics import FRONT_PARTS
 from daemon.shared.settings import JOINT_NAMES, Settings
+from drivers.address_claim import ClaimStatus
 from drivers.readings import EncoderHeartbeat, EncoderReading, EstopState, LimitStatus, NmtState, RadioLink, SlopeReading, ValveState
 
 
@@ -161,6 +162,14 @@ class Supervisor:
             add(Alarm("SENSOR_MISSING", Reaction.FAULT, "inclinometer (SSI2): no reading yet", t_s))
         elif t_s - slope.t_rx_s > self.periods * sensors.periods_s[SlopeReading]:
             add(Alarm("SENSOR_SILENT", Reaction.FAULT, f"inclinometer (SSI2): silent for {1e3 * (t_s - slope.t_rx_s):.0f} ms (or its figure of merit is bad)", t_s))
+        if sensors.own_claim_problem is not None:
+            add(Alarm("ADDRESS_NOT_CLAIMED", Reaction.FAULT, f"controller: {sensors.own_claim_problem}; no valve command goes out", t_s))
+        valve_block = self.settings.can.addresses.valve_block
+        claim = sensors.claims.status(valve_block)
+        if claim is not ClaimStatus.CLAIMED:
+            code = "VALVE_NOT_CLAIMED" if claim is ClaimStatus.UNCLAIMED else "VALVE_ADDRESS_LOST"
+            add(Alarm(code, Reaction.FAULT, f"valve node {valve_block:#04x}: {sensors.claims.describe(valve_block)}; "
+                                            "no valve command goes to it", t_s))
         for valve in sorted(sensors.valve_flows_expected):
             flow = sensors.valve_flows.get(valve)
             if flow is None:

@@ -188,6 +188,23 @@ class CanAddresses:
         return problems
 
 
+@dataclass(frozen=True, kw_only=True)
+class J1939Name:
+    """A node's NAME (SAE J1939-81 / ISO 11783-5), by its fields: the 64-bit identity the
+    node claims its address with; of two NAMEs claiming one address the numerically lower
+    wins (`drivers.address_claim`, docs/can-bus.md). The defaults are this controller's."""
+
+    identity_number: int = setting(0x000080, doc="the maker's serial number of the device (21 bits)", ge=0, le=0x1FFFFF)
+    manufacturer_code: int = setting(0, doc="the SAE-assigned code of the device's maker (11 bits; set the device's own)", ge=0, le=0x7FF)
+    ecu_instance: int = setting(0, doc="which of several ECUs of one function (3 bits)", ge=0, le=7)
+    function_instance: int = setting(0, doc="which of several devices of one function (5 bits)", ge=0, le=31)
+    function: int = setting(128, doc="function code: 0-127 global, 128-254 by industry group and vehicle system", ge=0, le=255)
+    vehicle_system: int = setting(0, doc="vehicle system (NMEA 2000: device class) of the industry group (7 bits)", ge=0, le=127)
+    vehicle_system_instance: int = setting(0, doc="which of several vehicle systems (4 bits)", ge=0, le=15)
+    industry_group: int = setting(3, doc="industry group: 0 global, 1 on-highway, 2 agriculture and forestry, 3 construction, 4 marine, 5 industrial", ge=0, le=7)
+    arbitrary_address_capable: bool = setting(False, doc="whether the node claims another address (128-247) when it loses its own to a lower NAME")
+
+
 # python-can's interface names (`can.interfaces.VALID_INTERFACES` of python-can 4.6 with
 # python-can-remote, which adds "remote"), written out so that the settings import no python-can;
 # tests/unit/test_settings.py checks that they are python-can's.
@@ -204,6 +221,7 @@ class Can:
     channel: str = setting("can0", doc="python-can channel (can0, vcan0, ws://127.0.0.1:54701/)")
     bitrate: int = setting(500000, unit="bit/s", doc="bus bitrate", ge=10000, le=1000000)
     addresses: CanAddresses = setting(CanAddresses)
+    name: J1939Name = setting(J1939Name)
 
     def validate(self) -> list[str]:
         if self.interface not in CAN_INTERFACES:

@@ -140,6 +140,7 @@ def test_the_simulated_valve_block_reads_the_flow_of_byte_0_alone(settings, sim_
     # (here the 16-bit flow the controller once sent in bytes 3-4), a standard valve obeys
     # byte 0, 0.4 % a step
     from daemon.shared.settings import load_site_file
+    from drivers.address_claim import CLAIM_WAIT_S
     from drivers.frames import Frame
     from drivers.machine import codec_for
     from sim.machine import SimMachine
@@ -147,9 +148,10 @@ def test_the_simulated_valve_block_reads_the_flow_of_byte_0_alone(settings, sim_
     outputs = []
     for data in ("5FFF31FFFFFFFFFF", "5FFF31833BFFFFFF", "5F0031DEADBEEF00"):
         sim = SimMachine(settings, sim_settings, codec_for(settings), load_site_file())
-        sim.receive(codec_for(settings).encode_heartbeat(251), 0.0)
-        sim.receive(Frame(0x0CFE3180, bytes.fromhex(data), True), 0.0)
-        sim.advance_to(0.001)
+        t = CLAIM_WAIT_S  # the valve node obeys from its address claim's 250 ms on
+        sim.receive(codec_for(settings).encode_heartbeat(251), t)
+        sim.receive(Frame(0x0CFE3180, bytes.fromhex(data), True), t)
+        sim.advance_to(t + 0.001)
         outputs.append(sim.valve_outputs()["boom"])
     assert outputs == [pytest.approx(0x5F * 0.4 / 100.0)] * 3
 

@@ -105,7 +105,7 @@ def test_cli_config_check_exits_2_with_one_line_per_problem(tmp_path: Path, caps
     assert main(["config", "check", "--machine", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
-        f"backhoe: error: {bad}: [can] colour: unknown key (known: addresses, bitrate, channel, interface)",
+        f"backhoe: error: {bad}: [can] colour: unknown key (known: addresses, bitrate, channel, interface, name)",
         f"backhoe: error: {bad}: [can] bitrate: must be >= 10000 bit/s, got 5",
     ]
 
