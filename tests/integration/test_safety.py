@@ -187,6 +187,69 @@ def test_valve_node_silent(settings, sim_settings):
     assert "VALVE_SILENT" in alarm_codes(result)
 
 
+def _valve_node_name(sim_settings):
+    from drivers.machine import name_for
+
+    return name_for(sim_settings.names.valve_block).value
+
+
+def test_valve_node_loses_its_address_to_a_lower_name(settings, sim_settings):
+    """Another device claims 0x90 with a lower NAME: the valve node sends Cannot Claim and
+    Blocks, and the controller, which heard both, faults and commands it no more."""
+    lower = _valve_node_name(sim_settings) - 1
+
+    def inject(t, ctl, sim):
+        if not sim.faults.faults:
+            sim.faults.inject(f"address.valve_block.conflict={lower:#x}", t)
+
+    reaction, result = blocked_after(settings, sim_settings, inject, name="valve node loses its address (the node hears the claim)")
+    assert reaction <= 0.002  # the node's Cannot Claim and Block in the physics step it hears the claim
+    ctl = result.controller
+    assert "VALVE_ADDRESS_LOST" in alarm_codes(result)
+    (t_alarm, alarm), *_ = ctl.alarms
+    assert t_alarm - ONSET_S <= 0.011, t_alarm  # the controller's next tick
+    assert f"NAME {lower:016X} took it from NAME {lower + 1:016X}" in alarm
+    assert ctl.tick_fn.lifecycle is Lifecycle.FAULT
+    assert result.sim.claimers["valve_block"].address is None
+
+
+def test_valve_node_address_taken_blocks_the_valves_by_the_controller_alone(settings, sim_settings):
+    """A claim of 0x90 by a lower NAME that reaches the controller but not the valve node (a
+    node that ignores contention): the controller stops commanding it, and the node Blocks on
+    its own command timeout, as when the controller is cut off."""
+    lower = _valve_node_name(sim_settings) - 1
+    from drivers.address_claim import claim_frame
+
+    def inject(t, ctl, sim):
+        if ctl.sensors.claims.holders.get(0x90) != lower:
+            ctl.on_frame(claim_frame(lower, 0x90), t)
+
+    reaction, result = blocked_after(settings, sim_settings, inject, name="valve node's address taken (the controller alone hears it)")
+    assert reaction <= 0.045  # the next tick sends no command; 3 command periods of 10 ms, the node's timeout
+    assert "VALVE_ADDRESS_LOST" in alarm_codes(result)
+    assert result.controller.tick_fn.lifecycle is Lifecycle.FAULT
+
+
+def test_an_address_conflict_with_a_higher_name_is_won_by_the_valve_node(settings, sim_settings):
+    """The same conflict with a NAME one higher than the valve node's: the node defends its
+    address, the controller keeps it as the holder, and the machine moves on."""
+    higher = _valve_node_name(sim_settings) + 1
+    op = ScriptedOperator([MOVE])
+    injected = []
+
+    def on_step(t, ctl, sim):
+        if t >= ONSET_S and not injected:
+            injected.append(sim.faults.inject(f"address.valve_block.conflict={higher:#x}", t))
+
+    result = run_lockstep(settings, sim_settings, op, ONSET_S + 0.5, on_step=on_step)
+    ctl, sim = result.controller, result.sim
+    assert injected and sim._conflicts_made == {"valve_block"}
+    assert sim.claimers["valve_block"].address == 0x90
+    assert ctl.sensors.claims.holders[0x90] == higher - 1
+    assert ctl.tick_fn.lifecycle is Lifecycle.ACTIVE and not ctl.alarms
+    assert any(v != 0.0 for v in sim.valve_outputs().values())
+
+
 def test_valve_stuck_closed_disagrees_with_its_command(settings, sim_settings):
     def inject(t, ctl, sim):
         if not getattr(sim.valves, "_stuck", False):
