@@ -220,12 +220,17 @@ def test_valve_node_address_taken_blocks_the_valves_by_the_controller_alone(sett
     lower = _valve_node_name(sim_settings) - 1
     from drivers.address_claim import claim_frame
 
+    commands = {}
+
     def inject(t, ctl, sim):
         if ctl.sensors.claims.holders.get(0x90) != lower:
             ctl.on_frame(claim_frame(lower, 0x90), t)
+        if t >= ONSET_S + 0.015:  # after the tick that found it
+            commands.setdefault("then", sim.commands_received)
 
     reaction, result = blocked_after(settings, sim_settings, inject, name="valve node's address taken (the controller alone hears it)")
     assert reaction <= 0.045  # the next tick sends no command; 3 command periods of 10 ms, the node's timeout
+    assert result.sim.commands_received == commands["then"]  # not even Block: the node is not addressed
     assert "VALVE_ADDRESS_LOST" in alarm_codes(result)
     assert result.controller.tick_fn.lifecycle is Lifecycle.FAULT
 
