@@ -589,7 +589,7 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
     moves = [Move(boom_rad=boom, arm_rad=arm, bucket_rad=bucket, hold_s=0.5, timeout_s=10.0),
              Move(boom_rad=boom + 0.4, bucket_rad=curl, hold_s=5.0, timeout_s=6.0)]
     op = ScriptedOperator(moves)
-    seen = {"design_at": None, "deepest": 0.0, "open_s": 0.0, "codes": set(), "bucket_blocked_by_design": 0}
+    seen = {"design_at": None, "z0": None, "deepest": 0.0, "open_s": 0.0, "codes": set(), "bucket_blocked_by_design": 0}
 
     def on_step(t, ctl, sim):
         last = ctl.last
@@ -607,10 +607,14 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
                 h = DesignProtection.from_geometry(grid_tin(xs, ys, np.zeros((3, 3))), geo).clearance(frame, *last.state.tip_body).distance_m
                 ctl.estimator.protection = DesignProtection.from_geometry(grid_tin(xs, ys, np.full((3, 3), h + tol + 0.01)), geo)
                 seen["design_at"] = t
+                truth = sim.body_angles()
+                seen["z0"] = lowest_z(truth["boom"], truth["arm"], truth["bucket"])
             return
-        c = last.state.clearance_m
-        if c is not None:
-            seen["deepest"] = min(seen["deepest"], c)
+        # how much deeper the true bucket goes than where it was when the design came (the
+        # machine stands still: body z is depth); the estimate's clearance would also move
+        # by each 1 Hz GNSS fix's correction of the pose's height (5 mm at the fix of t = 2 s)
+        truth = sim.body_angles()
+        seen["deepest"] = min(seen["deepest"], lowest_z(truth["boom"], truth["arm"], truth["bucket"]) - seen["z0"])
         if any(a.code == "DESIGN_SURFACE" and a.joint == "bucket" for a in last.alarms):
             seen["bucket_blocked_by_design"] += 1
         if sim.valve_outputs()["bucket"] != 0.0 and t - seen["design_at"] > 0.02:
@@ -623,7 +627,7 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
     # its valve Blocked within 20 ms (a tick, and the node's frame) and stays so
     assert seen["open_s"] == 0.0, seen
     # no deeper than where it was (-tol - 1 cm) plus the closing spool's coast
-    assert seen["deepest"] >= -tol - 0.01 - 0.005, seen
+    assert seen["deepest"] >= -0.005, seen
     assert "VALVE_DISAGREES" in seen["codes"]  # the stuck boom valve is found in its own time
 
 
