@@ -220,3 +220,18 @@ def test_a_name_out_of_its_fields_bits_is_reported_field_by_field_at_once():
     assert any("[can.name] colour: unknown key" in line for line in lines), lines
     with pytest.raises(ConfigError, match=r"\[names.gnss\] function: must be <= 255"):
         load_sim_string(DEFAULT_SIM_FILE.read_text(), "s.toml", ["names.gnss.function=256"])
+
+
+def test_the_controller_that_loses_its_address_sends_cannot_claim_and_nothing_else():
+    ctl, sim, bus = _start(duration_s=0.5)
+    assert any(isinstance(codec_for(SETTINGS).decode(f, t), ValveCommandReading) for t, f in bus if t > 0.4)
+    lower = ctl.claimer.name_value - 1
+    ctl.on_frame(claim_frame(lower, 0x80), 0.5)
+    assert ctl.claimer.address is None
+    frames = ctl.tick(0.51)
+    assert frames == [claim_frame(ctl.claimer.name_value, NULL_ADDRESS)]
+    assert [f for f in ctl.tick(0.52) if f.is_extended_id] == []
+    assert any(line.startswith("ADDRESS_NOT_CLAIMED: controller: cannot claim an address") for line in ctl.last.faults), ctl.last.faults
+    # a request is answered with Cannot Claim
+    ctl.on_frame(request_frame(0x90), 0.525)
+    assert ctl.tick(0.53) == [claim_frame(ctl.claimer.name_value, NULL_ADDRESS)]
