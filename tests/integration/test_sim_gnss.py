@@ -24,7 +24,7 @@ def gnss_readings(readings):
 
 def test_successive_headings_have_successive_sids_and_the_position_data_shares_its_instants(settings, sim_settings):
     m, codec = sim_machine(settings, sim_settings)
-    readings, _ = drive(m, codec, 3.05)
+    readings, _ = drive(m, codec, 3.25)  # the receiver sends from its address claim's 250 ms on: 0.3 s .. 3.2 s
     headings = [(t, r) for t, r in readings if isinstance(r, GnssHeading)]
     positions = [(t, r) for t, r in readings if isinstance(r, GnssPositionData)]
     assert len(headings) == 30 and len(positions) == 3
