@@ -8,8 +8,9 @@ cache and the estimator, says when a complete set of joint readings has arrived 
 trigger), claims the controller's address and tracks the other nodes' claims
 (`drivers.address_claim`: nothing J1939 goes out before the claim has stood 250 ms, no valve
 command to a valve node that does not hold its address), and encodes the tick's output, the
-ISO 11783-7 heartbeat and the CANopen NMT commands as frames. The asyncio service (`daemon.service.field`) and the lockstep runner
-(`daemon.lockstep`) both drive this same code, with the monotonic clock or with simulated time.
+ISO 11783-7 heartbeat and the CANopen NMT commands as frames. The asyncio service
+(`daemon.service.field`) and the lockstep runner (`daemon.lockstep`) both drive this same
+code, with the monotonic clock or with simulated time.
 """
 
 from __future__ import annotations

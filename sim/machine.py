@@ -190,23 +190,24 @@ class SimMachine:
                 node.on_nmt(reading.command, reading.node_id)
                 self.outbox.extend(node.boot_frames(self.codec))
 
-    def _on_claim_message(self, message, t_s: float) -> None:
+    def _on_claim_message(self, message: address_claim.Claim | address_claim.ClaimRequest, t_s: float) -> None:
         for node, claimer in self.claimers.items():
             if not claimer.started:
                 continue  # a node that never claims answers no request either
             was = claimer.address
             self.outbox.extend(claimer.on_message(message, t_s))
-            if node == "valve_block" and was is not None and claimer.address is None:
+            if node == "valve_block" and was == claimer.preferred_address != claimer.address:
                 self.valves.lose_address()
 
     def speaks(self, node: str, t_s: float) -> bool:
         """Whether `node` sends its messages (and the valve node obeys commands) at `t_s`: from
-        its claim's 250 ms on while it holds its address; always when it never claims (a
-        node that does not follow the standard)."""
+        its claim's 250 ms on while it holds its address (the machine file's: the others
+        listen to that one); always when it never claims (a node that does not follow the
+        standard)."""
         claimer = self.claimers[node]
         if not claimer.started:
             return True
-        return claimer.ready(t_s)
+        return claimer.ready(t_s) and claimer.address == claimer.preferred_address
 
     def take_frames(self) -> list[Frame]:
         frames, self.outbox = self.outbox, []
