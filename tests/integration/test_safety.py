@@ -187,6 +187,74 @@ def test_valve_node_silent(settings, sim_settings):
     assert "VALVE_SILENT" in alarm_codes(result)
 
 
+def _valve_node_name(sim_settings):
+    from drivers.machine import name_for
+
+    return name_for(sim_settings.names.valve_block).value
+
+
+def test_valve_node_loses_its_address_to_a_lower_name(settings, sim_settings):
+    """Another device claims 0x90 with a lower NAME: the valve node sends Cannot Claim and
+    Blocks, and the controller, which heard both, faults and commands it no more."""
+    lower = _valve_node_name(sim_settings) - 1
+
+    def inject(t, ctl, sim):
+        if not sim.faults.faults:
+            sim.faults.inject(f"address.valve_block.conflict={lower:#x}", t)
+
+    reaction, result = blocked_after(settings, sim_settings, inject, name="valve node loses its address (the node hears the claim)")
+    assert reaction <= 0.002  # the node's Cannot Claim and Block in the physics step it hears the claim
+    ctl = result.controller
+    assert "VALVE_ADDRESS_LOST" in alarm_codes(result)
+    (t_alarm, alarm), *_ = ctl.alarms
+    assert t_alarm - ONSET_S <= 0.011, t_alarm  # the controller's next tick
+    assert f"NAME {lower:016X} took it from NAME {lower + 1:016X}" in alarm
+    assert ctl.tick_fn.lifecycle is Lifecycle.FAULT
+    assert result.sim.claimers["valve_block"].address is None
+
+
+def test_valve_node_address_taken_blocks_the_valves_by_the_controller_alone(settings, sim_settings):
+    """A claim of 0x90 by a lower NAME that reaches the controller but not the valve node (a
+    node that ignores contention): the controller stops commanding it, and the node Blocks on
+    its own command timeout, as when the controller is cut off."""
+    lower = _valve_node_name(sim_settings) - 1
+    from drivers.address_claim import claim_frame
+
+    commands = {}
+
+    def inject(t, ctl, sim):
+        if ctl.sensors.claims.holders.get(0x90) != lower:
+            ctl.on_frame(claim_frame(lower, 0x90), t)
+        if t >= ONSET_S + 0.015:  # after the tick that found it
+            commands.setdefault("then", sim.commands_received)
+
+    reaction, result = blocked_after(settings, sim_settings, inject, name="valve node's address taken (the controller alone hears it)")
+    assert reaction <= 0.045  # the next tick sends no command; 3 command periods of 10 ms, the node's timeout
+    assert result.sim.commands_received == commands["then"]  # not even Block: the node is not addressed
+    assert "VALVE_ADDRESS_LOST" in alarm_codes(result)
+    assert result.controller.tick_fn.lifecycle is Lifecycle.FAULT
+
+
+def test_an_address_conflict_with_a_higher_name_is_won_by_the_valve_node(settings, sim_settings):
+    """The same conflict with a NAME one higher than the valve node's: the node defends its
+    address, the controller keeps it as the holder, and the machine moves on."""
+    higher = _valve_node_name(sim_settings) + 1
+    op = ScriptedOperator([MOVE])
+    injected = []
+
+    def on_step(t, ctl, sim):
+        if t >= ONSET_S and not injected:
+            injected.append(sim.faults.inject(f"address.valve_block.conflict={higher:#x}", t))
+
+    result = run_lockstep(settings, sim_settings, op, ONSET_S + 0.5, on_step=on_step)
+    ctl, sim = result.controller, result.sim
+    assert injected and sim._conflicts_made == {"valve_block"}
+    assert sim.claimers["valve_block"].address == 0x90
+    assert ctl.sensors.claims.holders[0x90] == higher - 1
+    assert ctl.tick_fn.lifecycle is Lifecycle.ACTIVE and not ctl.alarms
+    assert any(v != 0.0 for v in sim.valve_outputs().values())
+
+
 def test_valve_stuck_closed_disagrees_with_its_command(settings, sim_settings):
     def inject(t, ctl, sim):
         if not getattr(sim.valves, "_stuck", False):
@@ -521,7 +589,7 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
     moves = [Move(boom_rad=boom, arm_rad=arm, bucket_rad=bucket, hold_s=0.5, timeout_s=10.0),
              Move(boom_rad=boom + 0.4, bucket_rad=curl, hold_s=5.0, timeout_s=6.0)]
     op = ScriptedOperator(moves)
-    seen = {"design_at": None, "deepest": 0.0, "open_s": 0.0, "codes": set(), "bucket_blocked_by_design": 0}
+    seen = {"design_at": None, "z0": None, "deepest": 0.0, "open_s": 0.0, "codes": set(), "bucket_blocked_by_design": 0}
 
     def on_step(t, ctl, sim):
         last = ctl.last
@@ -539,10 +607,14 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
                 h = DesignProtection.from_geometry(grid_tin(xs, ys, np.zeros((3, 3))), geo).clearance(frame, *last.state.tip_body).distance_m
                 ctl.estimator.protection = DesignProtection.from_geometry(grid_tin(xs, ys, np.full((3, 3), h + tol + 0.01)), geo)
                 seen["design_at"] = t
+                truth = sim.body_angles()
+                seen["z0"] = lowest_z(truth["boom"], truth["arm"], truth["bucket"])
             return
-        c = last.state.clearance_m
-        if c is not None:
-            seen["deepest"] = min(seen["deepest"], c)
+        # how much deeper the true bucket goes than where it was when the design came (the
+        # machine stands still: body z is depth); the estimate's clearance would also move
+        # by each 1 Hz GNSS fix's correction of the pose's height (5 mm at the fix of t = 2 s)
+        truth = sim.body_angles()
+        seen["deepest"] = min(seen["deepest"], lowest_z(truth["boom"], truth["arm"], truth["bucket"]) - seen["z0"])
         if any(a.code == "DESIGN_SURFACE" and a.joint == "bucket" for a in last.alarms):
             seen["bucket_blocked_by_design"] += 1
         if sim.valve_outputs()["bucket"] != 0.0 and t - seen["design_at"] > 0.02:
@@ -555,7 +627,7 @@ def test_design_protection_stops_a_joint_pressing_deeper_while_another_is_held_b
     # its valve Blocked within 20 ms (a tick, and the node's frame) and stays so
     assert seen["open_s"] == 0.0, seen
     # no deeper than where it was (-tol - 1 cm) plus the closing spool's coast
-    assert seen["deepest"] >= -tol - 0.01 - 0.005, seen
+    assert seen["deepest"] >= -0.005, seen
     assert "VALVE_DISAGREES" in seen["codes"]  # the stuck boom valve is found in its own time
 
 
