@@ -427,11 +427,15 @@ class OperatorInbox:
     # -- the latches kept over a restart -------------------------------------------------
 
     def _latch(self, kind: str, reason: str, by: str) -> None:
+        self._hand_latch(latch_record(kind, reason, by))
+
+    def _hand_latch(self, record: dict[str, Any] | None) -> None:
+        """A latch (or None: cleared) to the sink that keeps it over a restart."""
         if self.latch_sink is None:
             return
         try:
-            self.latch_sink(latch_record(kind, reason, by))
-        except Exception:  # the sink's own failure must not stop an e-stop
+            self.latch_sink(record)
+        except Exception:  # the sink's own failure must not stop an e-stop or a reset
             log.exception("the latch could not be handed over to be kept")
 
     def _follow_latch(self, before: str | None, life: str, alarm: str | None) -> None:
@@ -440,11 +444,8 @@ class OperatorInbox:
         if life in LATCHED and before not in LATCHED:
             if not (life == "ESTOP" and self._estop):  # an operator's e-stop was kept when it came
                 self._latch("fault" if life == "FAULT" else "estop", alarm or life, "lifecycle")
-        elif before in LATCHED and life not in LATCHED and self.latch_sink is not None:
-            try:
-                self.latch_sink(None)
-            except Exception:
-                log.exception("the cleared latch could not be handed over")
+        elif before in LATCHED and life not in LATCHED:
+            self._hand_latch(None)
 
     # -- the command side ----------------------------------------------------------------
 

@@ -38,7 +38,6 @@ class Session:
     token: bool = False
     t_seen_s: float = -math.inf  # when the machine first saw it (token or beat)
     t_beat_s: float = -math.inf  # the last heartbeat
-    beats: int = 0
 
     def live(self, now_s: float) -> bool:
         return self.token and now_s - self.t_beat_s <= HEARTBEAT_TIMEOUT_S
@@ -62,7 +61,6 @@ class Presence:
             s = self._session(operator_id, session_id, now)
             if s is not None:
                 s.t_beat_s = now
-                s.beats += 1
 
     def token(self, operator_id: str, session_id: str, present: bool) -> bool:
         """A session's token appeared (`present`) or went. True when this changed whether

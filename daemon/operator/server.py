@@ -147,13 +147,15 @@ class ZenohOperator(OperatorInbox):
             verb = key.rsplit("/", 1)[-1]
             parsed = parse_operator_key(key)
             operator_id = parsed[0] if parsed is not None else None
-            bad_key = "*" in key or "$" in key or (operator_id is not None and not schema.OPERATOR_ID.fullmatch(operator_id))
-            if "*" in key or "$" in key:
+            wildcard = "*" in key or "$" in key
+            bad_key = wildcard or (operator_id is not None and not schema.OPERATOR_ID.fullmatch(operator_id))
+            if wildcard:
                 reply = schema.error_reply(schema.E_UNKNOWN_VERB, f"{key}: commands take one concrete verb, not a wildcard")
             elif bad_key:
                 reply = schema.error_reply(schema.E_INVALID, f"{key}: the operator id must be 1-64 of A-Z a-z 0-9 _ -")
             else:
-                reply = _too_large(query, f"cmd/{verb}")
+                too_large = _too_large(query, f"cmd/{verb}")
+                reply = None if too_large is None else too_large.reply()
             if reply is not None:  # refused before the inbox: logged as the inbox logs its refusals
                 self._refused("(not a command's key)" if bad_key else operator_id, verb, reply)
             else:
@@ -210,7 +212,7 @@ class ZenohOperator(OperatorInbox):
                     raise CommandError(schema.E_UNKNOWN_QUERY, f"{key}: ask for one concrete query")
                 too_large = _too_large(query, f"query/{name}")
                 if too_large is not None:
-                    raise CommandError(too_large["error"]["code"], too_large["error"]["message"])
+                    raise too_large
                 if not self.query_rate.allow(name if name in schema.QUERIES else "(unknown)"):
                     raise CommandError(schema.E_RATE_LIMITED, f"query/{name}: asked more than {QUERY_RATE_PER_S:g} times "
                                        "a second; ask again later")
@@ -317,13 +319,12 @@ def _session_ids(key: str, kind: str) -> tuple[str, str] | None:
     return operator_id, session_id
 
 
-def _too_large(query: zenoh.Query, where: str) -> dict[str, Any] | None:
+def _too_large(query: zenoh.Query, where: str) -> CommandError | None:
     """E_TOO_LARGE for a payload over schema.MAX_PAYLOAD_BYTES, before it is copied or read."""
     size = len(query.payload) if query.payload is not None else 0
     if size <= schema.MAX_PAYLOAD_BYTES:
         return None
-    return schema.error_reply(schema.E_TOO_LARGE, f"{where}: payload of {size} bytes; at most "
-                              f"{schema.MAX_PAYLOAD_BYTES} are read")
+    return CommandError(schema.E_TOO_LARGE, f"{where}: payload of {size} bytes; at most {schema.MAX_PAYLOAD_BYTES} are read")
 
 
 def _finite(obj: Any) -> Any:
