@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test bench lint clean systemd-analyze chromium
 
-$(STAMP): pyproject.toml daemon/shared/product_model/_native.c
+$(STAMP): pyproject.toml daemon/shared/product_model/_native.c sim/_native.c
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "backhoe needs Python 3.11 or newer (found %s)" % sys.version.split()[0])'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip

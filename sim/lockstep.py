@@ -219,7 +219,16 @@ def run_dig(machine, sim, duration_s: float, *, progress: Callable[[float, str],
     stalls = 0
     wall0 = time.perf_counter()
     joints = plant.joints
-    for k in range(1, n_steps + 1):
+
+    def looked_at(k: int) -> bool:
+        """Whether the run looks at the plant after step `k` (a record, a terrain view, a
+        progress report) or ticks before the next one."""
+        return (k % steps_per_tick == 0 or (record and (k % record_every == 0 or k % terrain_every == 0 or k == 1))
+                or (progress is not None and k % 1000 == 0))
+
+    k = 0
+    while k < n_steps:
+        k += 1
         if (k - 1) % steps_per_tick == 0:
             phase = phases[phase_i]
             target = phase.targets[waypoint]
@@ -252,7 +261,12 @@ def run_dig(machine, sim, duration_s: float, *, progress: Callable[[float, str],
                     t_phase = 0.0
                     if phase_i >= len(phases):
                         new_cycle()
-        plant.step(commands)
+        # the steps up to the next one the run looks at, in one call: the commands hold
+        last = k
+        while last < n_steps and not looked_at(last):
+            last += 1
+        plant.run(commands, last - k + 1)
+        k = last
         if record and k % record_every == 0:
             trace["t_s"].append(round(plant.t_s, 4))
             for name in trace["joints"]:

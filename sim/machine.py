@@ -223,7 +223,12 @@ class SimMachine:
         return self.t0_s + (self.steps + 1) * self.step_s
 
     def advance_to(self, t_s: float) -> None:
-        """Integrate in physics steps while the next step's time is not after `t_s`."""
+        """Integrate in physics steps while the next step's time is not after `t_s`.
+
+        The plant takes in one call (`ExcavatorPlant.run`) a step and the steps after it that
+        put no frame on the bus and before which no valve timeout can fall, all with that
+        step's valve outputs: what a step at a time would do, in fewer calls. With faults
+        injected it takes a step at a time (a fault may begin on any step)."""
         limit_s = t_s + 1e-12
         t0_s, step_s = self.t0_s, self.step_s
         # next_step_time_s, inline: most calls (every received frame makes one) take no step
@@ -231,17 +236,27 @@ class SimMachine:
             return
         valves, commands, plant, faults = self.valves, self._commands, self.plant, self.faults
         outputs = tuple(self.valve_of.items())
+        emit_every = self._emit_every
         while t0_s + (self.steps + 1) * step_s <= limit_s:
             self.steps += 1
             self.t_s = t0_s + self.steps * step_s
             valves.update(self.t_s)
             for valve, name in outputs:
                 commands[name] = valves.output(valve)
+            last = self.steps
             if faults.faults:
                 self._apply_faults()
-            plant.step(commands)
-            if self.steps % self._emit_every == 0:
-                self._emit(self.steps)
+            else:
+                # `update` changes nothing before settled_until_s (the outputs hold)
+                settled_s = valves.settled_until_s
+                while last % emit_every and t0_s + (last + 1) * step_s <= limit_s and t0_s + (last + 1) * step_s < settled_s:
+                    last += 1
+            plant.run(commands, last - self.steps + 1)
+            if last != self.steps:
+                self.steps = last
+                self.t_s = t0_s + last * step_s
+            if last % emit_every == 0:
+                self._emit(last)
 
     def _apply_faults(self) -> None:
         """Put the faults active now into effect (and lift those that ended)."""

@@ -94,6 +94,11 @@ class ValveNode:
             channel.t_command_s = None
             channel.command = 0.0
 
+    @property
+    def settled_until_s(self) -> float:
+        """Before this time `update` changes nothing, until a frame or a lost address comes."""
+        return self._settled_until_s
+
     def update(self, t_s: float) -> None:
         """Apply the timeouts at time `t_s`."""
         if t_s < self._settled_until_s:

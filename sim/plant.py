@@ -17,6 +17,15 @@ every `carve_every` steps (10 ms) the edge carves the terrain along the path it 
 bucket's content is updated. Terrain work at 10 ms keeps the step cheap; the edge moves
 under a centimetre in that time, less than a cell.
 
+The step runs in C where the optional extension `sim._native` is built (pyproject.toml,
+sim/_native.c): the same arithmetic in the same order, so the same floats to the bit; the
+Python here is the reference and the fallback. The C core owns the spools' delay lines and
+writes everything else the plant's readers see (joints, spools' positions, function states,
+swing drive, pump factor and power, soil force, cut depth, clock) back onto these objects
+after each call, and takes back what Python changes between calls (joint angles, the swing's
+rate, stuck spools, payload, the bucket's content, the terrain). `run` takes many steps with
+the same valve outputs in one call.
+
 Pure: state in, state out, `dt_s` given; no clock, no bus.
 """
 
@@ -41,6 +50,11 @@ from sim.linkage import FourBarPins, TrianglePins, front_linkages
 from sim.soil import Ledger, SoilModel, retained_share
 from sim.terrain import Terrain
 from sim.truck import TruckBed
+
+try:  # the C build of the step (pyproject.toml: optional)
+    from sim import _native
+except ImportError:  # pragma: no cover - a machine without a C compiler at install
+    _native = None
 
 FRONT = ("boom", "arm", "bucket")
 # kinematics' bucket shape: phi -> the opening's angle (mouth) and the bottom plate's (rake)
@@ -163,11 +177,29 @@ class ExcavatorPlant:
         self._payload_kg = 0.0
         self._extra_inertia = 0.0
         self.spill_site: tuple[float, float] | None = None
+        # the C step (sim/_native.c) where it is built; made last, from the parts above
+        self._core = _native.Core(self) if _native is not None else None
 
     # -- the step --------------------------------------------------------------------------
 
     def step(self, commands: dict[str, float]) -> None:
         """Advance one physics step with the valve outputs `commands` (-1..1 per joint)."""
+        if self._core is not None:
+            self._core.run(commands, 1)
+        else:
+            self._step(commands)
+
+    def run(self, commands: dict[str, float], n: int) -> None:
+        """Advance `n` physics steps with the same valve outputs `commands` (in one call to
+        the C step where it is built)."""
+        if self._core is not None:
+            self._core.run(commands, n)
+        else:
+            for _ in range(n):
+                self._step(commands)
+
+    def _step(self, commands: dict[str, float]) -> None:
+        """`step` in Python: the reference the C step is tested against."""
         # The step runs 1,000 times per simulated second: the three front functions are
         # written out rather than looped over, and the pose's sines and cosines are taken
         # once and shared by gravity, the soil test, the soil force and its torques.
