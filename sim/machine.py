@@ -240,9 +240,9 @@ class SimMachine:
         while t0_s + (self.steps + 1) * step_s <= limit_s:
             self.steps += 1
             self.t_s = t0_s + self.steps * step_s
-            valves.update(self.t_s)
-            for valve, name in outputs:
-                commands[name] = valves.output(valve)
+            if valves.update(self.t_s):
+                for valve, name in outputs:
+                    commands[name] = valves.output(valve)
             last = self.steps
             if faults.faults:
                 self._apply_faults()

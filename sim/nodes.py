@@ -99,10 +99,11 @@ class ValveNode:
         """Before this time `update` changes nothing, until a frame or a lost address comes."""
         return self._settled_until_s
 
-    def update(self, t_s: float) -> None:
-        """Apply the timeouts at time `t_s`."""
+    def update(self, t_s: float) -> bool:
+        """Apply the timeouts at time `t_s`; False when no output can have changed since the
+        last call (nothing came and no timeout fell)."""
         if t_s < self._settled_until_s:
-            return
+            return False
         heartbeat_ok = self.t_heartbeat_s is not None and t_s - self.t_heartbeat_s <= self.heartbeat_timeout_s
         timeout_s = self.command_timeout_s
         # the first timeout ahead (a command's or the heartbeat's), if any may come
@@ -118,6 +119,7 @@ class ValveNode:
         # until then nothing changes without a frame (each one ends this); within the margin
         # the ages are compared as above, so that the result is the same at every step
         self._settled_until_s = settled - SETTLED_MARGIN_S
+        return True
 
     def output(self, valve: int) -> float:
         """The signed flow command (-1..1) the spool of `valve` is driven to now."""
