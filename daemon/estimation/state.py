@@ -19,7 +19,7 @@ from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.shared.geometry import frames
 from daemon.shared.geometry.frames import boom_plane_pitch_rad
-from daemon.shared.geometry.kinematics import FRONT_JOINTS, FRONT_PARTS, Pose, forward, front_points_body_many
+from daemon.shared.geometry.kinematics import FRONT_JOINTS, Pose, bucket_points_body_many, forward, front_points_body_many
 from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.readings import (
     EncoderReading,
@@ -228,20 +228,13 @@ class Estimator:
         angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else [self._ahead(joints, n, r) for n in JOINT_NAMES]
                   for r in rates]
         a = np.array(angles)
-        x, y, z, parts = front_points_body_many(a[:, 0], a[:, 1], a[:, 2], self.geometry)
-        bucket = parts == FRONT_PARTS.index("bucket")
-        x, y, z = x[:, bucket], y[bucket], z[:, bucket]
+        x, y, z = bucket_points_body_many(a[:, 0], a[:, 1], a[:, 2], self.geometry)
         out: list[float | None] = []
         for i, (r, ang) in enumerate(zip(rates, angles)):
             f = state.frame if r is None and state.frame is not None else self._frame_swung(m, ang[3])
-            pin, ex, ey, ez = f.pin, f.ex, f.ey, f.ez
-            sx = pin.x_m + x[i] * ex[0] + y * ey[0] + z[i] * ez[0]
-            sy = pin.y_m + x[i] * ex[1] + y * ey[1] + z[i] * ez[1]
-            sh = pin.h_m + x[i] * ex[2] + y * ey[2] + z[i] * ez[2]
             # the lowest ground round each point: a point is judged in the ground only where it
             # is surely there (a bilinear height across a trench's steep side is not)
-            above = sh - ground.lowest_at(sx, sy)
-            out.append(float(np.nanmin(above)) if np.isfinite(above).any() else None)
+            out.append(ground.least_height_above(f, x[i], y, z[i]))
         return out
 
     def clearances_after(self, state: MachineState, rates: list[dict[str, float]]) -> list[float | None]:

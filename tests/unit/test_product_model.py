@@ -327,6 +327,41 @@ def test_the_c_build_and_numpy_sweep_the_same_cells_to_the_same_heights():
     assert np.array_equal(grids[0].h_m, grids[1].h_m)
 
 
+def test_the_bucket_s_height_above_the_terrain_is_the_same_in_c_and_numpy_and_by_hand():
+    """The bucket's height above the machine's terrain (`TerrainGrid.least_height_above`,
+    judged twice a tick while the work keeps the bucket out of the ground) runs in C where it
+    was built and in numpy otherwise: for tilted frames over a bumpy grid with holes without
+    data, points off the grid and NaN points, the same figure bit for bit (None alike where no
+    point has ground under it), and the figure a point-by-point reading of `lowest_at` gives."""
+    from daemon.shared.product_model import terrain as terrain_mod
+
+    if terrain_mod._native is None:
+        pytest.skip("the C build is absent (no C compiler at install): the terrain is read in numpy")
+    rng = np.random.default_rng(11)
+    h = 20.0 + 0.3 * rng.standard_normal((70, 50))
+    h[10:14, 20:26] = np.nan
+    grid = TerrainGrid(5000.0, 7000.0, 0.2, h)
+    seen = {"none": 0, "some": 0}
+    for k in range(3000):
+        pose = MachinePose(5000.0 + rng.uniform(2, 12), 7000.0 + rng.uniform(2, 8), 20.5, rng.uniform(0, 6.3),
+                           rng.uniform(-1, 1), rng.normal(0, 0.05), rng.normal(0, 0.05))
+        frame = BodyFrame(pose, FOOT)
+        n = int(rng.integers(1, 25))
+        x, y, z = rng.uniform(-2, 12, n), rng.uniform(-0.6, 0.6, n), rng.uniform(-3, 1, n)
+        if k % 5 == 0:
+            x[0] = np.nan
+        c, py = grid.least_height_above(frame, x, y, z), grid.least_height_above(frame, x, y, z, use_native=False)
+        assert c == py or (c is None and py is None)
+        sites = [frame.to_site(BodyPoint(*p)) for p in zip(x, y, z)]
+        by_hand = [s.h_m - grid.lowest_at(s.x_m, s.y_m)[0] for s in sites]
+        by_hand = [a for a in by_hand if math.isfinite(a)]
+        assert (c is None) == (not by_hand)
+        if by_hand:
+            assert c == pytest.approx(min(by_hand), abs=1e-12)
+        seen["none" if c is None else "some"] += 1
+    assert seen["none"] > 50 and seen["some"] > 1000
+
+
 # ----------------------------------------------------------------------------------------
 # Boom plane section
 

@@ -440,10 +440,11 @@ def _front_layout(geometry, step_m: float):
     return f_boom, f_arm, a, c, y, parts
 
 
-def front_points_body_many(theta1, theta2, theta3, geometry, step_m: float = FRONT_STEP_M):
-    """`front_points_body` for n poses at once (arrays of n joint angles): x and z, each
-    (n, N); y (N,) and the parts (N,), the same for every pose."""
-    f_boom, f_arm, a, c, y, parts = _front_layout(geometry, step_m)
+def _front_many(theta1, theta2, theta3, geometry):
+    """For n poses: the arm pin (x, z), and the bucket's outline at both side plates (x, z),
+    each (n, 1) or (n, 2k), as `front_points_body_many` has them (the outline does not depend
+    on the boom's and the arm's step)."""
+    a, c = _front_layout(geometry, FRONT_STEP_M)[2:4]
     t1 = np.asarray(theta1, dtype=float)[:, None]
     a12 = t1 + np.asarray(theta2, dtype=float)[:, None]
     phi = a12 + np.asarray(theta3, dtype=float)[:, None]
@@ -454,9 +455,25 @@ def front_points_body_many(theta1, theta2, theta3, geometry, step_m: float = FRO
     # the tip is pin + L3 u; an outline point is tip + L3 ((a - 1) u + c v), v = u turned +90 deg
     tip_x = pin_x + geometry.bucket_length_m * ux
     tip_z = pin_z + geometry.bucket_length_m * uz
-    x = np.concatenate([f_boom * arm_x, arm_x + f_arm * (pin_x - arm_x), tip_x + (a * ux - c * uz)], axis=1)
-    z = np.concatenate([f_boom * arm_z, arm_z + f_arm * (pin_z - arm_z), tip_z + (a * uz + c * ux)], axis=1)
+    return arm_x, arm_z, pin_x, pin_z, tip_x + (a * ux - c * uz), tip_z + (a * uz + c * ux)
+
+
+def front_points_body_many(theta1, theta2, theta3, geometry, step_m: float = FRONT_STEP_M):
+    """`front_points_body` for n poses at once (arrays of n joint angles): x and z, each
+    (n, N); y (N,) and the parts (N,), the same for every pose."""
+    f_boom, f_arm, _, _, y, parts = _front_layout(geometry, step_m)
+    arm_x, arm_z, pin_x, pin_z, bucket_x, bucket_z = _front_many(theta1, theta2, theta3, geometry)
+    x = np.concatenate([f_boom * arm_x, arm_x + f_arm * (pin_x - arm_x), bucket_x], axis=1)
+    z = np.concatenate([f_boom * arm_z, arm_z + f_arm * (pin_z - arm_z), bucket_z], axis=1)
     return x, y, z, parts
+
+
+def bucket_points_body_many(theta1, theta2, theta3, geometry):
+    """The bucket's points of `front_points_body_many` alone (its outline at both side
+    plates, the same numbers): x and z (n, 2k), y (2k,)."""
+    *_, bucket_x, bucket_z = _front_many(theta1, theta2, theta3, geometry)
+    y = _front_layout(geometry, FRONT_STEP_M)[4]
+    return bucket_x, y[y.size - bucket_x.shape[1]:], bucket_z
 
 
 def at_side_plates(x_m, z_m, width_m: float) -> np.ndarray:

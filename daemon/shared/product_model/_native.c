@@ -23,6 +23,13 @@
  * from the previous sample (None for the first) and the cells under the edge itself, each
  * cell keeping the lowest edge height over it.
  *
+ * lowest_clearance(h, ni, nj, x0, y0, cell, frame, x, y, z): the terrain under the bucket
+ * (daemon/shared/product_model/terrain.py, TerrainGrid.least_height_above): body-frame points
+ * (three float64 buffers of n) placed in the site by `frame` (12 float64: the origin's X, Y, H,
+ * then the x, y and z axes' site components), each point's height above the lowest of the four
+ * cell centres around it in the ni x nj grid `h` (float64, C order); returns the least of
+ * them, NaN when no point has all four cells (with data) around it.
+ *
  * For each point: the design's height under it (the largest of the triangles that cover it
  * in plan, so that a point on a shared edge reads the same in both versions), and the
  * distance to the nearest face, edge or vertex of the triangles whose plan box comes within
@@ -377,10 +384,87 @@ fail:
     return NULL;
 }
 
+/* TerrainGrid._corners' cell index along one axis, or -1 outside the grid: u is the point's
+ * position in cells from the first centre; outside below -0.5 or beyond n - 0.5 (or not finite) */
+static Py_ssize_t corner_index(double u, Py_ssize_t n)
+{
+    double f;
+    Py_ssize_t i, top;
+    if (!(u >= -0.5 && u <= (double)n - 0.5))
+        return -1;
+    f = u < 0.0 ? 0.0 : (u > (double)n - 1.0 ? (double)n - 1.0 : u);
+    i = (Py_ssize_t)floor(f);
+    top = n - 2 > 0 ? n - 2 : 0;
+    return i < top ? i : top;
+}
+
+static PyObject *lowest_clearance(PyObject *self, PyObject *args)
+{
+    Py_buffer hb, fb, xb, yb, zb;
+    Py_ssize_t ni, nj, n, k;
+    double x0, y0, c, best = NAN;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nndddy*y*y*y*", &hb, &ni, &nj, &x0, &y0, &c, &fb, &xb, &yb, &zb))
+        return NULL;
+    n = xb.len / (Py_ssize_t)sizeof(double);
+    if (hb.len != (Py_ssize_t)(ni * nj * sizeof(double)) || ni <= 0 || nj <= 0 || !(c > 0.0)
+        || fb.len != (Py_ssize_t)(12 * sizeof(double)) || xb.len != n * (Py_ssize_t)sizeof(double)
+        || yb.len != xb.len || zb.len != xb.len) {
+        PyErr_SetString(PyExc_ValueError, "lowest_clearance: h must be ni * nj float64, the frame 12 float64, "
+                                          "x, y and z float64 of one length");
+        goto done;
+    }
+    {
+        const double *h = (const double *)hb.buf, *f = (const double *)fb.buf;
+        const double *x = (const double *)xb.buf, *y = (const double *)yb.buf, *z = (const double *)zb.buf;
+        for (k = 0; k < n; k++) {
+            /* as BodyFrame.to_site, in the same order */
+            double sx = f[0] + x[k] * f[3] + y[k] * f[6] + z[k] * f[9];
+            double sy = f[1] + x[k] * f[4] + y[k] * f[7] + z[k] * f[10];
+            double sh = f[2] + x[k] * f[5] + y[k] * f[8] + z[k] * f[11];
+            Py_ssize_t i0 = corner_index((sx - x0) / c - 0.5, ni), j0, i1, j1;
+            double a, b, lowest, above;
+            if (i0 < 0)
+                continue;
+            j0 = corner_index((sy - y0) / c - 0.5, nj);
+            if (j0 < 0)
+                continue;
+            i1 = i0 + 1 < ni - 1 ? i0 + 1 : ni - 1;
+            j1 = j0 + 1 < nj - 1 ? j0 + 1 : nj - 1;
+            a = h[i0 * nj + j0];
+            b = h[i1 * nj + j0];
+            lowest = h[i0 * nj + j1];
+            above = h[i1 * nj + j1];
+            if (isnan(a) || isnan(b) || isnan(lowest) || isnan(above))
+                continue;
+            a = a < b ? a : b;
+            lowest = lowest < above ? lowest : above;
+            lowest = a < lowest ? a : lowest;
+            above = sh - lowest;
+            if (isnan(best) || above < best)
+                best = above;
+        }
+    }
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&fb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&yb);
+    PyBuffer_Release(&zb);
+    return PyFloat_FromDouble(best);
+done:
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&fb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&yb);
+    PyBuffer_Release(&zb);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"clearances", clearances, METH_VARARGS, "Signed distances of groups of local points to a patch of a TIN."},
     {"pose_clearances", pose_clearances, METH_VARARGS, "Signed distances of the bucket at body-frame poses to a patch of a TIN."},
     {"sweep_sample", sweep_sample, METH_VARARGS, "One sample of the cutting edge rastered into the lowest heights per cell."},
+    {"lowest_clearance", lowest_clearance, METH_VARARGS, "The least height of body-frame points above the lowest ground around each."},
     {NULL, NULL, 0, NULL},
 };
 

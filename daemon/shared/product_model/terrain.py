@@ -140,6 +140,27 @@ class TerrainGrid:
         out[outside] = np.nan
         return out
 
+    def least_height_above(self, frame, x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray,
+                           use_native: bool = True) -> float | None:
+        """The least height of body-frame points (x_m, y_m, z_m: float64 arrays of one length)
+        above the ground under them, placed in the site by `frame` (a `BodyFrame`, or anything
+        with `pin`, `ex`, `ey` and `ez`): each point's height above `lowest_at` there, the
+        least of them; None when no point has ground under it. In the C build
+        (`_native.lowest_clearance`), else in numpy: the same arithmetic in the same order."""
+        pin, ex, ey, ez = frame.pin, frame.ex, frame.ey, frame.ez
+        if use_native and _native is not None:
+            ni, nj = self.shape
+            placed = np.array([pin.x_m, pin.y_m, pin.h_m, *ex, *ey, *ez], dtype=float)
+            least = _native.lowest_clearance(self.h_m, ni, nj, self.x0_m, self.y0_m, self.cell_m, placed,
+                                             np.ascontiguousarray(x_m, dtype=float), np.ascontiguousarray(y_m, dtype=float),
+                                             np.ascontiguousarray(z_m, dtype=float))
+            return None if math.isnan(least) else least
+        sx = pin.x_m + x_m * ex[0] + y_m * ey[0] + z_m * ez[0]
+        sy = pin.y_m + x_m * ex[1] + y_m * ey[1] + z_m * ez[1]
+        sh = pin.h_m + x_m * ex[2] + y_m * ey[2] + z_m * ez[2]
+        above = sh - self.lowest_at(sx, sy)
+        return float(np.nanmin(above)) if np.isfinite(above).any() else None
+
     def height_at(self, x_m: float, y_m: float) -> float:
         return float(self.heights_at(x_m, y_m)[0])
 
