@@ -32,6 +32,11 @@ from daemon.shared.geometry import kinematics as kin
 from daemon.shared.geometry.profile import Polyline
 from daemon.shared.product_model.terrain import TerrainGrid
 
+try:  # the C build of the two queries a tick makes (pyproject.toml: optional)
+    from daemon.shared.product_model import _native
+except ImportError:  # pragma: no cover - a machine without a C compiler at install
+    _native = None
+
 # The swing angles of a table are this far apart (rad; 0.12 m at 6 m), its body x this far (m).
 ARC_STEP_RAD = 0.02
 X_STEP_M = 0.1
@@ -110,6 +115,7 @@ class SwingGround:
         self._plan = None  # the plan the table was made for
         self._grid: tuple[int, TerrainGrid] | None = None
         self._outline: tuple[object, np.ndarray, np.ndarray] | None = None  # a plan and its outline per sample
+        self.use_native = _native is not None  # False: the numpy twin (the reference the C build is tested against)
 
     def ground(self) -> TerrainGrid:
         """The ground as one grid (`ground_grid`), made again when the terrain has changed."""
@@ -182,7 +188,8 @@ class SwingGround:
         """How far (plan time, at most `limit_s`) the plan's clock may run from `plan_t_s` while
         the swing is at `swing_now` on the table's way: to the last sample before the bucket
         comes nearer the ground still to come under the swing than the margin, or than it is
-        where the clock stands."""
+        where the clock stands. In the C build (`_native.arc_plan_until`) where there is one,
+        else in numpy: the same arithmetic."""
         table = self.table
         if table is None:
             return limit_s
@@ -190,12 +197,16 @@ class SwingGround:
         i0 = plan.index_at(plan_t_s)
         i1 = plan.index_at(limit_s) + 1
         row = table.ahead[table.index(swing_now)]
-        c = table.clearance(row, ox[i0:i1], oz[i0:i1])
-        need = min(self.margin_m, float(c[0])) - NEARER_M
-        low = np.flatnonzero(c < need)
-        if not len(low):
+        if self.use_native and table.x_m.size >= 2:
+            k = _native.arc_plan_until(row, table.x_m, ox[i0:i1], oz[i0:i1], i1 - i0, ox.shape[1], self.margin_m, NEARER_M)
+        else:
+            c = table.clearance(row, ox[i0:i1], oz[i0:i1])
+            need = min(self.margin_m, float(c[0])) - NEARER_M
+            low = np.flatnonzero(c < need)
+            k = int(low[0]) if len(low) else -1
+        if k < 0:
             return limit_s
-        i = i0 + int(low[0])
+        i = i0 + k
         return min(limit_s, float(plan.t_s[i - 1]) if i > i0 else plan_t_s)
 
     def fence(self, tip: kin.Pose, swing_now: float) -> float | None:
@@ -203,7 +214,8 @@ class SwingGround:
         would come nearer the ground than the margin (or than it is now): the swing stops
         short of it. None: the way is clear to the target, or the swing is within its arrival
         tolerance of it (a pass started where an approach was held, in the cut, finishes
-        the swing it stands at the end of)."""
+        the swing it stands at the end of). In the C build (`_native.arc_fence`) where there
+        is one, else in numpy: the same arithmetic."""
         table = self.table
         if table is None or tip is None:
             return None
@@ -211,18 +223,23 @@ class SwingGround:
             return None
         ox, oz = kin.bucket_outline_array([tip.x_m], [tip.z_m], [tip.phi_rad], self.geometry)
         j0 = table.index(swing_now)
-        # the ground at the outline's x at every angle still to come (x outside the table: none)
         x = table.x_m
-        f = np.clip((ox[0] - x[0]) / X_STEP_M, 0.0, len(x) - 1.0)
-        i = np.minimum(np.floor(f).astype(np.int64), len(x) - 2)
-        w = f - i
-        rows = table.ground[j0:]
-        g = rows[:, i] * (1.0 - w) + rows[:, i + 1] * w
-        g[:, (ox[0] < x[0]) | (ox[0] > x[-1])] = -np.inf
-        c = (oz[0][None, :] - g).min(axis=1)
-        need = min(self.margin_m, max(float(c[0]), 0.0)) - NEARER_M
-        low = np.flatnonzero(c < need)
-        if not len(low):
+        if self.use_native and x.size >= 2:
+            k = _native.arc_fence(table.ground, table.ground.shape[0], x.size, float(x[0]), float(x[-1]), X_STEP_M, j0,
+                                  ox[0], oz[0], self.margin_m, NEARER_M)
+        else:
+            # the ground at the outline's x at every angle still to come (x outside the table: none)
+            f = np.clip((ox[0] - x[0]) / X_STEP_M, 0.0, len(x) - 1.0)
+            i = np.minimum(np.floor(f).astype(np.int64), len(x) - 2)
+            w = f - i
+            rows = table.ground[j0:]
+            g = rows[:, i] * (1.0 - w) + rows[:, i + 1] * w
+            g[:, (ox[0] < x[0]) | (ox[0] > x[-1])] = -np.inf
+            c = (oz[0][None, :] - g).min(axis=1)
+            need = min(self.margin_m, max(float(c[0]), 0.0)) - NEARER_M
+            low = np.flatnonzero(c < need)
+            k = int(low[0]) if len(low) else -1
+        if k < 0:
             return None
-        j = j0 + int(low[0])
+        j = j0 + k
         return math.remainder(table.start_rad + float(table.offsets[max(j - 1, j0)]), 2 * math.pi)

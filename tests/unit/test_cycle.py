@@ -486,6 +486,51 @@ def test_the_plan_goes_down_only_as_far_as_the_ground_still_to_come_under_the_sw
     assert arc.plan_until(plan, held, 0.9, 4.0) > held + 1.0
 
 
+def test_the_c_build_and_numpy_fence_the_swing_and_hold_the_plan_alike():
+    """`SwingGround.fence` and `plan_until` (every tick of a travel and a swing) run in C where
+    it was built and in numpy otherwise: over a rough site with a hole without data, mounds
+    and tables reaching beyond the grid, bucket attitudes low and high, in and out of the
+    table's x, and swings from everywhere on the way, the same stops and holds, exactly, and
+    both fence and hold somewhere and not everywhere."""
+    from daemon.cycle import arc as arc_mod
+    from daemon.shared.geometry.kinematics import Pose
+
+    if arc_mod._native is None:
+        pytest.skip("the C build is absent (no C compiler at install): the swing's ground is read in numpy")
+    settings, arc, state = _swing_ground_case()
+    rng = np.random.default_rng(5)
+    t = arc.site.terrain
+    t.h_m[:] += rng.normal(0.0, 0.2, t.h_m.shape)
+    t.h_m[150:170, 60:90] = np.nan
+    arc.site.revision += 1
+    g = settings.geometry
+    ground_z = -g.boom_foot_height_m
+    numpy_ = arc_mod.SwingGround(settings, arc.site)
+    numpy_.use_native = False
+    seen = {"fenced": 0, "clear": 0, "held": 0, "free": 0}
+    for _ in range(60):
+        start, target = rng.uniform(-1.0, 1.0), rng.uniform(-2.5, 2.5)
+        tip = Pose(rng.uniform(3.0, 9.0), ground_z + rng.uniform(-0.5, 3.0), rng.uniform(-3.0, 0.5))
+        n = 80
+        z = np.linspace(tip.z_m, ground_z + rng.uniform(-1.0, 1.0), n)
+        x = np.linspace(tip.x_m, rng.uniform(2.0, 10.0), n)
+        ts = np.linspace(0.0, 3.0, n)
+        path = SimpleNamespace(x_m=x, z_m=z, phi_rad=np.linspace(tip.phi_rad, rng.uniform(-3.0, 0.5), n))
+        plan = SimpleNamespace(path=path, t_s=ts, duration_s=3.0, index_at=lambda v, ts=ts: int(np.searchsorted(ts, v, side="right") - 1))
+        table = arc.make(state(tip, start), start, target, plan)
+        for sg in (arc, numpy_):
+            sg.use(table, target, plan)
+        for swing in np.linspace(start, start + math.remainder(target - start, 2 * math.pi), 7):
+            stop = arc.fence(tip, swing)
+            assert stop == numpy_.fence(tip, swing)
+            seen["clear" if stop is None else "fenced"] += 1
+            for plan_t in (0.0, 1.3):
+                held = arc.plan_until(plan, plan_t, swing, 3.0)
+                assert held == numpy_.plan_until(plan, plan_t, swing, 3.0)
+                seen["free" if held == 3.0 else "held"] += 1
+    assert min(seen.values()) > 20, seen
+
+
 def test_an_approach_that_starts_low_rises_first_above_the_ground_along_the_swing():
     """`SwingGround.envelope` and `plan_pass(rise_over=...)`: the bucket low at 0.0 rad with a
     mound on the swing's way to the dig at 1.2 rad; the approach planned in the dig's plane

@@ -30,6 +30,17 @@
  * cell centres around it in the ni x nj grid `h` (float64, C order); returns the least of
  * them, NaN when no point has all four cells (with data) around it.
  *
+ * arc_fence(ground, rows, nx, x0, x_last, step, j0, ox, oz, margin, nearer): the ground along
+ * the swing (daemon/cycle/arc.py, SwingGround.fence): `ground` the table's rows (float64, rows x
+ * nx, the ground's body z at x0 + i step, the last at x_last), the bucket's outline (ox, oz: float64 of k) held as it is;
+ * per row from j0 the outline's least height above the row (linear between the x, +inf beyond
+ * the table, NaN where a NaN comes in), and the first row nearer than
+ * min(margin, max(row j0's, 0)) - nearer: its index, or -1.
+ * arc_plan_until(row, xs, nx, ox, oz, n, k, margin, nearer): SwingGround.plan_until's samples:
+ * n outlines (ox, oz: float64 n x k) against one row (float64 of nx at the x `xs`, read as
+ * numpy.interp reads it, -inf beyond): the first outline nearer than min(margin, outline 0's)
+ * - nearer, or -1.
+ *
  * For each point: the design's height under it (the largest of the triangles that cover it
  * in plan, so that a point on a shared edge reads the same in both versions), and the
  * distance to the nearest face, edge or vertex of the triangles whose plan box comes within
@@ -460,11 +471,156 @@ done:
     return NULL;
 }
 
+/* The least of v and the running least `c`, NaN once a NaN came in (numpy's min). */
+static double nan_least(double c, double v)
+{
+    if (isnan(c) || isnan(v))
+        return NAN;
+    return v < c ? v : c;
+}
+
+/* min(margin, c0) - nearer, as Python's min() takes it (a NaN c0 leaves the margin). */
+static double nearer_than(double margin, double c0, double nearer)
+{
+    return (c0 < margin ? c0 : margin) - nearer;
+}
+
+static PyObject *arc_fence(PyObject *self, PyObject *args)
+{
+    Py_buffer gb, xb, zb;
+    Py_ssize_t rows, nx, j0, k, n, j, p;
+    double x0, x_last, step, margin, nearer, need = 0.0;
+    long found = -1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nndddny*y*dd", &gb, &rows, &nx, &x0, &x_last, &step, &j0, &xb, &zb, &margin, &nearer))
+        return NULL;
+    k = xb.len / (Py_ssize_t)sizeof(double);
+    if (gb.len != (Py_ssize_t)(rows * nx * sizeof(double)) || nx < 2 || j0 < 0 || j0 >= rows
+        || xb.len != k * (Py_ssize_t)sizeof(double) || zb.len != xb.len || k < 1) {
+        PyErr_SetString(PyExc_ValueError, "arc_fence: ground must be rows * nx float64 (nx >= 2, 0 <= j0 < rows), "
+                                          "ox and oz float64 of one length");
+        PyBuffer_Release(&gb);
+        PyBuffer_Release(&xb);
+        PyBuffer_Release(&zb);
+        return NULL;
+    }
+    {
+        const double *g = (const double *)gb.buf, *ox = (const double *)xb.buf, *oz = (const double *)zb.buf;
+        n = rows - j0;
+        for (j = 0; j < n; j++) {
+            const double *r = g + (j0 + j) * nx;
+            double c = INFINITY;
+            for (p = 0; p < k; p++) {
+                double f = (ox[p] - x0) / step, w, term;
+                Py_ssize_t i;
+                if (ox[p] < x0 || ox[p] > x_last) { /* beyond the table: no ground */
+                    c = nan_least(c, oz[p] + INFINITY);
+                    continue;
+                }
+                if (f < 0.0)
+                    f = 0.0;
+                else if (f > (double)nx - 1.0)
+                    f = (double)nx - 1.0;
+                i = (Py_ssize_t)floor(f);
+                if (i > nx - 2)
+                    i = nx - 2;
+                w = f - (double)i;
+                term = oz[p] - (r[i] * (1.0 - w) + r[i + 1] * w);
+                c = nan_least(c, term);
+            }
+            if (j == 0) {
+                /* need = min(margin, max(c0, 0)) - nearer, Python's max keeping a NaN c0 */
+                need = nearer_than(margin, (0.0 > c) ? 0.0 : c, nearer);
+            }
+            if (c < need) {
+                found = (long)j;
+                break;
+            }
+        }
+    }
+    PyBuffer_Release(&gb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&zb);
+    return PyLong_FromLong(found);
+}
+
+/* numpy.interp(x, xs, fs, left=-inf, right=-inf) for one x, its arithmetic as numpy's. */
+static double interp_as_numpy(double x, const double *xs, const double *fs, Py_ssize_t n)
+{
+    Py_ssize_t lo = 0, hi = n - 1, mid;
+    double slope, r;
+    if (isnan(x))
+        return x;
+    if (x < xs[0])
+        return -INFINITY;
+    if (x > xs[n - 1])
+        return -INFINITY;
+    if (x == xs[n - 1])
+        return fs[n - 1];
+    /* the j with xs[j] <= x < xs[j + 1] */
+    while (hi - lo > 1) {
+        mid = lo + (hi - lo) / 2;
+        if (xs[mid] <= x)
+            lo = mid;
+        else
+            hi = mid;
+    }
+    slope = (fs[lo + 1] - fs[lo]) / (xs[lo + 1] - xs[lo]);
+    r = slope * (x - xs[lo]) + fs[lo];
+    if (isnan(r)) {
+        r = slope * (x - xs[lo + 1]) + fs[lo + 1];
+        if (isnan(r) && fs[lo] == fs[lo + 1])
+            r = fs[lo];
+    }
+    return r;
+}
+
+static PyObject *arc_plan_until(PyObject *self, PyObject *args)
+{
+    Py_buffer rb, sb, xb, zb;
+    Py_ssize_t nx, n, k, i, p;
+    double margin, nearer, need = 0.0;
+    long found = -1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nndd", &rb, &sb, &xb, &zb, &n, &k, &margin, &nearer))
+        return NULL;
+    nx = rb.len / (Py_ssize_t)sizeof(double);
+    if (sb.len != rb.len || nx < 2 || n < 1 || k < 1 || xb.len != (Py_ssize_t)(n * k * sizeof(double)) || zb.len != xb.len) {
+        PyErr_SetString(PyExc_ValueError, "arc_plan_until: row and xs float64 of one length (>= 2), ox and oz n * k float64");
+        goto done;
+    }
+    {
+        const double *row = (const double *)rb.buf, *xs = (const double *)sb.buf;
+        const double *ox = (const double *)xb.buf, *oz = (const double *)zb.buf;
+        for (i = 0; i < n; i++) {
+            double c = INFINITY;
+            for (p = 0; p < k; p++)
+                c = nan_least(c, oz[i * k + p] - interp_as_numpy(ox[i * k + p], xs, row, nx));
+            if (i == 0)
+                need = nearer_than(margin, c, nearer);
+            if (c < need) {
+                found = (long)i;
+                break;
+            }
+        }
+    }
+done:
+    PyBuffer_Release(&rb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&zb);
+    if (PyErr_Occurred())
+        return NULL;
+    return PyLong_FromLong(found);
+}
+
 static PyMethodDef methods[] = {
     {"clearances", clearances, METH_VARARGS, "Signed distances of groups of local points to a patch of a TIN."},
     {"pose_clearances", pose_clearances, METH_VARARGS, "Signed distances of the bucket at body-frame poses to a patch of a TIN."},
     {"sweep_sample", sweep_sample, METH_VARARGS, "One sample of the cutting edge rastered into the lowest heights per cell."},
     {"lowest_clearance", lowest_clearance, METH_VARARGS, "The least height of body-frame points above the lowest ground around each."},
+    {"arc_fence", arc_fence, METH_VARARGS, "The first swing angle's row where the bucket held as it is comes nearer the ground."},
+    {"arc_plan_until", arc_plan_until, METH_VARARGS, "The first plan sample whose bucket comes nearer the ground still to come under the swing."},
     {NULL, NULL, 0, NULL},
 };
 
