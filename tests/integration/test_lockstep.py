@@ -229,3 +229,40 @@ def test_one_bus_for_everything_works_the_same(settings, sim_settings):
     # the same frames, counted once on one bus or split over two (bits per second: load x bit rate)
     split = sum(nominal * settings.can.buses[name].bitrate for name, (nominal, _) in two.bus_load_pct.items())
     assert single.bus_load_pct["can"][0] * one.can.buses["can"].bitrate == pytest.approx(split, rel=0.01)
+
+
+_IMPORTS_IN_TICKS = """
+import sys
+import daemon.loop as loop
+seen, ticks, phases = [], [0], set()
+tick = loop.Controller.tick
+def watched(self, t_s):
+    before = set(sys.modules)
+    out = tick(self, t_s)
+    seen.extend(sorted(set(sys.modules) - before))
+    ticks[0] += 1
+    phases.add(self.cycle.phase.value if self.cycle is not None else None)
+    return out
+loop.Controller.tick = watched
+from daemon.lockstep import run_job_lockstep
+from daemon.shared.settings import CONFIG_DIR, load_file
+from sim import settings as sim_config
+run = run_job_lockstep(load_file(), sim_config.load_file(None, list(sim_config.EXAMPLE_SITE_OVERRIDES)),
+                       CONFIG_DIR / "demo-job.toml", duration_s=15.0)
+assert ticks[0] >= 1500 and {"travel", "excavate"} <= phases, (ticks, phases)
+print("imported in ticks:", seen)
+"""
+
+
+def test_no_module_is_imported_inside_a_tick():
+    """A module imported lazily on first use costs its import inside the tick that first uses
+    it (numpy.ma, which np.unique imports on its first call, took 10-30 ms in the first tick
+    that built a patch of the design for design protection). In a fresh interpreter, the demo
+    job's first 15 s in lockstep (the job selected, travel, a pass: every stage and design
+    protection at work) import nothing inside Controller.tick."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _IMPORTS_IN_TICKS], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "imported in ticks: []" in out.stdout, out.stdout[-2000:]

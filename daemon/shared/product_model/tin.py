@@ -25,6 +25,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+# np.unique (`triangles_near`, each time design protection builds a patch) imports numpy.ma on
+# its first call, 10-30 ms: imported with this module instead, so that it never falls in a tick.
+import numpy.ma  # noqa: F401
 
 from daemon.shared.product_model import ProductModelError
 
