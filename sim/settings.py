@@ -1,6 +1,6 @@
 """The simulator's own configuration (`config/sim.toml`): the simulated machine's valve spools,
-hydraulics, cylinders, pins and link masses, then soil, terrain, truck, faults, start pose,
-sensor noise and the machine's place on the site. The machine's geometry, joints and CAN
+hydraulics, cylinders, pins and link masses, then soil, terrain, its survey, truck, faults, start
+pose, sensor noise and the machine's place on the site. The machine's geometry, joints and CAN
 come from the machine file, so the daemon and the simulator agree on them; the figures of
 its hydraulic front are required here, table by table, so that a sim file never runs one
 machine's geometry on another's hydraulics (every missing key is named at once).
@@ -161,6 +161,16 @@ class TerrainSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SurveySettings:
+    """A survey of the simulator's ground on request (sim/survey.py): a LAS point cloud, as a
+    drone or a scanner gives the site."""
+
+    density_per_m2: float = setting(100.0, unit="1/m^2", doc="points per square metre of ground (uniform at random)", gt=0.0, le=10000.0)
+    noise_m: float = setting(0.01, unit="m", doc="vertical noise of each point, standard deviation", ge=0.0, le=1.0)
+    seed: int = setting(0, doc="seed of the points' places and noise, with sim.seed (same seeds, same survey)", ge=0)
+
+
+@dataclass(frozen=True, kw_only=True)
 class Truck:
     """A dump truck bed standing by (sim/truck.py), placed relative to the machine at swing 0;
     the bed's figures, their defaults and bounds are the controller's truck description's
@@ -281,6 +291,7 @@ class SimSettings:
     links: Links = setting(doc="the front's masses")
     soil: Soil = setting(Soil)
     terrain: TerrainSettings = setting(TerrainSettings)
+    survey: SurveySettings = setting(SurveySettings)
     truck: Truck = setting(Truck)
     faults: Faults = setting(Faults)
     names: Names = setting(Names)

@@ -17,6 +17,12 @@ real time, through a scripted truck-loading cycle, and writes DIR/run.json, DIR/
 and DIR/snapshot.png:
 
     backhoe sim --lockstep --duration 60 --out runs/dig --soil difficult --seed 3
+
+With --survey FILE it surveys its ground as a drone or a scanner would (a LAS 1.4 point cloud,
+the point density and noise of the sim file's [survey]; docs/simulator.md): the ground it
+powers on with, then exits; with --lockstep, the ground at the end of the run.
+
+    backhoe sim --survey runs/survey.las
 """
 
 from __future__ import annotations
@@ -48,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(easy | relatively-easy | slightly-difficult | difficult, or 1-4)")
     parser.add_argument("--inject", metavar="SPEC", action="append", default=[],
                         help="inject a fault, e.g. encoder.boom.silent@2 or frames.lost=0.1 (repeatable; docs/simulator.md)")
+    parser.add_argument("--survey", metavar="FILE", help="write a survey of the simulator's ground to FILE (LAS 1.4, "
+                        "the sim file's [survey]) and exit; with --lockstep, of the ground at the end of the run")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     from daemon.service.realtime import add_options as add_realtime_options
 
@@ -99,6 +107,13 @@ def _sim(args: argparse.Namespace) -> int:
         if args.trace:
             raise UsageError("--trace records the simulator on the bus; with --lockstep the view goes to --out DIR")
         return _lockstep(args, settings, sim_settings)
+    if args.survey:
+        from drivers.machine import codec_for
+        from sim.machine import SimMachine
+
+        sim = SimMachine(settings, sim_settings, codec_for(settings), site, start_time_s=0.0)
+        _survey(args.survey, sim.plant.terrain, sim_settings, site.site.zone)
+        return 0
     from pathlib import Path
 
     from sim.service import serve
@@ -141,4 +156,17 @@ def _lockstep(args: argparse.Namespace, settings, sim_settings) -> int:
           f"conservation error {s['conservation_error']:.2e}")
     for kind, path in paths.items():
         print(f"{kind}: {path}")
+    if args.survey:
+        _survey(args.survey, run.plant.terrain, sim_settings, None)
     return 0
+
+
+def _survey(path: str, terrain, sim_settings, zone: int | None) -> None:
+    """Survey the simulator's ground into `path` (`sim.survey`) and say what was written."""
+    from sim.survey import write_survey
+
+    cfg = sim_settings.survey
+    points = write_survey(path, terrain, cfg, seed=sim_settings.sim.seed, zone=zone)
+    x0, x1, y0, y1 = points.extent
+    print(f"survey: {path}: {points.x_m.size} points over X {x0:.2f}..{x1:.2f} Y {y0:.2f}..{y1:.2f} m "
+          f"({cfg.density_per_m2:g} per m2, vertical noise {cfg.noise_m:g} m)")

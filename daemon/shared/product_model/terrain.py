@@ -303,27 +303,10 @@ class TerrainGrid:
     @classmethod
     def from_las(cls, path: str | Path, cell_m: float, axes: str = "EN", classes=None, statistic: str = "mean",
                  fill_nearest: bool = True) -> TerrainGrid:
-        """A grid from a LAS/LAZ point cloud (laspy; LAZ needs lazrs or laszip installed).
-        axes: "EN" when the file's x is easting and y northing (the GIS order most LAS writers
-        use), "NE" when x is the Japanese X (northing). classes: keep only these ASPRS
-        classifications (e.g. (2,) ground)."""
-        import laspy
-
-        try:
-            las = laspy.read(str(path))
-        except Exception as exc:  # laspy raises its own errors and OSError
-            raise DesignFileError(f"{path}: not a readable LAS/LAZ file: {exc}") from exc
-        px, py, pz = np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)
-        if classes is not None:
-            keep = np.isin(np.asarray(las.classification), list(classes))
-            px, py, pz = px[keep], py[keep], pz[keep]
-        if axes.upper() == "EN":
-            north, east = py, px
-        elif axes.upper() == "NE":
-            north, east = px, py
-        else:
-            raise ProductModelError(f"axes must be 'EN' or 'NE', got {axes!r}")
-        return cls.from_points(north, east, pz, cell_m, statistic=statistic, fill_nearest=fill_nearest,
+        """A grid from a LAS/LAZ point cloud, its points read by `read_las_points` (axes and
+        classes as there)."""
+        north, east, h = read_las_points(path, axes, classes)
+        return cls.from_points(north, east, h, cell_m, statistic=statistic, fill_nearest=fill_nearest,
                                name=Path(path).name)
 
     def save(self, path: str | Path, zone: int) -> None:
@@ -405,6 +388,27 @@ def _split_finite(s: np.ndarray, h: np.ndarray) -> list[tuple[np.ndarray, np.nda
         if b - a >= 2:
             pieces.append((s[a:b], h[a:b]))
     return pieces
+
+
+def read_las_points(path: str | Path, axes: str = "EN", classes=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points of a LAS/LAZ file (laspy; LAZ needs lazrs or laszip installed) as site X
+    (northing), Y (easting) and H [m], float64. axes: "EN" when the file's x is easting and y
+    northing (the GIS order most LAS writers use), "NE" when x is the Japanese X. classes: keep
+    only these ASPRS classifications (e.g. (2,) ground). `DesignFileError` for a file laspy
+    cannot read."""
+    import laspy
+
+    if axes.upper() not in ("EN", "NE"):
+        raise ProductModelError(f"axes must be 'EN' or 'NE', got {axes!r}")
+    try:
+        las = laspy.read(str(path))
+    except Exception as exc:  # laspy raises its own errors and OSError
+        raise DesignFileError(f"{path}: not a readable LAS/LAZ file: {exc}") from exc
+    px, py, pz = (np.asarray(v, dtype=float) for v in (las.x, las.y, las.z))
+    if classes is not None:
+        keep = np.isin(np.asarray(las.classification), list(classes))
+        px, py, pz = px[keep], py[keep], pz[keep]
+    return (py, px, pz) if axes.upper() == "EN" else (px, py, pz)
 
 
 def load_terrain(path: str | Path, site_zone: int | None = None, cell_m: float = 0.25, las_axes: str = "EN"):
