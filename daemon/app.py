@@ -76,7 +76,7 @@ def build_work_cycle(settings: Settings, site: SiteSettings, design, terrain_pat
             x, y = centre_xy
             extent = (x - 12.0, x + 12.0, y - 12.0, y + 12.0)
         terrain = TerrainGrid.from_tin(ground, cell_m, extent)
-    return WorkCycle(settings, SiteModel(design, terrain, settings.cycle.region_half_width_m))
+    return WorkCycle(settings, SiteModel(design, terrain, settings.cycle.region_half_width_m, site.site.zone))
 
 
 def job_cycle(settings: Settings, site: SiteSettings, job_file: Any, depth_changes: list[tuple[int, float]] | None = None):

@@ -33,7 +33,7 @@ FUZZ_OPERATOR = "fuzz"  # the operator of the key the fuzzed commands are sent o
 @dataclass(frozen=True)
 class Field:
     """What a request's key holds, as the schema checks it: kind "number" (in [lo, hi]),
-    "flag", "choice", "id", "reason" or "object" (of `keys`, those in `required` needed, those
+    "flag", "choice", "id", "reason", "text" (1 to `hi` characters, none a control character) or "object" (of `keys`, those in `required` needed, those
     in `null_ok` absent when null)."""
 
     kind: str
@@ -80,6 +80,9 @@ FIELDS.update({
                                        "bed": _BED}, required=("position", "heading_rad", "bed")),
     "set_unload_speed": Field("object", keys={"speed_pct": _number(schema.UNLOAD_SPEED_MIN_PCT, schema.UNLOAD_SPEED_MAX_PCT)},
                               required=("speed_pct",)),
+    "load_survey": Field("object", keys={"file": Field("text", hi=schema.SURVEY_FILE_MAX_CHARS),
+                                         "name": Field("text", hi=schema.SURVEY_NAME_MAX_CHARS),
+                                         "las_axes": Field("choice", choices=schema.LAS_AXES)}, required=("file",)),
     "estop": Field("object", keys={"reason": Field("reason")}),
 })
 
@@ -96,6 +99,8 @@ def _valid(spec: Field) -> Any:
         return "0f3a9c5e"
     if spec.kind == "reason":
         return "fuzz"
+    if spec.kind == "text":
+        return "fuzz.las"
     return {key: _valid(sub) for key, sub in spec.keys.items()}
 
 
@@ -325,6 +330,8 @@ def _out_of_range(rng: random.Random, spec: Field) -> Any:
         return rng.choice([v for v in near if v not in spec.choices])
     if spec.kind == "id":
         return rng.choice(_BAD_IDS)
+    if spec.kind == "text":
+        return rng.choice(("", "x" * (int(spec.hi) + 1), "a.las\n", "\x00.las", "a\tb.las", "\u2028", "\u202e.las", "\ud800"))
     if spec.kind == "reason":
         return rng.choice(("x" * (schema.ESTOP_REASON_MAX_CHARS + 1), "stop\n", "stop\r", "\x1b[2J", "\x00", "a\tb", "\u2028", "\u2029",
                            "\u202e", "\u200b", "\x7f", "\x85", "\ud800", "stop" + "\n" * 196))

@@ -78,6 +78,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--side-height", type=float, metavar="M", help="side boards above the bed floor, m (default 0.5)")
     p = add("set_unload_speed", "unloading speed (seed 2.3 (6))")
     p.add_argument("speed", type=float, metavar="PCT", help="10-100 %%")
+    p = add("load_survey", "replace the present terrain, where a new survey covers it, by the survey (LAS/LAZ, "
+                           "J-LandXML TIN or terrain grid file on the machine's computer): the next pass plans on it")
+    p.add_argument("file", help="the survey file, a path on the machine's computer")
+    p.add_argument("--name", help="the survey's name in the as-built record (default: the file's name)")
+    p.add_argument("--las-axes", choices=("EN", "NE"), help="a LAS file's x and y: EN (x easting, the default) or NE")
     add("end_pass", "end a stalled pass where the bucket is: on to the truck with what it holds")
     add("start", "start the work cycle")
     add("pause", "pause: HOLD, plan kept")
@@ -156,6 +161,13 @@ def _arguments(args) -> dict:
         return {"position": {"x_m": args.x, "y_m": args.y, "h_m": args.h}, "heading_rad": args.heading, "bed": bed}
     if v == "set_unload_speed":
         return {"speed_pct": args.speed}
+    if v == "load_survey":
+        out = {"file": args.file}
+        if args.name:
+            out["name"] = args.name
+        if args.las_axes:
+            out["las_axes"] = args.las_axes
+        return out
     if v == "estop":
         return {"reason": args.reason} if args.reason else {}
     return {}

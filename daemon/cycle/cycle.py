@@ -69,6 +69,7 @@ from daemon.cycle.planner import Asked, InlinePlanner, PlanAsker, Planner, PlanT
 from daemon.cycle.records import CycleRecord, CycleRecords, PassDone, Tracking
 from daemon.shared.cycle_settings import CycleSettings
 from daemon.cycle.site import SiteModel
+from daemon.cycle.survey import SurveyLoader, SurveyRequest, SurveyTaken
 from daemon.cycle.start import PROPOSAL_ACROSS_M, PROPOSAL_ALONG_M, StartPoints, left_at, why_no_pass
 from daemon.cycle.swing import SwingMotion
 from daemon.shared.geometry import frames
@@ -111,6 +112,9 @@ class WorkCycle:
         self.asker = PlanAsker(planner if planner is not None else InlinePlanner(), self.cfg.plan_late_s, self._event,
                                self._plan_late)
         self.swing = SwingMotion(settings)
+        self.surveys = SurveyLoader(site, lambda: self.asker.runner, lambda: site.zone)
+        # told of every survey the terrain takes in (the as-built record), in the tick
+        self.on_survey: Callable[[SurveyTaken], None] | None = None
         self._in_free_air = False  # this tick's motion keeps the bucket out of the ground
         self._gate_speed = 1.0  # the plan clock's pace this tick, slowed into a hold of the ground
         self.phase = Phase.SELECT
@@ -366,6 +370,26 @@ class WorkCycle:
         return self._begin_loading(state, {n: e.angle_rad for n, e in state.joints.items()}, t_s,
                                    then=lambda: {"phase": self.phase.value}, on_reply=on_reply)
 
+    def load_survey(self, request: SurveyRequest, on_reply: Reply | None = None):
+        """A new survey replaces the present terrain where it covers it (`daemon.cycle.survey`),
+        read beside the tick and taken in on it, in any phase; the next pass planned after
+        that plans on it. PLANNING: the reply goes to `on_reply`."""
+
+        def taken(done: SurveyTaken) -> dict:
+            if self.site.region is not None:
+                self.remaining_m3 = self.site.remaining_m3()
+            fit = done.fit
+            self._event("survey_loaded", name=fit.name, source=fit.source, kind=fit.kind, points=fit.points,
+                        cells=fit.cells, changed_cells=done.changed_cells, volume_change_m3=done.volume_change_m3,
+                        remaining_m3=self.remaining_m3)
+            if self.on_survey is not None:
+                self.on_survey(done)
+            return {"name": fit.name, "source": fit.source, "kind": fit.kind, "points": fit.points, "cells": fit.cells,
+                    "changed_cells": done.changed_cells, "volume_change_m3": done.volume_change_m3,
+                    "remaining_m3": self.remaining_m3, "sha256": fit.sha256}
+
+        return self.surveys.load(request, taken, on_reply)
+
     def set_unload_speed(self, share: float) -> dict:
         self.unload_speed = check_value(CycleSettings, "unload_speed", share)
         return {"unload_speed": self.unload_speed}
@@ -412,6 +436,7 @@ class WorkCycle:
         self._in_free_air = False
         self._gate_speed = 1.0
         measured = {n: e.angle_rad for n, e in state.joints.items()}
+        self.surveys.step(t_s, self.asker.asked is not None)
         if lifecycle in (Lifecycle.FAULT, Lifecycle.ESTOP, Lifecycle.INACTIVE):
             if self.asker.asked is not None:
                 if self.started or self.asker.asked.kind != "select_pattern":
@@ -881,5 +906,6 @@ class WorkCycle:
             "unload_speed": self.unload_speed,
             "planning": self.planning,
             "plans_late": self.asker.plans_late,
+            "survey": self.surveys.current.fit.name if self.surveys.current is not None else None,
             "message": self.message,
         }

@@ -57,9 +57,11 @@ class Region:
 class SiteModel:
     """Design (a `Tin`) and present terrain (a `TerrainGrid`, changed in place by the passes)."""
 
-    def __init__(self, design, terrain, half_width_m: float = 0.45):
+    def __init__(self, design, terrain, half_width_m: float = 0.45, zone: int | None = None):
+        """`zone`: the site's plane rectangular zone, which a survey's file must name (or none)."""
         self.design = design
         self.terrain = terrain
+        self.zone = zone
         self.half_width_m = half_width_m
         self.region: Region | None = None
         self._region_block: tuple[tuple[slice, slice], np.ndarray] | None = None  # the region's cells, worked out once

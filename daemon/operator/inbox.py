@@ -598,6 +598,10 @@ class OperatorInbox:
         elif verb == "stop":
             if self._run == "idle":
                 raise CommandError(schema.E_STATE, "stop: work is idle")
+        elif verb == "load_survey":
+            if self.cycle is None:
+                raise CommandError(schema.E_STATE, "load_survey: no work cycle in this daemon, so no present terrain to "
+                                   "survey again (run it with a job or a design and terrain)")
         elif verb == "end_pass":
             if self.cycle is None:
                 raise CommandError(schema.E_STATE, "end_pass: no work cycle in this daemon (run it with a job or a design and terrain)")
@@ -646,6 +650,9 @@ class OperatorInbox:
             return "stopped: the plan is dropped, valves Block; select_pattern and start to dig again"
         if verb == "end_pass":
             return f"pass ended where the bucket is; on to the truck (phase {result['phase']})"
+        if verb == "load_survey":
+            return (f"survey {result['name']} taken in: {result['changed_cells']} of its {result['cells']} cells changed "
+                    f"the present terrain ({result['volume_change_m3']:+.3f} m3); the next pass plans on it")
         raise CommandError(schema.E_UNKNOWN_VERB, f"cmd/{verb}: not handled")  # pragma: no cover
 
     def _apply(self, req: schema.Request) -> str:

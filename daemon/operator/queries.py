@@ -163,7 +163,7 @@ def _read_only(path: Path) -> sqlite3.Connection:
 
 def records_answer(path: str | Path, params: dict[str, Any], writer_report: Any = None) -> dict[str, Any]:
     """`query/records`: the as-built store's passes (those after ``since_pass_id``, default
-    all) and its totals, read in one transaction (so that they agree while the writer commits
+    all), its totals and the surveys taken in, read in one transaction (so that they agree while the writer commits
     the next pass), then the writer's account of this run (`writer_report()`:
     `AsBuiltWriter.report`)."""
     from daemon.shared.product_model.asbuilt import AsBuiltStore, StoreError
@@ -183,6 +183,7 @@ def records_answer(path: str | Path, params: dict[str, Any], writer_report: Any 
             total = conn.execute("SELECT COUNT(*), COALESCE(SUM(cut_m3), 0.0) FROM passes").fetchone()
             rows = conn.execute("SELECT pass_id FROM passes WHERE pass_id > ? ORDER BY pass_id", (since,)).fetchall()
             passes = [store.pass_record(r[0]) for r in rows]
+            surveys = [record.to_dict() for record in store.surveys()]
             conn.execute("COMMIT")
         except (sqlite3.Error, StoreError) as exc:
             raise CommandError(schema.E_NOT_AVAILABLE, f"query/records: the as-built store {path} cannot be read: {exc}") from exc
@@ -198,6 +199,8 @@ def records_answer(path: str | Path, params: dict[str, Any], writer_report: Any 
             "passes": [{"pass_id": p.pass_id, "t_start_s": p.t_start_s, "t_end_s": p.t_end_s, "mode": p.mode,
                         "machine_id": p.machine_id, "points": p.n_points, "cut_m3": p.cut_m3,
                         "min_clearance_m": p.min_clearance_m, "meta": p.meta} for p in passes],
+            "base_name": store.base_name,
+            "surveys": surveys,
             "writer": writer_report() if writer_report is not None else None,
         }
     finally:

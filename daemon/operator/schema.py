@@ -44,8 +44,10 @@ VERSION = 1
 # 7: the operator is the key's (op/<operator_id>/cmd/<verb>), sessions with a token and a
 # heartbeat the machine times (the deadman), enable's `session`, E_TOO_LARGE and
 # E_RATE_LIMITED, strict input, reset by any live operator once no live session holds
-# control, latches kept over a restart (the legacy cmd/<verb> takes estop only).
-REVISION = 7
+# control, latches kept over a restart (the legacy cmd/<verb> takes estop only). 8: the verb
+# load_survey (a new survey replaces the present terrain during a job), telemetry's
+# cycle.survey, the event survey_loaded, query/records' surveys and each pass's meta.survey.
+REVISION = 8
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
 # The patterns an operator selects: the work cycle's (`daemon.cycle.job.DIG_MODES`, seed Fig. 4),
@@ -60,6 +62,7 @@ VERBS = (
     "set_depth",
     "set_truck",
     "set_unload_speed",
+    "load_survey",
     "end_pass",
     "start",
     "pause",
@@ -124,6 +127,9 @@ MAX_PAYLOAD_BYTES = 16384
 MAX_JSON_DEPTH = 8
 MAX_INT_DIGITS = 20
 ESTOP_REASON_MAX_CHARS = 200
+SURVEY_FILE_MAX_CHARS = 4096  # a path on the machine's computer (PATH_MAX)
+SURVEY_NAME_MAX_CHARS = 200
+LAS_AXES = ("EN", "NE")  # a LAS survey's x easting and y northing, or the other way round
 # What an e-stop's reason may not hold, since it is logged and shown on one line: control and
 # format characters, lone surrogates (not text), line and paragraph separators.
 _CONTROL_CATEGORIES = frozenset(("Cc", "Cf", "Cs", "Zl", "Zp"))
@@ -282,6 +288,17 @@ def _choice(obj: dict, key: str, verb: str, choices: tuple[str, ...], default: s
     return value
 
 
+def _text(obj: dict, key: str, verb: str, max_chars: int) -> str:
+    """A required string of 1 to `max_chars` characters, none of them a control character."""
+    value = obj.get(key)
+    if not isinstance(value, str) or not 1 <= len(value) <= max_chars:
+        raise CommandError(E_INVALID, f"{_where(verb, key)} must be a string of 1 to {max_chars} characters")
+    bad = next((i for i, c in enumerate(value) if unicodedata.category(c) in _CONTROL_CATEGORIES), None)
+    if bad is not None:
+        raise CommandError(E_INVALID, f"{_where(verb, key)} has a control character (U+{ord(value[bad]):04X} at character {bad})")
+    return value
+
+
 def _object(obj: dict, key: str, verb: str, keys: tuple[str, ...]) -> dict:
     value = obj.get(key)
     if not isinstance(value, dict):
@@ -329,6 +346,7 @@ ARG_KEYS: dict[str, tuple[str, ...]] = {
     "set_depth": ("depth_m",),
     "set_truck": ("position", "heading_rad", "bed"),
     "set_unload_speed": ("speed_pct",),
+    "load_survey": ("file", "name", "las_axes"),
     "end_pass": (),
     "start": (),
     "pause": (),
@@ -522,6 +540,14 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
         return out
     if verb == "set_unload_speed":
         return {"speed_pct": _number(args, "speed_pct", verb, UNLOAD_SPEED_MIN_PCT, UNLOAD_SPEED_MAX_PCT, "%")}
+    if verb == "load_survey":
+        check = _Problems()
+        out = {"file": check(_text, args, "file", verb, SURVEY_FILE_MAX_CHARS),
+               "las_axes": check(_choice, args, "las_axes", verb, LAS_AXES, "EN")}
+        if "name" in args:
+            out["name"] = check(_text, args, "name", verb, SURVEY_NAME_MAX_CHARS)
+        check.raise_any()
+        return out
     if verb == "estop":
         reason = args.get("reason", "")
         if not isinstance(reason, str) or len(reason) > ESTOP_REASON_MAX_CHARS:

@@ -14,12 +14,13 @@ from typing import Any
 
 from daemon.cycle.job import JobError, JobRequest, check_request
 from daemon.cycle.planner import PLANNING
+from daemon.cycle.survey import SurveyRequest
 from daemon.shared.geometry.truck import TruckSpec
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
 
 # The verbs that act on the work cycle when one is wired (applied in the control tick).
-CYCLE_VERBS = ("select_pattern", "set_depth", "set_truck", "set_unload_speed", "end_pass", "start", "stop")
+CYCLE_VERBS = ("select_pattern", "set_depth", "set_truck", "set_unload_speed", "load_survey", "end_pass", "start", "stop")
 
 # `daemon.cycle.job.JobError` codes -> the interface's stable codes; the cycle's own code is
 # kept in the reply as `error.cycle_code`.
@@ -38,6 +39,12 @@ CYCLE_ERROR_CODES = {
     "BAD_MODE": schema.E_INVALID,  # e.g. "loading": not an excavation pattern
     "BAD_SOIL": schema.E_INVALID,
     "CANCELLED": schema.E_STATE,  # the plan being made was dropped (stop, a fault): nothing changed
+    # load_survey's (daemon.shared.product_model.survey): the file, and where it lies
+    "SURVEY_MISSING": schema.E_INVALID,
+    "SURVEY_UNREADABLE": schema.E_INVALID,
+    "SURVEY_OUTSIDE_SITE": schema.E_INVALID,
+    "SURVEY_NO_OVERLAP": schema.E_INVALID,
+    "SURVEY_LAYOUT": schema.E_INVALID,
 }
 
 
@@ -78,6 +85,8 @@ def cycle_input(verb: str, args: dict[str, Any]) -> Any:
         return args["depth_m"]
     if verb == "set_unload_speed":
         return args["speed_pct"] / 100.0  # the cycle takes a share of the planned dump rate
+    if verb == "load_survey":
+        return SurveyRequest(args["file"], args.get("name"), args["las_axes"])
     return None
 
 
@@ -95,6 +104,8 @@ def apply(cycle, verb: str, value: Any, on_reply=None) -> dict[str, Any] | Any:
             return cycle.set_depth(value, on_reply=on_reply)
         if verb == "set_unload_speed":
             return cycle.set_unload_speed(value)
+        if verb == "load_survey":
+            return cycle.load_survey(value, on_reply=on_reply)
         if verb == "end_pass":
             return cycle.end_pass(on_reply=on_reply)
         if verb == "start":
@@ -190,7 +201,7 @@ def cycle_event(event: dict[str, Any], passes: int) -> tuple[str, dict[str, Any]
     """One `WorkCycle.events` entry as (kind, data) for `backhoe/<m>/events`: `phase`
     (phase, previous, cycle, passes), `cycle_completed` (duration_s, volume_m3 and the
     cycle's record), the others under their own names (stalled, pattern_selected,
-    truck_set, depth_set, pass_done, pass_ended, unloading_moved, cycle_aborted, job_done)."""
+    truck_set, depth_set, pass_done, pass_ended, unloading_moved, survey_loaded, cycle_aborted, job_done)."""
     data = {k: v for k, v in event.items() if k != "event"}
     kind = event["event"]
     if kind == "cycle_done":

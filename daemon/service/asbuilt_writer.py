@@ -25,6 +25,12 @@ passes in the order they were dug (a later pass's heights win over an earlier on
 `report()` says how many passes were written, how many errors there were and how many
 passes are still not in the store (`pending`).
 
+Surveys. A survey the work cycle's terrain takes in (`WorkCycle.on_survey`, the operator's
+`load_survey`) comes the same way, in order with the passes, and is written as the store's
+next reference terrain (`AsBuiltStore.record_survey`); every pass written after it names it in
+its meta (``survey``: id and name), every pass before any survey the terrain the store began
+with (id 0).
+
 Times: the store records the pass's start and end on the tick's clock plus `t_offset_s`; the
 service passes the offset of the wall clock from its monotonic clock, so that a record that
 outlives a reboot still has its passes in order in UTC seconds; lockstep passes 0 (simulated
@@ -65,6 +71,15 @@ def grid_text(grid: TerrainGrid) -> str:
     return f"{ni} x {nj} cells of {grid.cell_m:g} m from X={grid.x0_m:.3f} Y={grid.y0_m:.3f}"
 
 
+class _Surveyed:
+    """A survey on the writer's queue, among the passes."""
+
+    __slots__ = ("taken",)
+
+    def __init__(self, taken: Any):
+        self.taken = taken
+
+
 class _FileGone(Exception):
     """The store's file is no longer the one that was opened."""
 
@@ -82,6 +97,8 @@ class AsBuiltWriter:
         self.created: bool | None = None  # a new store (True) or one with earlier work (False)
         self.passes_before = 0  # passes the store held when it was opened
         self.passes_written = 0
+        self.surveys_written = 0
+        self.survey: dict[str, Any] | None = None  # the survey the passes are measured against: id, name
         self.errors = 0
         self.last_error: str | None = None
         self.close_s: float | None = None
@@ -116,6 +133,7 @@ class AsBuiltWriter:
         else:
             writer._note("as-built store %s: created, its base the work cycle's terrain (%s)", writer.path, grid_text(terrain))
         cycle.on_pass = writer.submit
+        cycle.on_survey = writer.submit_survey
         return writer
 
     def start(self, terrain: TerrainGrid, created_s: float, timeout_s: float = OPEN_TIMEOUT_S) -> TerrainGrid | None:
@@ -155,6 +173,9 @@ class AsBuiltWriter:
                 self._check(store, terrain)
                 latest = store.terrain()
                 self.passes_before = len(store.passes())
+                surveys = store.surveys()
+                self.survey = ({"id": surveys[-1].survey_id, "name": surveys[-1].name} if surveys
+                               else {"id": 0, "name": store.base_name})
             except BaseException:
                 store.close()
                 raise
@@ -165,6 +186,7 @@ class AsBuiltWriter:
             except OSError as exc:
                 raise StoreError(f"{path}: cannot make the as-built store's directory: {exc.strerror or exc}") from exc
             store = AsBuiltStore.create(path, terrain, self.zone, created_s)
+            self.survey = {"id": 0, "name": store.base_name}
             latest = None
             self.created = True
         st = os.stat(path)
@@ -202,20 +224,36 @@ class AsBuiltWriter:
         except Exception as exc:  # noqa: BLE001 - nothing may reach the tick
             self._error(f"{type(exc).__name__}: {exc}")
 
+    def submit_survey(self, taken: Any) -> None:
+        """Hand a survey the terrain took in over (`daemon.cycle.survey.SurveyTaken`); called in
+        the tick, as `submit`."""
+        self.submit(_Surveyed(taken))
+
     def _write_waiting(self) -> None:
-        """Write the waiting passes oldest first; stop at the first that fails (it waits)."""
+        """Write the waiting passes and surveys oldest first; stop at the first that fails (it
+        waits)."""
         store = self._store
         while self._waiting and store is not None:
             done = self._waiting[0]
             try:
                 self._check_file()
-                store.record_pass(done.cut, done.t_start_s + self.t_offset_s, done.t_end_s + self.t_offset_s, done.mode,
-                                  self.machine_id, meta={"cycle": done.cycle}, min_clearance_m=done.min_clearance_m)
+                if isinstance(done, _Surveyed):
+                    fit = done.taken.fit
+                    record = store.record_survey(done.taken.t_s + self.t_offset_s, fit.name, fit.source, fit.kind,
+                                                 fit.sha256, fit.points, fit.h_m)
+                else:
+                    store.record_pass(done.cut, done.t_start_s + self.t_offset_s, done.t_end_s + self.t_offset_s,
+                                      done.mode, self.machine_id, meta={"cycle": done.cycle, "survey": self.survey},
+                                      min_clearance_m=done.min_clearance_m)
             except Exception as exc:  # noqa: BLE001 - disk, database or file: counted, retried
                 self._error(str(exc))
                 return
             self._waiting.popleft()
-            self.passes_written += 1
+            if isinstance(done, _Surveyed):
+                self.survey = {"id": record.survey_id, "name": record.name}
+                self.surveys_written += 1
+            else:
+                self.passes_written += 1
 
     def _check_file(self) -> None:
         # SQLite goes on writing to a file that was deleted or renamed while open (the
@@ -296,5 +334,6 @@ class AsBuiltWriter:
 
     def report(self) -> dict:
         return {"path": str(self.path), "created": self.created, "passes_before": self.passes_before,
-                "passes_written": self.passes_written, "errors": self.errors, "pending": self.pending,
+                "passes_written": self.passes_written, "surveys_written": self.surveys_written, "survey": self.survey,
+                "errors": self.errors, "pending": self.pending,
                 "last_error": self.last_error, "close_s": self.close_s}

@@ -60,7 +60,7 @@ def test_submit_only_queues_while_the_thread_writes_and_close_leaves_every_pass_
     assert report["path"] == str(path) and report["created"] is True
     with AsBuiltStore.open(path) as store:
         passes = store.passes()
-        assert [p.meta for p in passes] == [{"cycle": k + 1} for k in range(4)]
+        assert [p.meta for p in passes] == [{"cycle": k + 1, "survey": {"id": 0, "name": "survey"}} for k in range(4)]
         for k, p in enumerate(passes):
             assert (p.mode, p.machine_id, p.n_points) == ("trench", "ex01", 4)
             assert (p.t_start_s, p.t_end_s) == (1000.0 + 10.0 * k, 1000.0 + 10.0 * k + 7.5)

@@ -289,6 +289,8 @@ VALID = [
     ("set_truck", {"position": POINT, "heading_rad": -1.0, "bed": BED},
      {"position": POINT, "heading_rad": -1.0, "bed": {**BED, "side_height_m": schema.TruckSpec.side_height_m}}),
     ("set_unload_speed", {"speed_pct": 10}, {"speed_pct": 10.0}),
+    ("load_survey", {"file": "/srv/surveys/drone 2026-12-18.las"}, {"file": "/srv/surveys/drone 2026-12-18.las", "las_axes": "EN"}),
+    ("load_survey", {"file": "s.las", "name": "drone, 10:30", "las_axes": "NE"}, {"file": "s.las", "name": "drone, 10:30", "las_axes": "NE"}),
     ("end_pass", {}, {}),
     ("start", {}, {}),
     ("pause", {}, {}),

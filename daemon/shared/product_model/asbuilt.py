@@ -5,18 +5,30 @@ its as-built points) and is on disk when `PassWriter.commit` returns; a process 
 moment (kill -9) or a power cut loses at most the pass that was being written, never a committed
 one, and never leaves half a pass (SQLite's atomic commit). On restart `AsBuiltStore.terrain()`
 rebuilds the latest terrain: the base grid stored when the store was created, with every
-committed pass's points applied in pass order.
+committed pass's points and every later survey applied in the order they came.
 
-Schema (version 1):
+A survey taken during the work (`record_survey`: the operator's `load_survey`) is the new
+reference terrain: the passes after it were dug in, and measured against, the terrain it
+gave. The writer names it in each pass's meta (``survey``: its id and name; id 0, the base
+terrain's name before any survey).
 
-- ``meta(key TEXT PRIMARY KEY, value TEXT)``: schema_version, zone, created_s;
+Schema (version 2; a store of version 1, which has no surveys, is read as it is and becomes
+version 2 with its first survey):
+
+- ``meta(key TEXT PRIMARY KEY, value TEXT)``: schema_version, zone, created_s, base_name
+  (the name of the terrain the store began with; none in older stores);
 - ``base_terrain(id = 1, x0_m, y0_m, cell_m, ni, nj, h_blob)``: the initial terrain grid,
   float64 little-endian, row-major (i along X);
 - ``passes(pass_id INTEGER PRIMARY KEY, t_start_s, t_end_s, mode, machine_id, n_points,
   cut_m3, min_clearance_m, meta_json)``: one row per committed pass; times are the caller's
   clock (seconds), nothing here reads one;
 - ``points(pass_id, cell, x_m, y_m, h_m, PRIMARY KEY (pass_id, cell))``: the as-built surface
-  points of the pass: the grid cells it changed (flat index) with their centre and new height.
+  points of the pass: the grid cells it changed (flat index) with their centre and new height;
+- ``surveys(survey_id INTEGER PRIMARY KEY, after_pass_id, t_s, name, source, kind, sha256,
+  points, cells, h_blob)``: one row per survey taken in, after the passes up to
+  `after_pass_id`: its file (`source`, absolute, and its SHA-256), what it held (`kind`, its
+  `points`), the cells of the base grid it gave a height (`cells`) and those heights
+  (float64 as the base's, NaN where it said nothing).
 
 Exports: `export_csv` (points), `export_landxml` (the latest terrain as a TIN surface, or the
 as-built points as CgPoints), `export_png` (heat map of terrain - design in centimetres).
@@ -35,7 +47,8 @@ import numpy as np
 from daemon.shared.errors import ConfigError
 from daemon.shared.product_model.terrain import Cut, TerrainGrid
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READ_VERSIONS = ("1", "2")  # version 1: a store before surveys (no surveys table)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -54,6 +67,12 @@ CREATE TABLE IF NOT EXISTS points (
     cell INTEGER NOT NULL, x_m REAL NOT NULL, y_m REAL NOT NULL, h_m REAL NOT NULL,
     PRIMARY KEY (pass_id, cell)) WITHOUT ROWID;
 """
+_SURVEYS = """
+CREATE TABLE IF NOT EXISTS surveys (
+    survey_id INTEGER PRIMARY KEY, after_pass_id INTEGER NOT NULL, t_s REAL NOT NULL,
+    name TEXT NOT NULL, source TEXT NOT NULL, kind TEXT NOT NULL, sha256 TEXT NOT NULL,
+    points INTEGER NOT NULL, cells INTEGER NOT NULL, h_blob BLOB NOT NULL);
+"""
 
 
 class StoreError(ConfigError):
@@ -71,6 +90,26 @@ class PassRecord:
     cut_m3: float
     min_clearance_m: float | None
     meta: dict
+
+
+@dataclass(frozen=True)
+class SurveyRecord:
+    """A survey taken in (its heights are `AsBuiltStore.survey_heights`)."""
+
+    survey_id: int
+    after_pass_id: int
+    t_s: float
+    name: str
+    source: str
+    kind: str
+    sha256: str
+    points: int
+    cells: int
+
+    def to_dict(self) -> dict:
+        return {"survey_id": self.survey_id, "after_pass_id": self.after_pass_id, "t_s": self.t_s, "name": self.name,
+                "source": self.source, "kind": self.kind, "sha256": self.sha256, "points": self.points,
+                "cells": self.cells}
 
 
 class PassWriter:
@@ -135,6 +174,8 @@ class AsBuiltStore:
         self.base_grid = TerrainGrid(x0, y0, cell, h.reshape(ni, nj).copy(), "base terrain")
         meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
         self.zone = int(meta.get("zone", "0"))
+        self.version = meta.get("schema_version", "")
+        self.base_name = meta.get("base_name", "base terrain")
 
     @staticmethod
     def _connect(path: str | Path) -> sqlite3.Connection:
@@ -151,11 +192,11 @@ class AsBuiltStore:
             raise StoreError(f"{path}: already exists; open it, or choose a new file")
         try:
             conn = cls._connect(path)
-            conn.executescript(_SCHEMA)
+            conn.executescript(_SCHEMA + _SURVEYS)
             conn.execute("BEGIN")
             conn.executemany("INSERT INTO meta (key, value) VALUES (?, ?)",
                              [("schema_version", str(SCHEMA_VERSION)), ("zone", str(int(zone))),
-                              ("created_s", repr(float(created_s)))])
+                              ("created_s", repr(float(created_s))), ("base_name", base.name)])
             ni, nj = base.shape
             conn.execute("INSERT INTO base_terrain VALUES (1, ?, ?, ?, ?, ?, ?)",
                          (base.x0_m, base.y0_m, base.cell_m, ni, nj, np.ascontiguousarray(base.h_m, dtype="<f8").tobytes()))
@@ -173,8 +214,9 @@ class AsBuiltStore:
             version = conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
         except sqlite3.Error as exc:
             raise StoreError(f"{path}: not an as-built store: {exc}") from exc
-        if version is None or version[0] != str(SCHEMA_VERSION):
-            raise StoreError(f"{path}: as-built store schema {version and version[0]!r}, expected {SCHEMA_VERSION}")
+        if version is None or version[0] not in READ_VERSIONS:
+            raise StoreError(f"{path}: as-built store schema {version and version[0]!r}, expected one of "
+                             f"{', '.join(READ_VERSIONS)}")
         return cls(path, conn)
 
     def close(self) -> None:
@@ -242,18 +284,85 @@ class AsBuiltStore:
         rows = self._conn.execute(sql + " ORDER BY pass_id, cell", args).fetchall()
         return np.array(rows, dtype=float).reshape(-1, 5)
 
+    def record_survey(self, t_s: float, name: str, source: str, kind: str, sha256: str, points: int,
+                      h_m: np.ndarray) -> SurveyRecord:
+        """A survey taken in after the passes committed so far, in one transaction: `h_m`
+        its heights on the base grid (NaN where it said nothing). A store of version 1
+        becomes version 2."""
+        h = np.ascontiguousarray(h_m, dtype="<f8")
+        if h.shape != self.base_grid.shape:
+            raise StoreError(f"{self.path}: a survey of {h.shape[0]} x {h.shape[1]} cells for a base grid of "
+                             f"{self.base_grid.shape[0]} x {self.base_grid.shape[1]}")
+        if self._writer is not None:
+            raise StoreError(f"{self.path}: pass {self._writer.pass_id} is still open")
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute(_SURVEYS)
+            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+            after = conn.execute("SELECT COALESCE(MAX(pass_id), 0) FROM passes").fetchone()[0]
+            cur = conn.execute(
+                "INSERT INTO surveys (after_pass_id, t_s, name, source, kind, sha256, points, cells, h_blob) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (after, t_s, name, source, kind, sha256, int(points), int(np.isfinite(h).sum()), h.tobytes()))
+            conn.execute("COMMIT")
+        except BaseException:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            raise
+        self.version = str(SCHEMA_VERSION)
+        return self.survey_record(int(cur.lastrowid))
+
+    def _has_surveys(self) -> bool:
+        return self._conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'surveys'").fetchone() is not None
+
+    def survey_record(self, survey_id: int) -> SurveyRecord:
+        row = self._conn.execute("SELECT survey_id, after_pass_id, t_s, name, source, kind, sha256, points, cells "
+                                 "FROM surveys WHERE survey_id = ?", (survey_id,)).fetchone() if self._has_surveys() else None
+        if row is None:
+            raise StoreError(f"{self.path}: no survey {survey_id}")
+        return SurveyRecord(*row)
+
+    def surveys(self) -> list[SurveyRecord]:
+        """The surveys taken in, in order (none in a store of version 1)."""
+        if not self._has_surveys():
+            return []
+        rows = self._conn.execute("SELECT survey_id FROM surveys ORDER BY survey_id").fetchall()
+        return [self.survey_record(r[0]) for r in rows]
+
+    def survey_heights(self, survey_id: int) -> np.ndarray:
+        """A survey's heights on the base grid (NaN where it said nothing)."""
+        self.survey_record(survey_id)
+        row = self._conn.execute("SELECT h_blob FROM surveys WHERE survey_id = ?", (survey_id,)).fetchone()
+        return np.frombuffer(row[0], dtype="<f8").reshape(self.base_grid.shape).copy()
+
     def terrain(self) -> TerrainGrid:
-        """The latest terrain: the base grid with every committed pass applied in order."""
+        """The latest terrain: the base grid with every committed pass and survey applied in
+        the order they came (a survey after the passes up to its `after_pass_id`)."""
         grid = self.base_grid.copy()
         grid.name = "as-built terrain"
         rows = self.points()
-        if len(rows):
-            cells = rows[:, 1].astype(np.int64)
-            # the last write of a cell wins: keep each cell's last occurrence
-            rev_unique, rev_first = np.unique(cells[::-1], return_index=True)
-            last = len(cells) - 1 - rev_first
-            grid.apply(rev_unique, rows[last, 4])
+        done = 0  # rows applied
+        for survey in [*self.surveys(), None]:
+            upto = len(rows) if survey is None else int(np.searchsorted(rows[:, 0], survey.after_pass_id, side="right"))
+            _apply_rows(grid, rows[done:upto])
+            done = upto
+            if survey is not None:
+                h = self.survey_heights(survey.survey_id)
+                known = np.isfinite(h)
+                grid.h_m[known] = h[known]
         return grid
+
+
+def _apply_rows(grid: TerrainGrid, rows: np.ndarray) -> None:
+    """Set the cells of point rows (pass_id, cell, X, Y, H; in pass order) to their heights,
+    the last write of a cell winning (each cell's last occurrence kept)."""
+    if not len(rows):
+        return
+    cells = rows[:, 1].astype(np.int64)
+    rev_unique, rev_first = np.unique(cells[::-1], return_index=True)
+    last = len(cells) - 1 - rev_first
+    grid.apply(rev_unique, rows[last, 4])
 
 
 # ----------------------------------------------------------------------------------------
