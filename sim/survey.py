@@ -7,7 +7,7 @@ square metre, each with Gaussian vertical noise of `survey.noise_m`; `write_las`
 a LAS 1.4 point cloud (point format 6, millimetre scale, every point class 2 "ground"), x the
 easting and y the northing as GIS tools and drone software write them, with the site's plane
 rectangular zone (JGD2011, EPSG:6669-6687) as the file's coordinate system when it is given.
-`write_survey` does both. The controller reads it as any survey (`daemon.shared.product_model`'s
+`write_survey` does both. Points are drawn on the file's millimetres. The controller reads it as any survey (`daemon.shared.product_model`'s
 LAS reader). Seeded from the simulator's seed and `survey.seed`: the same seeds and the same
 ground give the same file.
 """
@@ -57,12 +57,11 @@ def survey_points(terrain: Terrain, settings, seed: int = 0,
         raise ValueError(f"survey extent {extent} does not overlap the simulator's grid {grid}")
     rng = np.random.default_rng((int(seed), int(settings.seed)))
     n = max(1, int(round(settings.density_per_m2 * (x1 - x0) * (y1 - y0))))
-    x = rng.uniform(x0, x1, n)
-    y = rng.uniform(y0, y1, n)
-    # a point exactly on the far edge belongs to no cell: keep it inside the last one
-    x = np.minimum(x, math.nextafter(x1, x0))
-    y = np.minimum(y, math.nextafter(y1, y0))
-    h = terrain.heights_at(x, y) + rng.normal(0.0, settings.noise_m, n)
+    # on the file's millimetres, so that the points are what the file holds; one on the far
+    # edge would belong to no cell: it is kept a millimetre inside
+    x = np.clip(np.round(rng.uniform(x0, x1, n), 3), x0, x1 - LAS_SCALE_M)
+    y = np.clip(np.round(rng.uniform(y0, y1, n), 3), y0, y1 - LAS_SCALE_M)
+    h = np.round(terrain.heights_at(x, y) + rng.normal(0.0, settings.noise_m, n), 3)
     return SurveyPoints(x, y, h, (x0, x1, y0, y1))
 
 
