@@ -95,3 +95,11 @@ def write_survey(path: str | Path, terrain: Terrain, settings, seed: int = 0, zo
     points = survey_points(terrain, settings, seed, extent)
     write_las(path, points, zone)
     return points
+
+
+def survey_of(machine, path: str | Path, extent: tuple[float, float, float, float] | None = None) -> SurveyPoints:
+    """A survey of a `sim.machine.SimMachine`'s ground as it is now, written to `path`: its sim
+    file's `[survey]` and seed, its site's zone. The call of `backhoe sim --survey`, and of a
+    lockstep run's `on_step` (`daemon.lockstep.run_job_lockstep`) that surveys mid-job."""
+    return write_survey(path, machine.plant.terrain, machine.sim.survey, machine.sim.sim.seed, machine.site.site.zone,
+                        extent)

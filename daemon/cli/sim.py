@@ -111,8 +111,10 @@ def _sim(args: argparse.Namespace) -> int:
         from drivers.machine import codec_for
         from sim.machine import SimMachine
 
-        sim = SimMachine(settings, sim_settings, codec_for(settings), site, start_time_s=0.0)
-        _survey(args.survey, sim.plant.terrain, sim_settings, site.site.zone)
+        from sim.survey import survey_of
+
+        points = survey_of(SimMachine(settings, sim_settings, codec_for(settings), site, start_time_s=0.0), args.survey)
+        _said(args.survey, points, sim_settings)
         return 0
     from pathlib import Path
 
@@ -157,16 +159,17 @@ def _lockstep(args: argparse.Namespace, settings, sim_settings) -> int:
     for kind, path in paths.items():
         print(f"{kind}: {path}")
     if args.survey:
-        _survey(args.survey, run.plant.terrain, sim_settings, None)
+        from sim.survey import write_survey
+
+        # the plant alone stands at the site's origin, in no zone
+        _said(args.survey, write_survey(args.survey, run.plant.terrain, sim_settings.survey, sim_settings.sim.seed),
+              sim_settings)
     return 0
 
 
-def _survey(path: str, terrain, sim_settings, zone: int | None) -> None:
-    """Survey the simulator's ground into `path` (`sim.survey`) and say what was written."""
-    from sim.survey import write_survey
-
+def _said(path: str, points, sim_settings) -> None:
+    """What a survey wrote."""
     cfg = sim_settings.survey
-    points = write_survey(path, terrain, cfg, seed=sim_settings.sim.seed, zone=zone)
     x0, x1, y0, y1 = points.extent
     print(f"survey: {path}: {points.x_m.size} points over X {x0:.2f}..{x1:.2f} Y {y0:.2f}..{y1:.2f} m "
           f"({cfg.density_per_m2:g} per m2, vertical noise {cfg.noise_m:g} m)")
