@@ -340,9 +340,13 @@ class FreeAirGround:
 
 class JobTruth:
     """What the simulator knows and the controller does not: the true bucket tip against the
-    design, sampled every control period (over-dig as it happens). Over-dig is the tip's
-    distance below the design surface, normal to it (`depth_below`): on a floor that is the
-    vertical depth, on the 1:0.25 wall of a trench a quarter of it."""
+    design, sampled every control period (over-dig as it happens), and the bucket's fill at the
+    end of each scoop. Over-dig is the tip's distance below the design surface, normal to it
+    (`depth_below`): on a floor that is the vertical depth, on the 1:0.25 wall of a trench a
+    quarter of it. The fill factor of a cycle is the bucket's load when the pass's scooping
+    ends (the plan leaves its ``scooping`` segment), loose (the simulator's bank m^3 times the
+    soil's swell), over the bucket's heaped capacity (the machine file's
+    `geometry.bucket_capacity_m3`, loose): 1 is a heaped bucket."""
 
     def __init__(self, cycle: Any):
         from daemon.shared.product_model.protection import DesignProtection
@@ -353,12 +357,15 @@ class JobTruth:
         self.overdig_bucket_m = 0.0  # the whole bucket (edge and bottom plate across the width), normal
         self._bucket = DesignProtection.from_geometry(cycle.site.design, cycle.geometry)
         self._next_s = 0.0
+        self.fills: list[dict] = []  # one per scoop: cycle, t_s, bucket_m3 (bank), load_m3 (loose), fill_factor
+        self._scooping = False
 
     def sample(self, t_s: float, controller: Controller, sim: Any) -> None:
         if t_s < self._next_s:
             return
         self._next_s = t_s + 0.01
         plant = sim.plant
+        self._follow_scoop(t_s, plant)
         x, y, h = plant.tip_site()
         design = self.cycle.site.design
         d = design.height_at(x, y)
@@ -378,10 +385,32 @@ class JobTruth:
                 self.overdig_bucket_m = max(self.overdig_bucket_m, -clear)
 
 
+    def _follow_scoop(self, t_s: float, plant: Any) -> None:
+        cycle = self.cycle
+        plan = cycle.plan
+        scooping = plan is not None and cycle.phase.value == "excavate" and plan.segment_at(cycle.plan_t) == "scooping"
+        if self._scooping and not scooping and plant.soil is not None:
+            bank = plant.ledger.bucket_m3
+            loose = bank * plant.soil.soil.swell
+            self.fills.append({"cycle": cycle.cycle_index, "t_s": round(t_s, 3), "bucket_m3": bank, "load_m3": loose,
+                               "fill_factor": loose / cycle.geometry.bucket_capacity_m3})
+        self._scooping = scooping
+
+    def fill_factor(self) -> dict:
+        """The fill factor per scoop and its mean (the class docstring), with the capacity."""
+        factors = [f["fill_factor"] for f in self.fills]
+        return {"per_cycle": self.fills, "mean": sum(factors) / len(factors) if factors else None,
+                "capacity_m3": self.cycle.geometry.bucket_capacity_m3,
+                "definition": "the bucket's load (loose m3) when the scooping ends over its heaped capacity (loose m3)"}
+
+
 def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth) -> dict:
     """The job's figures: cycles and their times, volumes, productivity, tracking, and the
     finished surface against the design in the region (the simulator's terrain: the truth),
-    on top of the cycle's own account (`cycle_report`)."""
+    on top of the cycle's own account (`cycle_report`); the simulator's ledger (where the soil
+    went) and the bucket's fill factor. Volumes are bank (in situ) m^3, all of them:
+    `volume_m3` (the machine's measure of what it cut from its terrain), `truck_m3` and
+    `spilled_m3` (the simulator's), the `ledger`'s."""
     own = cycle_report(cycle)
     durations = [c["duration_s"] for c in own["cycles"]]
     volume = own["volume_m3"]
@@ -390,6 +419,7 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
     t_work = (script.progress.t_done_s or result.sim_seconds) - (script.progress.t_started_s or 0.0)
     plant = sim.plant
     truck_m3 = float(plant.truck.load.sum()) if getattr(plant, "truck", None) is not None else None
+    ledger = plant.ledger.to_dict()
     return {
         "state": script.progress.state,
         "reason": script.progress.reason,
@@ -403,6 +433,10 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "m3_per_h": volume / t_work * 3600.0 if t_work > 0 else None,
         "remaining_m3": own["remaining_m3"],
         "truck_m3": truck_m3,
+        "spilled_m3": ledger["spilled_m3"],
+        "volume_unit": "m3 bank",
+        "ledger": ledger,
+        "fill_factor": truth.fill_factor(),
         "grade_rms_m": grade["rms_m"],
         "grade_max_m": grade["max_m"],
         "grade_cells": grade["cells"],

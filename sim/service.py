@@ -53,6 +53,7 @@ class SimReport:
     final_angles_rad: dict[str, float] = field(default_factory=dict)  # truth, body frame
     final_valve_outputs: dict[str, float] = field(default_factory=dict)
     sim_seconds: float = 0.0
+    ledger: dict[str, Any] = field(default_factory=dict)  # where the soil went (sim.soil.Ledger.to_dict)
 
 
 async def serve(
@@ -157,6 +158,7 @@ async def serve(
         final_angles_rad=machine.body_angles(),
         final_valve_outputs=machine.valve_outputs(),
         sim_seconds=machine.t_s - t0,
+        ledger=machine.plant.ledger.to_dict(),
     )
     log.info("simulator stopped after %.1f s", report.sim_seconds)
     if report_path is not None:

@@ -177,6 +177,11 @@ class Ledger:
             return 0.0
         return abs(self.removed_m3 - (self.bucket_m3 + self.truck_m3 + self.spilled_m3)) / self.removed_m3
 
+    def to_dict(self) -> dict[str, float | str]:
+        """The ledger as reports carry it (bank m^3, said in `unit`)."""
+        return {"unit": "m3 bank", "removed_m3": self.removed_m3, "bucket_m3": self.bucket_m3, "truck_m3": self.truck_m3,
+                "spilled_m3": self.spilled_m3, "conservation_error": self.conservation_error()}
+
 
 def retained_share(mouth_rad: float) -> float:
     """Share of the bucket's capacity it can hold with its top face at `mouth_rad` from the

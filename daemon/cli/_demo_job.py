@@ -16,8 +16,8 @@ from daemon.cli._processes import free_port
 from daemon.cycle.phases import MOVING_PHASES
 
 # The summary's keys (docs/work-cycle.md): what `--report` writes at least.
-SUMMARY_KEYS = ("cycles", "mean_cycle_s", "best_cycle_s", "volume_m3", "m3_per_h", "grade_rms_m", "grade_max_m",
-                "overdig_max_m", "run_dir")
+SUMMARY_KEYS = ("cycles", "mean_cycle_s", "best_cycle_s", "volume_m3", "m3_per_h", "truck_m3", "spilled_m3", "volume_unit",
+                "ledger", "grade_rms_m", "grade_max_m", "overdig_max_m", "run_dir")
 ASBUILT_FILE = "asbuilt.sqlite"  # in the run directory: the as-built store of the demo's passes (a rerun's: asbuilt-N.sqlite)
 RUN_JOB_FILE = "job.toml"  # in the run directory: the job as run, its design and terrain resolved
 DEFAULT_JOB = "demo-job.toml"
@@ -103,6 +103,15 @@ def print_summary(summary: dict) -> None:
           f"{_fmt(summary['mean_cycle_s'], '.1f', ' s')}, best {_fmt(summary['best_cycle_s'], '.1f', ' s')}")
     print(f"  moved {summary['volume_m3']:.2f} m3 (bank, the machine's measure), {_fmt(summary['m3_per_h'], '.0f', ' m3/h')}; "
           f"remaining above the design {_fmt(summary.get('remaining_m3'), '.2f', ' m3')}")
+    ledger = summary.get("ledger") or {}
+    if ledger:
+        print(f"  the simulator's ledger (bank m3): removed {ledger['removed_m3']:.3f} = truck {ledger['truck_m3']:.3f} "
+              f"+ spilled {ledger['spilled_m3']:.3f} + in the bucket {ledger['bucket_m3']:.3f} "
+              f"(conservation error {ledger['conservation_error']:.1e})")
+    fill = summary.get("fill_factor") or {}
+    if fill.get("per_cycle"):
+        print(f"  fill factor (load at the end of the scoop / heaped capacity {fill['capacity_m3']:g} m3, loose): mean "
+              f"{fill['mean']:.2f}, per cycle " + " ".join(f"{f['fill_factor']:.2f}" for f in fill["per_cycle"]))
     print(f"  grade error against the design ({summary.get('grade_source', '')}): RMS {_fmt(summary['grade_rms_m'], '.3f', ' m')}, "
           f"max {_fmt(summary['grade_max_m'], '.3f', ' m')}; over-dig max {_fmt(summary['overdig_max_m'], '.3f', ' m')}")
     order = [p.value for p in MOVING_PHASES]
@@ -306,7 +315,7 @@ def _job_processes(settings, job_path: Path, terrain: Path, asbuilt: Path, out: 
         sim_report = json.loads((out / "sim-report.json").read_text())
         outputs = sim_report.get("final_valve_outputs", {})
         blocked = all(abs(v) == 0.0 for v in outputs.values()) and bool(outputs)
-        summary = _process_summary(report, progress, out, blocked)
+        summary = _process_summary(report, progress, out, blocked, sim_report.get("ledger") or {})
         if (out / "replay.html").exists():
             summary["replay"] = {"html": str(out / "replay.html"), "png": str(out / "snapshot.png"), "trace": str(out / "trace.json")}
         summary["operator"] = {"endpoint": endpoint, "operator_id": DEMO_OPERATOR, "depth_eased": script.depth_eased,
@@ -347,9 +356,10 @@ def _records_seen(client) -> dict:
     return {"passes_total": data["passes_total"], "cut_m3_total": data["cut_m3_total"], "store": data["store"]}
 
 
-def _process_summary(report: dict, script: dict, out: Path, blocked: bool) -> dict:
-    """The summary from the daemon's report (the work cycle's account) and the scripted
-    operator's progress (`script`: state, reason, its start and end on the controller clock)."""
+def _process_summary(report: dict, script: dict, out: Path, blocked: bool, ledger: dict) -> dict:
+    """The summary from the daemon's report (the work cycle's account), the scripted
+    operator's progress (`script`: state, reason, its start and end on the controller clock)
+    and the simulator's ledger (its report's: where the soil went, bank m3)."""
     job = report.get("job", {})
     cycles = job.get("cycles", [])
     durations = [c["duration_s"] for c in cycles]
@@ -367,6 +377,10 @@ def _process_summary(report: dict, script: dict, out: Path, blocked: bool) -> di
         "volume_m3": volume,
         "m3_per_h": volume / t_work * 3600.0 if t_work > 0 else None,
         "remaining_m3": job.get("remaining_m3"),
+        "truck_m3": ledger.get("truck_m3"),
+        "spilled_m3": ledger.get("spilled_m3"),
+        "volume_unit": "m3 bank",
+        "ledger": ledger,
         "grade_rms_m": grade.get("rms_m"),
         "grade_max_m": grade.get("max_m"),
         "grade_source": "the machine's as-built record",

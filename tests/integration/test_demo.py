@@ -6,11 +6,15 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from daemon.cli import main
 from daemon.cli._demo_job import SUMMARY_KEYS
 from daemon.cycle.job import load_job_file
 from daemon.shared.product_model.asbuilt import AsBuiltStore
-from daemon.shared.settings import CONFIG_DIR
+from daemon.shared.settings import CONFIG_DIR, load_file
+from sim import settings as sim_config
+from sim.soil import soil_class
 
 
 def test_the_demo_moves_complete_in_lockstep(tmp_path, capsys):
@@ -49,6 +53,25 @@ def test_the_demo_job_reports_its_summary(tmp_path, capsys):
         assert sum(phase["slowed_by_s"].values()) <= phase["s"] + 1e-9
         assert set(phase["slowed_by_s"]) <= {"tip", "boom", "arm", "bucket", "swing"}
     assert "plan clock, mean speed: travel " in out
+    # the simulator's ledger beside the machine's measure, every volume in bank m3: what was
+    # removed is in the truck, on the ground or in the bucket; the two measures of the cut agree
+    ledger = summary["ledger"]
+    assert summary["volume_unit"] == ledger["unit"] == "m3 bank"
+    assert summary["spilled_m3"] == ledger["spilled_m3"] >= 0.0 and summary["truck_m3"] == pytest.approx(ledger["truck_m3"], abs=1e-9)
+    assert ledger["removed_m3"] == pytest.approx(ledger["truck_m3"] + ledger["spilled_m3"] + ledger["bucket_m3"], rel=1e-6)
+    assert 0.7 < ledger["removed_m3"] / summary["volume_m3"] < 1.3
+    assert "the simulator's ledger (bank m3): removed " in out
+    # the fill factor: the load when each scoop ends over the heaped capacity, both loose
+    fill = summary["fill_factor"]
+    swell = soil_class(sim_config.load_file().soil.soil_class).swell
+    assert fill["capacity_m3"] == load_file().geometry.bucket_capacity_m3
+    assert len(fill["per_cycle"]) >= summary["cycles"]
+    for scoop in fill["per_cycle"]:
+        assert scoop["load_m3"] == pytest.approx(scoop["bucket_m3"] * swell)
+        assert scoop["fill_factor"] == pytest.approx(scoop["load_m3"] / fill["capacity_m3"])
+        assert 0.05 < scoop["fill_factor"] <= 1.0 + 1e-9  # in the ground the bucket holds its heaped capacity at most
+    assert fill["mean"] == pytest.approx(sum(f["fill_factor"] for f in fill["per_cycle"]) / len(fill["per_cycle"]))
+    assert f"fill factor (load at the end of the scoop / heaped capacity {fill['capacity_m3']:g} m3, loose): mean {fill['mean']:.2f}" in out
     assert json.loads((tmp_path / "run" / "summary.json").read_text()) == summary
     store = tmp_path / "run" / "asbuilt.sqlite"
     written = summary["asbuilt"]["passes_written"]
