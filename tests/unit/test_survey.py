@@ -199,3 +199,21 @@ def test_the_store_keeps_a_survey_as_the_next_reference_and_rebuilds_the_terrain
         store.record_survey(1.0, "drone", "/srv/drone.las", "point cloud", "cd" * 32, 10, np.full((4, 5), 24.0))
     with AsBuiltStore.open(old) as store:
         assert store.version == "2" and len(store.surveys()) == 1 and np.all(store.terrain().h_m == 24.0)
+
+
+def test_backhoe_sim_survey_writes_the_ground_the_simulator_powers_on_with(tmp_path, capsys):
+    from daemon.cli import main
+    from daemon.shared.product_model.terrain import load_terrain
+    from daemon.shared.settings import CONFIG_DIR
+
+    path = tmp_path / "ground.las"
+    args = ["sim", "--survey", str(path), "--sim-set", 'terrain.file="example-terrain.xml"',
+            "--sim-set", "survey.density_per_m2=20", "--sim-set", "survey.noise_m=0"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    x, y, h = read_las_points(path)
+    assert x.size == round(20 * 24.0 * 24.0) and f"survey: {path}: {x.size} points" in out  # the 24 m grid
+    truth = load_terrain(CONFIG_DIR / "example-terrain.xml", 9).heights_at(x, y)
+    # the simulator's 10 cm cells hold the terrain at their centres; noise 0: the file's millimetres
+    assert np.nanmax(np.abs(h - truth)) < 0.02 and np.isfinite(truth).mean() > 0.7  # the TIN covers 3/4 of the grid
+    assert laspy.read(str(path)).header.parse_crs().to_epsg() == 6677
