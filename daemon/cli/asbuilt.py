@@ -43,11 +43,24 @@ def _info(args: argparse.Namespace) -> int:
         ni, nj = store.base_grid.shape
         print(f"{args.store}: zone {store.zone}, grid {ni} x {nj} cells of {store.base_grid.cell_m:g} m, "
               f"{len(passes)} committed passes")
+        surveys: dict[int, list] = {}  # by the pass they came after
+        for s in store.surveys():
+            surveys.setdefault(s.after_pass_id, []).append(s)
+        print(f"  the terrain it began with: {store.base_name}")
+        for s in surveys.get(0, []):
+            print(_survey_line(s))
         for p in passes:
             clearance = "" if p.min_clearance_m is None else f", min clearance {p.min_clearance_m:+.3f} m"
             print(f"  pass {p.pass_id}: {p.mode} by {p.machine_id}, t {p.t_start_s:.1f}..{p.t_end_s:.1f} s, "
                   f"{p.n_points} points, cut {p.cut_m3:.3f} m3{clearance}")
+            for s in surveys.get(p.pass_id, []):
+                print(_survey_line(s))
     return 0
+
+
+def _survey_line(s) -> str:
+    return (f"  survey {s.survey_id}: {s.name}, t {s.t_s:.1f} s, {s.kind} of {s.points} points over {s.cells} cells "
+            f"({s.source}, sha256 {s.sha256[:12]}): the terrain the passes after it were measured against")
 
 
 def _export(args: argparse.Namespace) -> int:

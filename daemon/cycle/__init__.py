@@ -20,6 +20,8 @@ the machine's, run by a phase machine on the control tick.
   - `records`: the cycles done, the passes as planned, the tracking error, the swept cutting
     edge and the finished passes handed to the as-built record;
   - `machine`: the body frame at another swing and the joints the plans are timed for;
+  - `survey`: a new survey of the present terrain (the operator's `load_survey`), read beside
+    the tick and taken in on it;
 - `planner`: planning beside the tick: the planners, the ticket, and the cycle's side of the
   hand-off (`PlanAsker`, `PLANNING`);
 - `operator`: `CycleOperator`, the command source that puts an operator's commands and the

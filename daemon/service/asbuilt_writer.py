@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from daemon.shared.product_model.asbuilt import AsBuiltStore, StoreError
+from daemon.shared.product_model.survey import layout_text as grid_text
 from daemon.shared.product_model.terrain import TerrainGrid
 
 log = logging.getLogger("backhoe.asbuilt")
@@ -64,11 +65,6 @@ _STOP = object()
 
 class StoreMismatchError(StoreError):
     """An existing store that records another grid (or zone) than the work cycle's (exit 2)."""
-
-
-def grid_text(grid: TerrainGrid) -> str:
-    ni, nj = grid.shape
-    return f"{ni} x {nj} cells of {grid.cell_m:g} m from X={grid.x0_m:.3f} Y={grid.y0_m:.3f}"
 
 
 class _Surveyed:

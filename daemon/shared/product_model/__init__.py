@@ -6,6 +6,8 @@ Owns, in the site frame (Japan Plane Rectangular CS, X northing, Y easting, H or
 - `tin`: a TIN with a uniform-grid spatial index: height at (X, Y), vertical sections;
 - `terrain`: the present terrain as a height grid, from a TIN, a grid file or a LAS/LAZ point
   cloud, lowered as the bucket's cutting edge sweeps through it;
+- `survey`: a new survey (LAS/LAZ cloud, TIN, grid file) fitted onto the machine's terrain grid,
+  with coded refusals;
 - `volumes`: cut and fill between terrain and design, the volume still to dig;
 - `protection`: the signed distance from the bucket (cutting edge and bottom, over its width)
   to the design surface, every tick;
