@@ -384,7 +384,6 @@ class JobTruth:
             if math.isfinite(clear):
                 self.overdig_bucket_m = max(self.overdig_bucket_m, -clear)
 
-
     def _follow_scoop(self, t_s: float, plant: Any) -> None:
         cycle = self.cycle
         plan = cycle.plan

@@ -20,7 +20,7 @@ comes in the tick that takes it. `SurveyTaken` is what the as-built record is to
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 

@@ -15,7 +15,6 @@ import pytest
 from daemon.cycle.cycle import WorkCycle
 from daemon.cycle.planner import PLANNING, InlinePlanner
 from daemon.cycle.site import SiteModel
-from daemon.cycle.survey import SurveyRequest
 from daemon.operator import work
 from daemon.shared.product_model.asbuilt import AsBuiltStore
 from daemon.shared.product_model.landxml import TinSurface, write_landxml
