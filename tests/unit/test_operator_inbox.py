@@ -369,3 +369,15 @@ def test_a_refusal_logs_one_line_a_second_per_sender(inbox, clock, caplog):
     refused(inbox, "enable", "alice")
     last = [r for r in caplog.records if r.getMessage().startswith("refused")][-1].getMessage()
     assert last.startswith("refused cmd/enable from alice") and "(and 5 more refused in the last 1 s)" in last
+
+
+def test_load_survey_without_a_work_cycle_is_refused_and_needs_control(inbox, clock):
+    live(inbox, "bob", "s2")
+    err = refused(inbox, "load_survey", "bob", file="/srv/drone.las")
+    assert err["code"] == schema.E_NOT_CONTROLLER, err  # the controller's decision, as the pattern is
+    in_control(inbox)
+    err = refused(inbox, "load_survey", "alice", file="/srv/drone.las")
+    assert err["code"] == schema.E_STATE and "no work cycle" in err["message"], err
+    err = refused(inbox, "load_survey", "alice", file="", las_axes="XY")
+    assert err["code"] == schema.E_INVALID and "file must be a string of 1 to 4096" in err["message"], err
+    assert "las_axes = 'XY': not one of EN, NE" in err["message"], err  # the payload's problems together
