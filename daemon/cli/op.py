@@ -80,7 +80,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("speed", type=float, metavar="PCT", help="10-100 %%")
     p = add("load_survey", "replace the present terrain, where a new survey covers it, by the survey (LAS/LAZ, "
                            "J-LandXML TIN or terrain grid file on the machine's computer): the next pass plans on it")
-    p.add_argument("file", help="the survey file, a path on the machine's computer")
+    p.add_argument("file", help="the survey file's name in the daemon's survey directory ([service] survey_dir), "
+                                "or a relative path below it")
     p.add_argument("--name", help="the survey's name in the as-built record (default: the file's name)")
     p.add_argument("--las-axes", choices=("EN", "NE"), help="a LAS file's x and y: EN (x easting, the default) or NE")
     add("end_pass", "end a stalled pass where the bucket is: on to the truck with what it holds")

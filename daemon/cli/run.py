@@ -186,8 +186,19 @@ def _run(args: argparse.Namespace) -> int:
             from daemon.service.latch import LatchWriter
 
             latch_writer = LatchWriter(latch_store)
+            survey_dir = None
+            if cycle is not None:
+                from daemon.service import survey_directory
+                from daemon.shared.service_settings import service_settings
+
+                survey_dir = survey_directory(service_settings(settings))
+                try:
+                    survey_dir.mkdir(parents=True, exist_ok=True)
+                    log.info("surveys: load_survey reads the files in %s", survey_dir)
+                except OSError as exc:
+                    log.warning("surveys: %s cannot be made (%s); load_survey will find nothing there", survey_dir, exc)
             zenoh_operator = ZenohOperator(settings, conf, motion=motion, cycle=cycle, queries=provided,
-                                           restored_latch=restored_latch, latch_sink=latch_writer)
+                                           restored_latch=restored_latch, latch_sink=latch_writer, survey_dir=survey_dir)
             operator = zenoh_operator
             zenoh_operator.start()
             log.info("operator interface on Zenoh (%s), key space backhoe/%s/", args.zenoh, settings.machine.id)

@@ -145,7 +145,8 @@ class OperatorInbox:
     def __init__(self, machine_id: str, limits: Limits, motion: CommandSource | None = None,
                  clock: Callable[[], float] = time.monotonic, cycle: Any = None,
                  restored_latch: dict[str, Any] | None = None,
-                 latch_sink: Callable[[dict[str, Any] | None], None] | None = None):
+                 latch_sink: Callable[[dict[str, Any] | None], None] | None = None,
+                 survey_dir: Any = None):
         self.machine_id = machine_id
         self.limits = limits
         self.motion = motion
@@ -156,6 +157,7 @@ class OperatorInbox:
         self.rate = RateLimiter(COMMAND_RATE_PER_S, COMMAND_BURST, clock)
         self.refusals = RefusalLog(log, clock)
         self.latch_sink = latch_sink
+        self.survey_dir = survey_dir  # where load_survey's files are (work.survey_path); None: it is refused
         self._controller: str | None = None
         self._controller_session: str | None = None  # the session whose deadman holds control
         self._t_judged_s = -math.inf  # the tick's last judgement of the deadman (the inbox's clock)
@@ -509,7 +511,7 @@ class OperatorInbox:
     def _through_tick(self, request: schema.Request) -> dict[str, Any]:
         """Hand a job command to the control tick and wait for its reply."""
         verb = request.verb
-        pending = _Pending(request, work.cycle_input(verb, request.args))
+        pending = _Pending(request, work.cycle_input(verb, request.args, self.survey_dir))
         with self._lock:
             self._check_job_verb(request)  # refuse at once what the inbox can tell
             if self._closed:

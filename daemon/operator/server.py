@@ -54,8 +54,9 @@ JOB_VERB_THREADS = 4  # job verbs waiting for the tick at once (a stop must get 
 class ZenohOperator(OperatorInbox):
     """The inbox on a Zenoh session: queryables, liveliness, telemetry and events.
 
-    `ZenohOperator(settings, conf, machine_id=None, motion=None, queries=None, cycle=None)`
-    (`cycle`: the work cycle the job verbs act on, see `OperatorInbox`); `start()`
+    `ZenohOperator(settings, conf, machine_id=None, motion=None, queries=None, cycle=None, **inbox)`
+    (`cycle`: the work cycle the job verbs act on; `inbox`: the rest of `OperatorInbox`'s
+    keywords: the latch's, `survey_dir`); `start()`
     opens the session and declares everything, `close()` undeclares and closes (also as a
     context manager). `conf` is a `zenoh.Config` (`session.session_config`); the demo default is
     router mode listening on tcp/127.0.0.1:7447 (config/zenoh-router.json5). `queries` maps
@@ -67,8 +68,8 @@ class ZenohOperator(OperatorInbox):
     def __init__(self, settings, conf: zenoh.Config, machine_id: str | None = None,
                  motion: CommandSource | None = None,
                  queries: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] | None = None,
-                 rate_hz: float = TELEMETRY_RATE_HZ, cycle: Any = None, **latches: Any):
-        super().__init__(machine_id or settings.machine.id, Limits.from_settings(settings), motion, cycle=cycle, **latches)
+                 rate_hz: float = TELEMETRY_RATE_HZ, cycle: Any = None, **inbox: Any):
+        super().__init__(machine_id or settings.machine.id, Limits.from_settings(settings), motion, cycle=cycle, **inbox)
         self.settings = settings
         self.conf = conf
         self.keys = keys(self.machine_id)

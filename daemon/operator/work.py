@@ -10,6 +10,7 @@ with `select_pattern_args` and `set_truck_args`, the inverse mapping.
 from __future__ import annotations
 
 import math
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from daemon.cycle.job import JobError, JobRequest, check_request
@@ -45,6 +46,8 @@ CYCLE_ERROR_CODES = {
     "SURVEY_OUTSIDE_SITE": schema.E_INVALID,
     "SURVEY_NO_OVERLAP": schema.E_INVALID,
     "SURVEY_LAYOUT": schema.E_INVALID,
+    "SURVEY_OUTSIDE_DIR": schema.E_INVALID,  # a file that is not in the daemon's survey directory
+    "NO_SURVEY_DIR": schema.E_STATE,  # a daemon without a survey directory
 }
 
 
@@ -69,9 +72,31 @@ def truck_spec(args: dict[str, Any]) -> TruckSpec:
                      **{name: bed[key] for key, name in schema.BED_FIELDS.items()})
 
 
-def cycle_input(verb: str, args: dict[str, Any]) -> Any:
+def survey_path(file: str, survey_dir: Path | None) -> Path:
+    """load_survey's `file` as a path in the daemon's survey directory (`[service] survey_dir`):
+    a file name or a relative path below it, never one that leads out of it (an absolute path,
+    a `..`, a symbolic link pointing elsewhere); CommandError otherwise, or without a directory.
+    Whether the file is there the reading says (SURVEY_MISSING)."""
+    if survey_dir is None:
+        raise CommandError(schema.E_STATE, "load_survey: this daemon has no survey directory to read from "
+                                           "([service] survey_dir; `backhoe run` gives one)", cycle_code="NO_SURVEY_DIR")
+    given = PurePosixPath(file)
+    base = Path(survey_dir).resolve()
+    if given.is_absolute() or ".." in given.parts:
+        raise CommandError(schema.E_INVALID, f"load_survey: {file!r} is not a file name in the survey directory {base} "
+                                             "(a name or a relative path below it; no absolute path, no ..)",
+                           cycle_code="SURVEY_OUTSIDE_DIR")
+    path = (base / given).resolve()
+    if not path.is_relative_to(base):
+        raise CommandError(schema.E_INVALID, f"load_survey: {file!r} leads out of the survey directory {base} (a symbolic "
+                                             "link elsewhere)", cycle_code="SURVEY_OUTSIDE_DIR")
+    return path
+
+
+def cycle_input(verb: str, args: dict[str, Any], survey_dir: Path | None = None) -> Any:
     """What the cycle's method for `verb` takes, from the validated arguments; a request the
-    cycle's own types refuse raises CommandError before anything is queued."""
+    cycle's own types refuse raises CommandError before anything is queued. `survey_dir`: where
+    load_survey's files are (`survey_path`)."""
     try:
         if verb == "select_pattern":
             return job_request(args)
@@ -86,7 +111,7 @@ def cycle_input(verb: str, args: dict[str, Any]) -> Any:
     if verb == "set_unload_speed":
         return args["speed_pct"] / 100.0  # the cycle takes a share of the planned dump rate
     if verb == "load_survey":
-        return SurveyRequest(args["file"], args.get("name"), args["las_axes"])
+        return SurveyRequest(str(survey_path(args["file"], survey_dir)), args.get("name"), args["las_axes"])
     return None
 
 

@@ -49,6 +49,13 @@ def recording_dir(svc: ServiceSettings, environ: Mapping[str, str] = os.environ)
     return _xdg_state_home(environ) / "backhoe" / "can"
 
 
+def survey_directory(svc: ServiceSettings, environ: Mapping[str, str] = os.environ) -> Path:
+    """The directory the operator's surveys are read from (see `ServiceSettings.survey_dir`)."""
+    if svc.survey_dir:
+        return Path(svc.survey_dir)
+    return state_directory(svc, environ) / "surveys"
+
+
 def state_directory(svc: ServiceSettings, environ: Mapping[str, str] = os.environ) -> Path:
     """The directory the state file lives in (see `ServiceSettings.state_dir`)."""
     if svc.state_dir:

@@ -30,6 +30,9 @@ class ServiceSettings:
     )
     recording_files: int = setting(16, doc="files kept, the current one included; the oldest is deleted", ge=2, le=10000)
     state_dir: str = setting("", doc="what a restart recovers; empty: $STATE_DIRECTORY under systemd, else $XDG_STATE_HOME/backhoe")
+    survey_dir: str = setting(
+        "", doc="where the operator's load_survey reads surveys from: it names a file in this directory (or below it), never "
+                "a path outside; empty: the state directory's surveys/")
     watchdog_stall_periods: int = setting(
         10, doc="no control tick for this many periods: the loop is stalled and WATCHDOG=1 stops", ge=2, le=1000
     )

@@ -172,9 +172,11 @@ def demo(request, settings, ground, planner, tmp_path):
 
 
 @pytest.fixture
-def machine_parts(demo):
-    """The shared `machine` (tests/conftest.py) serves the job's work cycle and queries."""
-    return {"cycle": demo.cycle, "queries": demo.queries}
+def machine_parts(demo, tmp_path):
+    """The shared `machine` (tests/conftest.py) serves the job's work cycle and queries, and
+    reads surveys from tmp_path/surveys."""
+    (tmp_path / "surveys").mkdir(exist_ok=True)
+    return {"cycle": demo.cycle, "queries": demo.queries, "survey_dir": tmp_path / "surveys"}
 
 
 @pytest.fixture
@@ -390,10 +392,11 @@ def test_the_operator_sees_the_terrain_before_and_after_the_passes_and_their_rec
 
 @pytest.mark.parametrize("demo", [{"asbuilt": True}], indirect=True)
 def test_an_operator_loads_a_new_survey_over_zenoh(ground, demo, alice, tmp_path):
-    """load_survey as docs/operator-api.md gives it: a survey file on the machine's computer
-    (a LAS cloud of the ground with a heap on it), refused with its cycle code when it is not
-    there or covers none of the terrain, taken in otherwise: the reply's result, the event,
-    telemetry's cycle.survey, query/terrain's heights and query/records' surveys."""
+    """load_survey as docs/operator-api.md gives it: a survey file in the daemon's survey
+    directory (a LAS cloud of the ground with a heap on it), refused with its cycle code when
+    it is not there, covers none of the terrain or lies outside the directory, taken in
+    otherwise: the reply's result, the event, telemetry's cycle.survey, query/terrain's
+    heights and query/records' surveys."""
     import numpy as np
 
     from sim.settings import SurveySettings
@@ -401,20 +404,24 @@ def test_an_operator_loads_a_new_survey_over_zenoh(ground, demo, alice, tmp_path
     from sim.terrain import Terrain
 
     survey = ground[3]
+    surveys = tmp_path / "surveys"
     alice.enabled_and_placed()
-    err = alice.refused("load_survey", file=str(tmp_path / "none.las"))
+    err = alice.refused("load_survey", file="none.las")
     assert err.code == schema.E_INVALID and err.detail["cycle_code"] == "SURVEY_MISSING", err
     cfg = SurveySettings(density_per_m2=150.0, noise_m=0.005, seed=2)
     away = Terrain(survey.x0_m + 100.0, survey.y0_m, 0.1, np.full((20, 20), 25.0))
-    write_survey(tmp_path / "away.las", away, cfg, zone=9)
-    err = alice.refused("load_survey", file=str(tmp_path / "away.las"))
+    write_survey(surveys / "away.las", away, cfg, zone=9)
+    err = alice.refused("load_survey", file="away.las")
     assert err.code == schema.E_INVALID and err.detail["cycle_code"] == "SURVEY_NO_OVERLAP", err
+    for outside in (str(surveys / "away.las"), "../surveys/away.las"):
+        err = alice.refused("load_survey", file=outside)
+        assert err.code == schema.E_INVALID and err.detail["cycle_code"] == "SURVEY_OUTSIDE_DIR", err
     ground_now = Terrain(survey.x0_m, survey.y0_m, survey.cell_m, np.nan_to_num(survey.h_m, nan=25.0))  # as the simulator has it
     x, y = survey.x0_m + 12.0, survey.y0_m + 12.0
     ground_now.deposit(x, y, 0.3, radius_m=0.4)
-    write_survey(tmp_path / "drone.las", ground_now, cfg, zone=9)
+    write_survey(surveys / "drone.las", ground_now, cfg, zone=9)
     before = alice.client.query("terrain", params={"heights": False})["data"]
-    reply = alice.command("load_survey", file=str(tmp_path / "drone.las"), name="drone 10:30")
+    reply = alice.command("load_survey", file="drone.las", name="drone 10:30")
     result = reply["result"]
     assert reply["ok"] and result["name"] == "drone 10:30" and result["format"] == "point cloud"
     assert result["cells"] == survey.h_m.size and result["volume_change_m3"] == pytest.approx(0.3, abs=0.05)
@@ -428,7 +435,7 @@ def test_an_operator_loads_a_new_survey_over_zenoh(ground, demo, alice, tmp_path
     assert h[i, j] > survey.h_m[i, j] + 0.4  # the heap, 0.6 m high, seen by the survey
     records = wait_for(lambda: (r := alice.client.query("records")["data"])["surveys"] and r, 5.0, "the survey in the store")
     (kept,) = records["surveys"]
-    assert kept["name"] == "drone 10:30" and kept["source"] == str((tmp_path / "drone.las").resolve()) and kept["after_pass_id"] == 0
+    assert kept["name"] == "drone 10:30" and kept["source"] == str((surveys / "drone.las").resolve()) and kept["after_pass_id"] == 0
     assert records["base_name"] == survey.name and records["writer"]["survey"] == {"id": 1, "name": "drone 10:30"}
 
 

@@ -51,9 +51,9 @@ class ReSurvey:
         survey_of(sim, self.path)
         self.at = (t_s, x, y)
         if self.load:
-            payload = json.dumps({"v": 1, "file": str(self.path), "name": SURVEY_NAME})
+            payload = json.dumps({"v": 1, "file": self.path.name, "name": SURVEY_NAME})
             request = schema.parse_request("load_survey", payload, schema.Limits.from_settings(self.settings), "alice")
-            value = work.cycle_input("load_survey", request.args)
+            value = work.cycle_input("load_survey", request.args, self.path.parent)
             assert work.apply(cycle, "load_survey", value, on_reply=lambda r, e: self.replies.append((r, e))) is work.PLANNING
 
 

@@ -381,3 +381,30 @@ def test_load_survey_without_a_work_cycle_is_refused_and_needs_control(inbox, cl
     err = refused(inbox, "load_survey", "alice", file="", las_axes="XY")
     assert err["code"] == schema.E_INVALID and "file must be a string of 1 to 4096" in err["message"], err
     assert "las_axes = 'XY': not one of EN, NE" in err["message"], err  # the payload's problems together
+
+
+def test_a_survey_is_read_only_from_the_daemons_survey_directory(limits, clock, demo_cycle, tmp_path):
+    """load_survey's `file` names a file in the daemon's survey directory (`[service]
+    survey_dir`): a name or a relative path below it is read there; an absolute path, a `..`
+    or a symbolic link leading out of it is refused (E_INVALID, SURVEY_OUTSIDE_DIR) before
+    anything waits for the tick, and so is every survey of a daemon without a directory
+    (E_STATE, NO_SURVEY_DIR). An operator cannot make the daemon read any file of its computer."""
+    from daemon.operator.work import survey_path
+
+    surveys = tmp_path / "surveys"
+    (surveys / "flights").mkdir(parents=True)
+    (tmp_path / "secret.las").write_bytes(b"not for operators")
+    (surveys / "link.las").symlink_to(tmp_path / "secret.las")
+    assert survey_path("drone.las", surveys) == surveys.resolve() / "drone.las"
+    assert survey_path("flights/10-30.las", surveys) == surveys.resolve() / "flights" / "10-30.las"
+    inbox = OperatorInbox("ex01", limits, clock=clock, cycle=demo_cycle, survey_dir=surveys)
+    in_control(inbox)
+    for outside in (str(tmp_path / "secret.las"), "/etc/passwd", "../secret.las", "flights/../../secret.las", "link.las"):
+        err = refused(inbox, "load_survey", "alice", file=outside)
+        assert err["code"] == schema.E_INVALID and err["cycle_code"] == "SURVEY_OUTSIDE_DIR", (outside, err)
+        assert str(surveys.resolve()) in err["message"]
+        assert not inbox._pending
+    without = OperatorInbox("ex01", limits, clock=clock, cycle=demo_cycle)
+    in_control(without)
+    err = refused(without, "load_survey", "alice", file="drone.las")
+    assert err["code"] == schema.E_STATE and err["cycle_code"] == "NO_SURVEY_DIR" and "survey_dir" in err["message"], err

@@ -138,7 +138,7 @@ def test_the_work_cycle_takes_a_survey_in_on_a_tick_with_no_plan_being_made(tmp_
     cycle = _cycle(_LaterPlanner())
     told, replies = [], []
     cycle.on_survey = told.append
-    request = work.cycle_input("load_survey", {"file": str(path), "name": "drone 10:30", "las_axes": "EN"})
+    request = work.cycle_input("load_survey", {"file": "drone.las", "name": "drone 10:30", "las_axes": "EN"}, tmp_path)
     assert work.apply(cycle, "load_survey", request, on_reply=lambda r, e: replies.append((r, e))) is PLANNING
     with pytest.raises(Exception) as busy:
         work.apply(cycle, "load_survey", request)
@@ -158,7 +158,7 @@ def test_the_work_cycle_takes_a_survey_in_on_a_tick_with_no_plan_being_made(tmp_
     assert told[0].fit.name == "drone 10:30" and told[0].t_s == 1.02 and cycle.status()["survey"] == "drone 10:30"
     assert [e for e in cycle.events if e["event"] == "survey_loaded"][0]["changed_cells"] == result["changed_cells"]
     # a refusal comes back the same way, and changes nothing
-    work.apply(cycle, "load_survey", work.cycle_input("load_survey", {"file": str(tmp_path / "x.las"), "las_axes": "EN"}),
+    work.apply(cycle, "load_survey", work.cycle_input("load_survey", {"file": "x.las", "las_axes": "EN"}, tmp_path),
                on_reply=lambda r, e: replies.append((r, e)))
     cycle.surveys.step(2.0, planning=False)
     assert replies[-1][1] is None
