@@ -10,16 +10,18 @@ with `select_pattern_args` and `set_truck_args`, the inverse mapping.
 from __future__ import annotations
 
 import math
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from daemon.cycle.job import JobError, JobRequest, check_request
 from daemon.cycle.planner import PLANNING
+from daemon.cycle.survey import SurveyRequest
 from daemon.shared.geometry.truck import TruckSpec
 from daemon.operator import schema
 from daemon.operator.schema import CommandError
 
 # The verbs that act on the work cycle when one is wired (applied in the control tick).
-CYCLE_VERBS = ("select_pattern", "set_depth", "set_truck", "set_unload_speed", "end_pass", "start", "stop")
+CYCLE_VERBS = ("select_pattern", "set_depth", "set_truck", "set_unload_speed", "load_survey", "end_pass", "start", "stop")
 
 # `daemon.cycle.job.JobError` codes -> the interface's stable codes; the cycle's own code is
 # kept in the reply as `error.cycle_code`.
@@ -38,6 +40,14 @@ CYCLE_ERROR_CODES = {
     "BAD_MODE": schema.E_INVALID,  # e.g. "loading": not an excavation pattern
     "BAD_SOIL": schema.E_INVALID,
     "CANCELLED": schema.E_STATE,  # the plan being made was dropped (stop, a fault): nothing changed
+    # load_survey's (daemon.shared.product_model.survey): the file, and where it lies
+    "SURVEY_MISSING": schema.E_INVALID,
+    "SURVEY_UNREADABLE": schema.E_INVALID,
+    "SURVEY_OUTSIDE_SITE": schema.E_INVALID,
+    "SURVEY_NO_OVERLAP": schema.E_INVALID,
+    "SURVEY_LAYOUT": schema.E_INVALID,
+    "SURVEY_OUTSIDE_DIR": schema.E_INVALID,  # a file that is not in the daemon's survey directory
+    "NO_SURVEY_DIR": schema.E_STATE,  # a daemon without a survey directory
 }
 
 
@@ -62,9 +72,31 @@ def truck_spec(args: dict[str, Any]) -> TruckSpec:
                      **{name: bed[key] for key, name in schema.BED_FIELDS.items()})
 
 
-def cycle_input(verb: str, args: dict[str, Any]) -> Any:
+def survey_path(file: str, survey_dir: Path | None) -> Path:
+    """load_survey's `file` as a path in the daemon's survey directory (`[service] survey_dir`):
+    a file name or a relative path below it, never one that leads out of it (an absolute path,
+    a `..`, a symbolic link pointing elsewhere); CommandError otherwise, or without a directory.
+    Whether the file is there the reading says (SURVEY_MISSING)."""
+    if survey_dir is None:
+        raise CommandError(schema.E_STATE, "load_survey: this daemon has no survey directory to read from "
+                                           "([service] survey_dir; `backhoe run` gives one)", cycle_code="NO_SURVEY_DIR")
+    given = PurePosixPath(file)
+    base = Path(survey_dir).resolve()
+    if given.is_absolute() or ".." in given.parts:
+        raise CommandError(schema.E_INVALID, f"load_survey: {file!r} is not a file name in the survey directory {base} "
+                                             "(a name or a relative path below it; no absolute path, no ..)",
+                           cycle_code="SURVEY_OUTSIDE_DIR")
+    path = (base / given).resolve()
+    if not path.is_relative_to(base):
+        raise CommandError(schema.E_INVALID, f"load_survey: {file!r} leads out of the survey directory {base} (a symbolic "
+                                             "link elsewhere)", cycle_code="SURVEY_OUTSIDE_DIR")
+    return path
+
+
+def cycle_input(verb: str, args: dict[str, Any], survey_dir: Path | None = None) -> Any:
     """What the cycle's method for `verb` takes, from the validated arguments; a request the
-    cycle's own types refuse raises CommandError before anything is queued."""
+    cycle's own types refuse raises CommandError before anything is queued. `survey_dir`: where
+    load_survey's files are (`survey_path`)."""
     try:
         if verb == "select_pattern":
             return job_request(args)
@@ -78,6 +110,8 @@ def cycle_input(verb: str, args: dict[str, Any]) -> Any:
         return args["depth_m"]
     if verb == "set_unload_speed":
         return args["speed_pct"] / 100.0  # the cycle takes a share of the planned dump rate
+    if verb == "load_survey":
+        return SurveyRequest(str(survey_path(args["file"], survey_dir)), args.get("name"), args["las_axes"])
     return None
 
 
@@ -95,6 +129,8 @@ def apply(cycle, verb: str, value: Any, on_reply=None) -> dict[str, Any] | Any:
             return cycle.set_depth(value, on_reply=on_reply)
         if verb == "set_unload_speed":
             return cycle.set_unload_speed(value)
+        if verb == "load_survey":
+            return cycle.load_survey(value, on_reply=on_reply)
         if verb == "end_pass":
             return cycle.end_pass(on_reply=on_reply)
         if verb == "start":
@@ -190,7 +226,7 @@ def cycle_event(event: dict[str, Any], passes: int) -> tuple[str, dict[str, Any]
     """One `WorkCycle.events` entry as (kind, data) for `backhoe/<m>/events`: `phase`
     (phase, previous, cycle, passes), `cycle_completed` (duration_s, volume_m3 and the
     cycle's record), the others under their own names (stalled, pattern_selected,
-    truck_set, depth_set, pass_done, pass_ended, unloading_moved, cycle_aborted, job_done)."""
+    truck_set, depth_set, pass_done, pass_ended, unloading_moved, survey_loaded, cycle_aborted, job_done)."""
     data = {k: v for k, v in event.items() if k != "event"}
     kind = event["event"]
     if kind == "cycle_done":

@@ -23,6 +23,24 @@
  * from the previous sample (None for the first) and the cells under the edge itself, each
  * cell keeping the lowest edge height over it.
  *
+ * lowest_clearance(h, ni, nj, x0, y0, cell, frame, x, y, z): the terrain under the bucket
+ * (daemon/shared/product_model/terrain.py, TerrainGrid.least_height_above): body-frame points
+ * (three float64 buffers of n) placed in the site by `frame` (12 float64: the origin's X, Y, H,
+ * then the x, y and z axes' site components), each point's height above the lowest of the four
+ * cell centres around it in the ni x nj grid `h` (float64, C order); returns the least of
+ * them, NaN when no point has all four cells (with data) around it.
+ *
+ * arc_fence(ground, rows, nx, x0, x_last, step, j0, ox, oz, margin, nearer): the ground along
+ * the swing (daemon/cycle/arc.py, SwingGround.fence): `ground` the table's rows (float64, rows x
+ * nx, the ground's body z at x0 + i step, the last at x_last), the bucket's outline (ox, oz: float64 of k) held as it is;
+ * per row from j0 the outline's least height above the row (linear between the x, +inf beyond
+ * the table, NaN where a NaN comes in), and the first row nearer than
+ * min(margin, max(row j0's, 0)) - nearer: its index, or -1.
+ * arc_plan_until(row, xs, nx, ox, oz, n, k, margin, nearer): SwingGround.plan_until's samples:
+ * n outlines (ox, oz: float64 n x k) against one row (float64 of nx at the x `xs`, read as
+ * numpy.interp reads it, -inf beyond): the first outline nearer than min(margin, outline 0's)
+ * - nearer, or -1.
+ *
  * For each point: the design's height under it (the largest of the triangles that cover it
  * in plan, so that a point on a shared edge reads the same in both versions), and the
  * distance to the nearest face, edge or vertex of the triangles whose plan box comes within
@@ -377,10 +395,232 @@ fail:
     return NULL;
 }
 
+/* TerrainGrid._corners' cell index along one axis, or -1 outside the grid: u is the point's
+ * position in cells from the first centre; outside below -0.5 or beyond n - 0.5 (or not finite) */
+static Py_ssize_t corner_index(double u, Py_ssize_t n)
+{
+    double f;
+    Py_ssize_t i, top;
+    if (!(u >= -0.5 && u <= (double)n - 0.5))
+        return -1;
+    f = u < 0.0 ? 0.0 : (u > (double)n - 1.0 ? (double)n - 1.0 : u);
+    i = (Py_ssize_t)floor(f);
+    top = n - 2 > 0 ? n - 2 : 0;
+    return i < top ? i : top;
+}
+
+static PyObject *lowest_clearance(PyObject *self, PyObject *args)
+{
+    Py_buffer hb, fb, xb, yb, zb;
+    Py_ssize_t ni, nj, n, k;
+    double x0, y0, c, best = NAN;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nndddy*y*y*y*", &hb, &ni, &nj, &x0, &y0, &c, &fb, &xb, &yb, &zb))
+        return NULL;
+    n = xb.len / (Py_ssize_t)sizeof(double);
+    if (hb.len != (Py_ssize_t)(ni * nj * sizeof(double)) || ni <= 0 || nj <= 0 || !(c > 0.0)
+        || fb.len != (Py_ssize_t)(12 * sizeof(double)) || xb.len != n * (Py_ssize_t)sizeof(double)
+        || yb.len != xb.len || zb.len != xb.len) {
+        PyErr_SetString(PyExc_ValueError, "lowest_clearance: h must be ni * nj float64, the frame 12 float64, "
+                                          "x, y and z float64 of one length");
+        goto done;
+    }
+    {
+        const double *h = (const double *)hb.buf, *f = (const double *)fb.buf;
+        const double *x = (const double *)xb.buf, *y = (const double *)yb.buf, *z = (const double *)zb.buf;
+        for (k = 0; k < n; k++) {
+            /* as BodyFrame.to_site, in the same order */
+            double sx = f[0] + x[k] * f[3] + y[k] * f[6] + z[k] * f[9];
+            double sy = f[1] + x[k] * f[4] + y[k] * f[7] + z[k] * f[10];
+            double sh = f[2] + x[k] * f[5] + y[k] * f[8] + z[k] * f[11];
+            Py_ssize_t i0 = corner_index((sx - x0) / c - 0.5, ni), j0, i1, j1;
+            double a, b, lowest, above;
+            if (i0 < 0)
+                continue;
+            j0 = corner_index((sy - y0) / c - 0.5, nj);
+            if (j0 < 0)
+                continue;
+            i1 = i0 + 1 < ni - 1 ? i0 + 1 : ni - 1;
+            j1 = j0 + 1 < nj - 1 ? j0 + 1 : nj - 1;
+            a = h[i0 * nj + j0];
+            b = h[i1 * nj + j0];
+            lowest = h[i0 * nj + j1];
+            above = h[i1 * nj + j1];
+            if (isnan(a) || isnan(b) || isnan(lowest) || isnan(above))
+                continue;
+            a = a < b ? a : b;
+            lowest = lowest < above ? lowest : above;
+            lowest = a < lowest ? a : lowest;
+            above = sh - lowest;
+            if (isnan(best) || above < best)
+                best = above;
+        }
+    }
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&fb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&yb);
+    PyBuffer_Release(&zb);
+    return PyFloat_FromDouble(best);
+done:
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&fb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&yb);
+    PyBuffer_Release(&zb);
+    return NULL;
+}
+
+/* The least of v and the running least `c`, NaN once a NaN came in (numpy's min). */
+static double nan_least(double c, double v)
+{
+    if (isnan(c) || isnan(v))
+        return NAN;
+    return v < c ? v : c;
+}
+
+/* min(margin, c0) - nearer, as Python's min() takes it (a NaN c0 leaves the margin). */
+static double nearer_than(double margin, double c0, double nearer)
+{
+    return (c0 < margin ? c0 : margin) - nearer;
+}
+
+static PyObject *arc_fence(PyObject *self, PyObject *args)
+{
+    Py_buffer gb, xb, zb;
+    Py_ssize_t rows, nx, j0, k, n, j, p;
+    double x0, x_last, step, margin, nearer, need = 0.0;
+    long found = -1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nndddny*y*dd", &gb, &rows, &nx, &x0, &x_last, &step, &j0, &xb, &zb, &margin, &nearer))
+        return NULL;
+    k = xb.len / (Py_ssize_t)sizeof(double);
+    if (gb.len != (Py_ssize_t)(rows * nx * sizeof(double)) || nx < 2 || j0 < 0 || j0 >= rows
+        || xb.len != k * (Py_ssize_t)sizeof(double) || zb.len != xb.len || k < 1) {
+        PyErr_SetString(PyExc_ValueError, "arc_fence: ground must be rows * nx float64 (nx >= 2, 0 <= j0 < rows), "
+                                          "ox and oz float64 of one length");
+        PyBuffer_Release(&gb);
+        PyBuffer_Release(&xb);
+        PyBuffer_Release(&zb);
+        return NULL;
+    }
+    {
+        const double *g = (const double *)gb.buf, *ox = (const double *)xb.buf, *oz = (const double *)zb.buf;
+        n = rows - j0;
+        for (j = 0; j < n; j++) {
+            const double *r = g + (j0 + j) * nx;
+            double c = INFINITY;
+            for (p = 0; p < k; p++) {
+                double f = (ox[p] - x0) / step, w, term;
+                Py_ssize_t i;
+                if (ox[p] < x0 || ox[p] > x_last) { /* beyond the table: no ground */
+                    c = nan_least(c, oz[p] + INFINITY);
+                    continue;
+                }
+                if (f < 0.0)
+                    f = 0.0;
+                else if (f > (double)nx - 1.0)
+                    f = (double)nx - 1.0;
+                i = (Py_ssize_t)floor(f);
+                if (i > nx - 2)
+                    i = nx - 2;
+                w = f - (double)i;
+                term = oz[p] - (r[i] * (1.0 - w) + r[i + 1] * w);
+                c = nan_least(c, term);
+            }
+            if (j == 0) {
+                /* need = min(margin, max(c0, 0)) - nearer, Python's max keeping a NaN c0 */
+                need = nearer_than(margin, (0.0 > c) ? 0.0 : c, nearer);
+            }
+            if (c < need) {
+                found = (long)j;
+                break;
+            }
+        }
+    }
+    PyBuffer_Release(&gb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&zb);
+    return PyLong_FromLong(found);
+}
+
+/* numpy.interp(x, xs, fs, left=-inf, right=-inf) for one x, its arithmetic as numpy's. */
+static double interp_as_numpy(double x, const double *xs, const double *fs, Py_ssize_t n)
+{
+    Py_ssize_t lo = 0, hi = n - 1, mid;
+    double slope, r;
+    if (isnan(x))
+        return x;
+    if (x < xs[0])
+        return -INFINITY;
+    if (x > xs[n - 1])
+        return -INFINITY;
+    if (x == xs[n - 1])
+        return fs[n - 1];
+    /* the j with xs[j] <= x < xs[j + 1] */
+    while (hi - lo > 1) {
+        mid = lo + (hi - lo) / 2;
+        if (xs[mid] <= x)
+            lo = mid;
+        else
+            hi = mid;
+    }
+    slope = (fs[lo + 1] - fs[lo]) / (xs[lo + 1] - xs[lo]);
+    r = slope * (x - xs[lo]) + fs[lo];
+    if (isnan(r)) {
+        r = slope * (x - xs[lo + 1]) + fs[lo + 1];
+        if (isnan(r) && fs[lo] == fs[lo + 1])
+            r = fs[lo];
+    }
+    return r;
+}
+
+static PyObject *arc_plan_until(PyObject *self, PyObject *args)
+{
+    Py_buffer rb, sb, xb, zb;
+    Py_ssize_t nx, n, k, i, p;
+    double margin, nearer, need = 0.0;
+    long found = -1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nndd", &rb, &sb, &xb, &zb, &n, &k, &margin, &nearer))
+        return NULL;
+    nx = rb.len / (Py_ssize_t)sizeof(double);
+    if (sb.len != rb.len || nx < 2 || n < 1 || k < 1 || xb.len != (Py_ssize_t)(n * k * sizeof(double)) || zb.len != xb.len) {
+        PyErr_SetString(PyExc_ValueError, "arc_plan_until: row and xs float64 of one length (>= 2), ox and oz n * k float64");
+        goto done;
+    }
+    {
+        const double *row = (const double *)rb.buf, *xs = (const double *)sb.buf;
+        const double *ox = (const double *)xb.buf, *oz = (const double *)zb.buf;
+        for (i = 0; i < n; i++) {
+            double c = INFINITY;
+            for (p = 0; p < k; p++)
+                c = nan_least(c, oz[i * k + p] - interp_as_numpy(ox[i * k + p], xs, row, nx));
+            if (i == 0)
+                need = nearer_than(margin, c, nearer);
+            if (c < need) {
+                found = (long)i;
+                break;
+            }
+        }
+    }
+done:
+    PyBuffer_Release(&rb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&zb);
+    if (PyErr_Occurred())
+        return NULL;
+    return PyLong_FromLong(found);
+}
+
 static PyMethodDef methods[] = {
     {"clearances", clearances, METH_VARARGS, "Signed distances of groups of local points to a patch of a TIN."},
     {"pose_clearances", pose_clearances, METH_VARARGS, "Signed distances of the bucket at body-frame poses to a patch of a TIN."},
     {"sweep_sample", sweep_sample, METH_VARARGS, "One sample of the cutting edge rastered into the lowest heights per cell."},
+    {"lowest_clearance", lowest_clearance, METH_VARARGS, "The least height of body-frame points above the lowest ground around each."},
+    {"arc_fence", arc_fence, METH_VARARGS, "The first swing angle's row where the bucket held as it is comes nearer the ground."},
+    {"arc_plan_until", arc_plan_until, METH_VARARGS, "The first plan sample whose bucket comes nearer the ground still to come under the swing."},
     {NULL, NULL, 0, NULL},
 };
 
