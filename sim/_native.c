@@ -9,17 +9,17 @@
  *
  * Core(plant): made by ExcavatorPlant.__init__ from the plant it steps. It takes the plant's
  * fixed parts once (figures, cylinders, linkage tables, link masses, geometry, placement,
- * soil table, terrain grid) and owns the spools' delay lines and lagged positions, the
- * functions' states, the pump's factor and power, the soil force and cut depth, the step
- * count and the plant's clock.
+ * soil table, the terrain's origin and cell) and keeps the spools' delay lines.
  *
  * Core.run(commands, n): n physics steps with the valve outputs `commands` (a dict, joint
- * name -> -1..1, 0 where missing). It first reads what Python may have changed since the
- * last call (the joint angles, the swing's rate, the stuck spools, the payload and its
- * inertia, the bucket's content, the terrain's ceiling and its arrays), and it writes
- * everything the plant's readers see back onto the plant's Python objects (joints, spools,
- * function states, swing drive, the plant's own figures) before every carve step, whose
- * earthwork (ExcavatorPlant._earthwork) it calls in Python, and at its end.
+ * name -> -1..1, 0 where missing). It first takes from the plant's Python objects whatever
+ * the Python step would read there (the joint angles, the spools' positions, the stuck
+ * commands, the swing's rate and pressure, the functions' pressures, the cut depth, the
+ * clock and step count, the payload and its inertia, the bucket's content, the terrain's
+ * ceiling and its arrays), so that a value Python changed between calls counts, and it writes
+ * everything the plant's readers see back onto them (joints, spools, function states, swing
+ * drive, the plant's own figures) before every carve step, whose earthwork
+ * (ExcavatorPlant._earthwork) it calls in Python, and at its end.
  *
  * hypot(x, y): math.hypot as this module computes it, for the tests.
  *
@@ -531,16 +531,19 @@ static int terrain_in(Core *c)
     return 0;
 }
 
-/* What Python may have changed since the last call. */
+/* What Python may have changed since the last call: everything the Python step reads or
+ * leaves as it was (not the figures it always sets before it reads them). */
 static int sync_in(Core *c)
 {
+    Field *f = c->fields;
+    PyObject *steps;
     int i;
     for (i = 0; i < N_AXES; i++) {
         Axis *a = &c->ax[i];
         PyObject *s;
-        if (field_read(&c->fields[F_ANGLE + i], &a->angle) < 0)
+        if (field_read(&f[F_ANGLE + i], &a->angle) < 0 || field_read(&f[F_POSITION + i], &a->position) < 0)
             return -1;
-        s = field_get(&c->fields[F_STUCK + i]);
+        s = field_get(&f[F_STUCK + i]);
         if (s == NULL)
             return -1;
         a->stuck_set = s != Py_None;
@@ -553,11 +556,20 @@ static int sync_in(Core *c)
         }
         Py_DECREF(s);
     }
-    if (field_read(&c->fields[F_RATE + SWING], &c->ax[SWING].rate) < 0 ||
-        field_read(&c->fields[F_SWING_RATE], &c->swing_rate) < 0 ||
-        field_read(&c->fields[F_PAYLOAD], &c->payload) < 0 ||
-        field_read(&c->fields[F_EXTRA_INERTIA], &c->extra_inertia) < 0 ||
-        field_read(&c->fields[F_BUCKET], &c->bucket_m3) < 0)
+    for (i = 0; i < 3; i++)
+        if (field_read(&f[F_INLET + i], &c->cyl[i].inlet) < 0 || field_read(&f[F_OUTLET + i], &c->cyl[i].outlet) < 0)
+            return -1;
+    if (field_read(&f[F_RATE + SWING], &c->ax[SWING].rate) < 0 || field_read(&f[F_SWING_RATE], &c->swing_rate) < 0 ||
+        field_read(&f[F_SWING_PRESSURE], &c->swing_pressure) < 0 || field_read(&f[F_CUT_DEPTH], &c->cut_depth) < 0 ||
+        field_read(&f[F_T_S], &c->t_s) < 0 || field_read(&f[F_PAYLOAD], &c->payload) < 0 ||
+        field_read(&f[F_EXTRA_INERTIA], &c->extra_inertia) < 0 || field_read(&f[F_BUCKET], &c->bucket_m3) < 0)
+        return -1;
+    steps = field_get(&f[F_STEPS]);
+    if (steps == NULL)
+        return -1;
+    c->steps = PyLong_AsLongLong(steps);
+    Py_DECREF(steps);
+    if (c->steps == -1 && PyErr_Occurred())
         return -1;
     return c->terrain != NULL ? terrain_in(c) : 0;
 }
@@ -1002,6 +1014,8 @@ static PyObject *core_run(Core *c, PyObject *args)
     int i, synced = 0;
     if (!PyArg_ParseTuple(args, "On", &commands, &n))
         return NULL;
+    if (n <= 0)
+        Py_RETURN_NONE;
     for (i = 0; i < N_AXES; i++)
         if (command_of(commands, S_names[i], &command[i]) < 0)
             return NULL;
@@ -1079,8 +1093,7 @@ static int take_spool(Axis *a, PyObject *spool, double dt)
 {
     PyObject *delay;
     double lag;
-    if (get_double(spool, "lag_s", &lag) < 0 || get_double(spool, "deadband", &a->deadband) < 0 ||
-        get_double(spool, "position", &a->position) < 0)
+    if (get_double(spool, "lag_s", &lag) < 0 || get_double(spool, "deadband", &a->deadband) < 0)
         return -1;
     /* Spool.step's alpha for this step */
     a->alpha = lag > 0.0 ? 1.0 - exp(-dt / lag) : 1.0;
@@ -1178,14 +1191,10 @@ static int core_init(Core *c, PyObject *args, PyObject *kwds)
     }
     Py_INCREF(plant);
     c->plant = plant;
-    if (get_double(plant, "step_s", &c->dt) < 0 || get_double(plant, "t_s", &c->t_s) < 0 ||
-        get_double(plant, "pump_factor", &c->pump_factor) < 0 || get_double(plant, "pump_power_w", &c->pump_power) < 0 ||
-        get_double(plant, "soil_force_n", &c->soil_force) < 0 || get_double(plant, "cut_depth_m", &c->cut_depth) < 0 ||
+    if (get_double(plant, "step_s", &c->dt) < 0 || get_double(plant, "pump_factor", &c->pump_factor) < 0 ||
+        get_double(plant, "pump_power_w", &c->pump_power) < 0 || get_double(plant, "soil_force_n", &c->soil_force) < 0 ||
         get_double(plant, "_available_w", &c->available_w) < 0)
         goto done;
-    if (get_double(plant, "steps", &number) < 0)
-        goto done;
-    c->steps = (long long)number;
     if (get_double(plant, "carve_every", &number) < 0)
         goto done;
     c->carve_every = (long long)number;
@@ -1218,7 +1227,7 @@ static int core_init(Core *c, PyObject *args, PyObject *kwds)
             goto done;
         }
         if (get_double(joint, "min_rad", &a->min_rad) < 0 || get_double(joint, "max_rad", &a->max_rad) < 0 ||
-            get_double(joint, "angle_rad", &a->angle) < 0 || get_double(joint, "rate_rad_s", &a->rate) < 0 ||
+            get_double(joint, "rate_rad_s", &a->rate) < 0 ||
             field_bind(&fl[F_ANGLE + i], joint, "angle_rad") < 0 || field_bind(&fl[F_RATE + i], joint, "rate_rad_s") < 0)
             goto done;
         if (i < 3) {
@@ -1238,8 +1247,7 @@ static int core_init(Core *c, PyObject *args, PyObject *kwds)
             stalled = PyObject_GetAttrString(state, "stalled");
             f->stalled = stalled != NULL ? PyObject_IsTrue(stalled) : -1;
             Py_XDECREF(stalled);
-            if (f->stalled < 0 || get_double(state, "inlet_pa", &f->inlet) < 0 ||
-                get_double(state, "outlet_pa", &f->outlet) < 0 || get_double(state, "flow_m3_s", &f->flow) < 0 ||
+            if (f->stalled < 0 || get_double(state, "flow_m3_s", &f->flow) < 0 ||
                 field_bind(&fl[F_FLOW + i], state, "flow_m3_s") < 0 ||
                 field_bind(&fl[F_STALLED + i], state, "stalled") < 0 ||
                 field_bind(&fl[F_INLET + i], state, "inlet_pa") < 0 ||
@@ -1270,7 +1278,6 @@ static int core_init(Core *c, PyObject *args, PyObject *kwds)
         Py_DECREF(spool);
     }
     if (get_double(swing, "max_rate_rad_s", &c->swing_max_rate) < 0 ||
-        get_double(swing, "rate_rad_s", &c->swing_rate) < 0 || get_double(swing, "pressure_pa", &c->swing_pressure) < 0 ||
         get_double(figures, "pump_max_flow_m3_s", &c->pump_max_flow) < 0 ||
         get_double(figures, "relief_pa", &c->relief) < 0 || get_double(figures, "swing_relief_pa", &c->swing_relief) < 0 ||
         get_double(figures, "ls_margin_pa", &c->ls_margin) < 0 || get_double(figures, "overrun_max", &c->overrun_max) < 0 ||

@@ -19,12 +19,13 @@ under a centimetre in that time, less than a cell.
 
 The step runs in C where the optional extension `sim._native` is built (pyproject.toml,
 sim/_native.c): the same arithmetic in the same order, so the same floats to the bit; the
-Python here is the reference and the fallback. The C core owns the spools' delay lines and
-writes everything else the plant's readers see (joints, spools' positions, function states,
-swing drive, pump factor and power, soil force, cut depth, clock) back onto these objects
-after each call, and takes back what Python changes between calls (joint angles, the swing's
-rate, stuck spools, payload, the bucket's content, the terrain). `run` takes many steps with
-the same valve outputs in one call.
+Python here is the reference and the fallback. The C core keeps the spools' delay lines
+(`Spool.delay` is not advanced under it); it writes everything the plant's readers see
+(joints, spools' positions, function states, swing drive, pump factor and power, soil force,
+cut depth, clock) back onto these objects after each call, and takes from them at the next
+whatever the Python step would read there (a joint put elsewhere, a stuck spool, the payload,
+the bucket's content, the terrain). `run` takes many steps with the same valve outputs in one
+call.
 
 Pure: state in, state out, `dt_s` given; no clock, no bus.
 """
