@@ -6,7 +6,9 @@ and fitting it takes tens of milliseconds to seconds, so it is never done in the
 `SurveyLoader` hands the work to the cycle's planner (`daemon.cycle.planner`: inline and at
 once in lockstep, on the planner's thread in the service) and takes the result in the first
 tick after it is made in which no plan is being made (a plan beside the tick reads the
-terrain; the survey changes it only between plans). Taking it sets every cell the survey
+terrain; the survey changes it only between plans) and no swing is under way with its table of
+the ground along the way (`daemon.cycle.arc`: made again in the tick when the terrain changes,
+a few milliseconds), so in the excavation, at the truck or before the job starts. Taking it sets every cell the survey
 covers to the survey's height, in place (the grid's layout, the design's heights and a pass's
 sweep refer to that grid); cells it does not cover keep the machine's. The next pass planned
 after that plans on it; a pass already planned, or under way, goes on as planned (its cut
@@ -93,10 +95,12 @@ class SurveyLoader:
         self._asked = (request, runner.submit("load_survey", work), runner, take, on_reply)
         return PLANNING
 
-    def step(self, t_s: float, planning: bool) -> None:
-        """In the tick: take the survey in once it is read and no plan is being made
-        (`planning`: one is)."""
-        if self._asked is None or planning:
+    def step(self, t_s: float, busy: bool) -> None:
+        """In the tick: take the survey in once it is read and `busy` is false: no plan is
+        being made (it reads the terrain) and no swing's table of the ground is in use (the
+        terrain changed under it would be made again inside the tick, a few milliseconds:
+        the survey waits for the excavation or the truck)."""
+        if self._asked is None or busy:
             return
         request, ticket, runner, take, on_reply = self._asked
         if not runner.poll(ticket):

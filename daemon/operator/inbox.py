@@ -511,9 +511,11 @@ class OperatorInbox:
     def _through_tick(self, request: schema.Request) -> dict[str, Any]:
         """Hand a job command to the control tick and wait for its reply."""
         verb = request.verb
+        with self._lock:
+            self._check_job_verb(request)  # who may, first: nothing of the request is looked into for others
         pending = _Pending(request, work.cycle_input(verb, request.args, self.survey_dir))
         with self._lock:
-            self._check_job_verb(request)  # refuse at once what the inbox can tell
+            self._check_job_verb(request)  # refuse at once what the inbox can tell (again: control may have moved)
             if self._closed:
                 raise CommandError(schema.E_NO_TICK, f"cmd/{verb}: the daemon is stopping; nothing changed")
             if len(self._pending) >= MAX_PENDING:

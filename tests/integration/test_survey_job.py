@@ -35,6 +35,7 @@ class ReSurvey:
         self.settings, self.path, self.load = settings, path, load
         self.at: tuple[float, float, float] | None = None
         self.replies: list = []
+        self.taken_with: tuple | None = None  # the plan asked, the swing's table and the phase when it was taken in
         self.starts: dict[int, tuple[float, float]] = {}
 
     def __call__(self, t_s: float, controller, sim) -> None:
@@ -54,7 +55,11 @@ class ReSurvey:
             payload = json.dumps({"v": 1, "file": self.path.name, "name": SURVEY_NAME})
             request = schema.parse_request("load_survey", payload, schema.Limits.from_settings(self.settings), "alice")
             value = work.cycle_input("load_survey", request.args, self.path.parent)
-            assert work.apply(cycle, "load_survey", value, on_reply=lambda r, e: self.replies.append((r, e))) is work.PLANNING
+            def taken(result, error, cycle=cycle):  # in the tick that takes it in: what was under way then
+                self.replies.append((result, error))
+                self.taken_with = (cycle.asker.asked, cycle.arc.table, cycle.phase.value)
+
+            assert work.apply(cycle, "load_survey", value, on_reply=taken) is work.PLANNING
 
 
 def _run(tmp_path, load: bool):
@@ -80,6 +85,10 @@ def test_the_next_pass_plans_on_the_survey(runs):
     assert result["volume_change_m3"] > 0.5 * HEAP_M3  # the heap, less the pass the simulator dug deeper
     loaded = next(e for e in run.cycle.events if e["event"] == "survey_loaded")
     assert hook.at[0] < loaded["t_s"] < run.cycle.cycles[0].t_end_s  # taken in before the next pass is planned
+    # ... in a tick with no plan being made and no swing's table of the ground in use (made
+    # again in the tick were the terrain to change under it)
+    asked, table, phase = hook.taken_with
+    assert asked is None and table is None, hook.taken_with
     # the first pass alike; the next one planned on the heap the survey found
     assert hook.starts[1] == without.starts[1] and set(hook.starts) >= {1, 2} and set(without.starts) >= {1, 2}
     moved = abs(hook.starts[2][0] - without.starts[2][0])

@@ -567,3 +567,30 @@ def test_an_approach_that_starts_low_rises_first_above_the_ground_along_the_swin
     plain_top = top_of_first_rise(plain) if abs(plain.path.x_m[1] - 5.5) < 1e-6 else low
     arc.use(arc.make(state(plain_top, 0.0), 0.0, 1.2, plain), 1.2, plain)
     assert plain.path.z_m.max() < ground_z + 1.5 and arc.fence(plain_top, 0.0) is not None
+
+
+def test_the_c_build_reads_the_swing_s_ground_as_numpy_interp_does_on_its_nodes_and_holes():
+    """`_native.arc_plan_until` reads a row of the swing's ground as `numpy.interp` does
+    (SwingGround.plan_until's numpy twin), hand-made cases the random test seldom meets: an
+    outline point exactly on a node next to a cell without ground (-inf: numpy gives the
+    node's value, not -inf * 0), between two cells without ground, beyond the row, and on the
+    last node."""
+    from daemon.cycle import arc as arc_mod
+
+    native = arc_mod._native
+    if native is None:
+        pytest.skip("the C build is absent (no C compiler at install): the swing's ground is read in numpy")
+    xs = np.array([0.0, 0.5, 1.0, 1.5])
+    row = np.array([0.0, 5.0, -np.inf, -np.inf])
+    for ox, oz in (([[0.2], [0.5]], [[3.0], [5.2]]),  # on the node at 0.5 beside -inf: held at sample 1
+                   ([[0.2], [1.2]], [[3.0], [0.1]]),  # between two holes: nothing under it
+                   ([[0.2], [2.0]], [[3.0], [0.1]]),  # beyond the row
+                   ([[0.2], [1.5]], [[3.0], [0.1]]),  # on the last node, a hole
+                   ([[0.2, 0.5], [0.0, 0.25]], [[3.0, 6.0], [0.2, 2.4]])):  # two points an outline
+        ox, oz = np.array(ox), np.array(oz)
+        c = (oz - np.interp(ox.ravel(), xs, row, left=-np.inf, right=-np.inf).reshape(ox.shape)).min(axis=1)
+        need = min(0.25, float(c[0])) - arc_mod.NEARER_M
+        low = np.flatnonzero(c < need)
+        expected = int(low[0]) if len(low) else -1
+        assert native.arc_plan_until(row, xs, ox, oz, ox.shape[0], ox.shape[1], 0.25, arc_mod.NEARER_M) == expected, (ox, oz)
+    assert native.arc_plan_until(row, xs, np.array([[0.2], [0.5]]), np.array([[3.0], [5.2]]), 2, 1, 0.25, arc_mod.NEARER_M) == 1

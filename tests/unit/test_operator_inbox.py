@@ -408,3 +408,19 @@ def test_a_survey_is_read_only_from_the_daemons_survey_directory(limits, clock, 
     in_control(without)
     err = refused(without, "load_survey", "alice", file="drone.las")
     assert err["code"] == schema.E_STATE and err["cycle_code"] == "NO_SURVEY_DIR" and "survey_dir" in err["message"], err
+
+
+def test_a_survey_path_is_looked_into_only_for_the_controller(limits, clock, demo_cycle, tmp_path, monkeypatch):
+    """load_survey from an operator without control is refused for that (E_NOT_CONTROLLER)
+    before its file is resolved: nobody but the controller learns anything of the survey
+    directory (its path, what is a link) from the refusals."""
+    from daemon.operator import work
+
+    looked: list[str] = []
+    monkeypatch.setattr(work, "survey_path", lambda file, survey_dir: looked.append(file) or tmp_path / file)
+    inbox = OperatorInbox("ex01", limits, clock=clock, cycle=demo_cycle, survey_dir=tmp_path)
+    in_control(inbox)
+    live(inbox, "bob", "s2")
+    err = refused(inbox, "load_survey", "bob", file="../../etc/passwd")
+    assert err["code"] == schema.E_NOT_CONTROLLER and str(tmp_path) not in err["message"], err
+    assert looked == []

@@ -144,10 +144,10 @@ def test_the_work_cycle_takes_a_survey_in_on_a_tick_with_no_plan_being_made(tmp_
         work.apply(cycle, "load_survey", request)
     assert busy.value.detail["cycle_code"] == "BUSY"
     before = cycle.site.terrain.h_m.copy()
-    cycle.surveys.step(1.0, planning=False)  # not read yet (at the second poll)
-    cycle.surveys.step(1.01, planning=True)  # read, but a plan is being made: not now
+    cycle.surveys.step(1.0, busy=False)  # not read yet (at the second poll)
+    cycle.surveys.step(1.01, busy=True)  # read, but a plan is being made (or a swing's table in use): not now
     assert not replies and np.array_equal(cycle.site.terrain.h_m, before) and cycle.site.revision == 0
-    cycle.surveys.step(1.02, planning=False)
+    cycle.surveys.step(1.02, busy=False)
     (result, error), = replies
     assert error is None and result["name"] == "drone 10:30" and result["cells"] == 80 * 60
     heap = t.heights_m > 25.05
@@ -160,9 +160,9 @@ def test_the_work_cycle_takes_a_survey_in_on_a_tick_with_no_plan_being_made(tmp_
     # a refusal comes back the same way, and changes nothing
     work.apply(cycle, "load_survey", work.cycle_input("load_survey", {"file": "x.las", "las_axes": "EN"}, tmp_path),
                on_reply=lambda r, e: replies.append((r, e)))
-    cycle.surveys.step(2.0, planning=False)
+    cycle.surveys.step(2.0, busy=False)
     assert replies[-1][1] is None
-    cycle.surveys.step(2.01, planning=False)
+    cycle.surveys.step(2.01, busy=False)
     assert replies[-1][0] is None and replies[-1][1].code == "SURVEY_MISSING" and cycle.site.revision == 1
     assert work.refusal("load_survey", replies[-1][1]).code == "E_INVALID"
 

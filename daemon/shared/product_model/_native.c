@@ -513,7 +513,7 @@ static PyObject *arc_fence(PyObject *self, PyObject *args)
             for (p = 0; p < k; p++) {
                 double f = (ox[p] - x0) / step, w, term;
                 Py_ssize_t i;
-                if (ox[p] < x0 || ox[p] > x_last) { /* beyond the table: no ground */
+                if (!(ox[p] >= x0 && ox[p] <= x_last)) { /* beyond the table (or NaN): no ground */
                     c = nan_least(c, oz[p] + INFINITY);
                     continue;
                 }
@@ -565,6 +565,8 @@ static double interp_as_numpy(double x, const double *xs, const double *fs, Py_s
         else
             hi = mid;
     }
+    if (x == xs[lo]) /* on a node: its value, as numpy gives it (no -inf * 0 from an empty neighbour) */
+        return fs[lo];
     slope = (fs[lo + 1] - fs[lo]) / (xs[lo + 1] - xs[lo]);
     r = slope * (x - xs[lo]) + fs[lo];
     if (isnan(r)) {
