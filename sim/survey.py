@@ -36,11 +36,6 @@ class SurveyPoints:
     h_m: np.ndarray
     extent: tuple[float, float, float, float]  # X min, X max, Y min, Y max surveyed [m]
 
-    @property
-    def area_m2(self) -> float:
-        x0, x1, y0, y1 = self.extent
-        return (x1 - x0) * (y1 - y0)
-
 
 def survey_points(terrain: Terrain, settings, seed: int = 0,
                   extent: tuple[float, float, float, float] | None = None) -> SurveyPoints:

@@ -54,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--takeover", action="store_true", help="take control from the operator who holds it")
     add("disable", "disable the machine (valves Block)")
     p = add("select_pattern", "select the operation mode and the excavation start point (site frame)")
-    from daemon.operator.schema import MODES, SOIL_CLASSES
+    from daemon.operator.schema import LAS_AXES, MODES, SOIL_CLASSES
 
     p.add_argument("mode", choices=MODES)
     p.add_argument("--x", type=float, required=True, metavar="M", help="start point X (northing), m")
@@ -83,7 +83,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", help="the survey file's name in the daemon's survey directory ([service] survey_dir), "
                                 "or a relative path below it")
     p.add_argument("--name", help="the survey's name in the as-built record (default: the file's name)")
-    p.add_argument("--las-axes", choices=("EN", "NE"), help="a LAS file's x and y: EN (x easting, the default) or NE")
+    p.add_argument("--las-axes", choices=LAS_AXES, help="a LAS file's x and y: EN (x easting, the default) or NE")
     add("end_pass", "end a stalled pass where the bucket is: on to the truck with what it holds")
     add("start", "start the work cycle")
     add("pause", "pause: HOLD, plan kept")

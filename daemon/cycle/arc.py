@@ -198,7 +198,9 @@ class SwingGround:
         i1 = plan.index_at(limit_s) + 1
         row = table.ahead[table.index(swing_now)]
         if self.use_native and table.x_m.size >= 2:
-            k = _native.arc_plan_until(row, table.x_m, ox[i0:i1], oz[i0:i1], i1 - i0, ox.shape[1], self.margin_m, NEARER_M)
+            c_ = np.ascontiguousarray
+            k = _native.arc_plan_until(c_(row), c_(table.x_m), c_(ox[i0:i1]), c_(oz[i0:i1]), i1 - i0, ox.shape[1],
+                                       self.margin_m, NEARER_M)
         else:
             c = table.clearance(row, ox[i0:i1], oz[i0:i1])
             need = min(self.margin_m, float(c[0])) - NEARER_M
@@ -225,8 +227,9 @@ class SwingGround:
         j0 = table.index(swing_now)
         x = table.x_m
         if self.use_native and x.size >= 2:
-            k = _native.arc_fence(table.ground, table.ground.shape[0], x.size, float(x[0]), float(x[-1]), X_STEP_M, j0,
-                                  ox[0], oz[0], self.margin_m, NEARER_M)
+            c_ = np.ascontiguousarray
+            k = _native.arc_fence(c_(table.ground), table.ground.shape[0], x.size, float(x[0]), float(x[-1]), X_STEP_M, j0,
+                                  c_(ox[0]), c_(oz[0]), self.margin_m, NEARER_M)
         else:
             # the ground at the outline's x at every angle still to come (x outside the table: none)
             f = np.clip((ox[0] - x[0]) / X_STEP_M, 0.0, len(x) - 1.0)

@@ -29,8 +29,8 @@ import numpy as np
 from daemon.cycle.job import JobError
 from daemon.cycle.planner import PLANNING, Planner, PlanTicket, Reply
 from daemon.shared.product_model.survey import SurveyError, SurveyFit, fit_survey
+from daemon.shared.product_model.terrain import LAS_AXES
 
-LAS_AXES = ("EN", "NE")
 
 
 @dataclass(frozen=True)
@@ -67,11 +67,6 @@ class SurveyLoader:
         self.taken: list[SurveyTaken] = []
         # the survey being read: its request, ticket, planner, what the tick does with it, who waits
         self._asked: tuple[SurveyRequest, PlanTicket, Planner, Callable[[SurveyTaken], dict], Reply | None] | None = None
-
-    @property
-    def loading(self) -> str | None:
-        """The file of the survey being read, or None."""
-        return self._asked[0].file if self._asked is not None else None
 
     @property
     def current(self) -> SurveyTaken | None:

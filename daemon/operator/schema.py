@@ -26,6 +26,7 @@ from typing import Any
 
 from daemon.cycle.job import DIG_MODES, MIN_AHEAD_OF_FOOT_M, JobRequest
 from daemon.shared.cycle_settings import CycleSettings
+from daemon.shared.product_model.terrain import LAS_AXES
 from daemon.shared.geometry.frames import SITE_H_MAX_M, SITE_H_MIN_M, SITE_XY_LIMIT_M
 from daemon.shared.geometry.truck import TruckSpec
 from daemon.planning.soil import soil_names
@@ -129,7 +130,6 @@ MAX_INT_DIGITS = 20
 ESTOP_REASON_MAX_CHARS = 200
 SURVEY_FILE_MAX_CHARS = 4096  # a path on the machine's computer (PATH_MAX)
 SURVEY_NAME_MAX_CHARS = 200
-LAS_AXES = ("EN", "NE")  # a LAS survey's x easting and y northing, or the other way round
 # What an e-stop's reason may not hold, since it is logged and shown on one line: control and
 # format characters, lone surrogates (not text), line and paragraph separators.
 _CONTROL_CATEGORIES = frozenset(("Cc", "Cf", "Cs", "Zl", "Zp"))

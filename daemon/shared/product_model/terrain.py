@@ -151,7 +151,7 @@ class TerrainGrid:
         if use_native and _native is not None:
             ni, nj = self.shape
             placed = np.array([pin.x_m, pin.y_m, pin.h_m, *ex, *ey, *ez], dtype=float)
-            least = _native.lowest_clearance(self.h_m, ni, nj, self.x0_m, self.y0_m, self.cell_m, placed,
+            least = _native.lowest_clearance(np.ascontiguousarray(self.h_m), ni, nj, self.x0_m, self.y0_m, self.cell_m, placed,
                                              np.ascontiguousarray(x_m, dtype=float), np.ascontiguousarray(y_m, dtype=float),
                                              np.ascontiguousarray(z_m, dtype=float))
             return None if math.isnan(least) else least
@@ -411,6 +411,10 @@ def _split_finite(s: np.ndarray, h: np.ndarray) -> list[tuple[np.ndarray, np.nda
     return pieces
 
 
+# A LAS file's x and y: easting and northing (as GIS tools and drones write them), or the other way round.
+LAS_AXES = ("EN", "NE")
+
+
 def read_las_points(path: str | Path, axes: str = "EN", classes=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The points of a LAS/LAZ file (laspy; LAZ needs lazrs or laszip installed) as site X
     (northing), Y (easting) and H [m], float64. axes: "EN" when the file's x is easting and y
@@ -419,8 +423,8 @@ def read_las_points(path: str | Path, axes: str = "EN", classes=None) -> tuple[n
     cannot read."""
     import laspy
 
-    if axes.upper() not in ("EN", "NE"):
-        raise ProductModelError(f"axes must be 'EN' or 'NE', got {axes!r}")
+    if axes.upper() not in LAS_AXES:
+        raise ProductModelError(f"axes must be one of {', '.join(LAS_AXES)}, got {axes!r}")
     try:
         las = laspy.read(str(path))
     except Exception as exc:  # laspy raises its own errors and OSError
