@@ -46,6 +46,7 @@ CYCLE_ERROR_CODES = {
     "SURVEY_OUTSIDE_SITE": schema.E_INVALID,
     "SURVEY_NO_OVERLAP": schema.E_INVALID,
     "SURVEY_LAYOUT": schema.E_INVALID,
+    "SURVEY_TOO_LARGE": schema.E_INVALID,
     "SURVEY_OUTSIDE_DIR": schema.E_INVALID,  # a file that is not in the daemon's survey directory
     "NO_SURVEY_DIR": schema.E_STATE,  # a daemon without a survey directory
 }

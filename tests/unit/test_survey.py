@@ -117,6 +117,15 @@ def test_a_survey_that_cannot_replace_the_terrain_is_refused_with_its_code(tmp_p
     write_landxml(tmp_path / "tin.xml", [tin], 9, date_iso="2026-12-18", time_iso="10:00:00")
     fit = fit_survey(tmp_path / "tin.xml", grid, zone=9)
     assert fit.kind == "TIN" and 0 < fit.cells < 80 * 60 and np.nanmax(np.abs(fit.h_m - 25.0)) < 1e-9
+    # a file over the bound is not read at all (a sparse file: nothing written to the disk)
+    from daemon.shared.product_model.survey import SURVEY_MAX_BYTES
+
+    with open(tmp_path / "huge.las", "wb") as fh:
+        fh.truncate(SURVEY_MAX_BYTES + 1)
+    assert code(tmp_path / "huge.las") == "SURVEY_TOO_LARGE"
+    with open(tmp_path / "huge.las", "r+b") as fh:
+        fh.truncate(SURVEY_MAX_BYTES)
+    assert code(tmp_path / "huge.las") == "SURVEY_UNREADABLE"  # at the bound: read, and found to be no LAS file
 
 
 def _cycle(planner) -> WorkCycle:

@@ -19,7 +19,8 @@ Refusals are `SurveyError`s with a code a client can branch on: ``SURVEY_MISSING
 file), ``SURVEY_UNREADABLE`` (not a survey this reads: suffix, format, no points),
 ``SURVEY_OUTSIDE_SITE`` (coordinates no site of the zone has: beyond the plane rectangular
 frame's bounds, or another zone), ``SURVEY_NO_OVERLAP`` (on the site, but no cell of the
-machine's grid under it), ``SURVEY_LAYOUT`` (a grid file of another layout). Pure: numpy and
+machine's grid under it), ``SURVEY_LAYOUT`` (a grid file of another layout),
+``SURVEY_TOO_LARGE`` (a file over `SURVEY_MAX_BYTES`). Pure: numpy and
 scipy, the file read and nothing written; no clock.
 """
 
@@ -36,6 +37,10 @@ from daemon.shared.product_model import DesignFileError
 from daemon.shared.product_model.terrain import TerrainGrid, read_las_points
 
 SURVEY_SUFFIXES = (".las", ".laz", ".xml", ".npz")
+# The largest survey file read: about 17 million LAS points (30 bytes each), read whole into
+# memory on the planner's thread in a few seconds; plans wait behind it, so a larger file is
+# refused rather than read (thin it, or crop it to the work's area, first).
+SURVEY_MAX_BYTES = 512 * 1024 * 1024
 # A cell with no point of its own takes the nearest cell with one within this distance [m].
 FILL_M = 0.3
 
@@ -121,6 +126,10 @@ def fit_survey(path: str | Path, layout: TerrainGrid, zone: int | None = None, l
     if suffix not in SURVEY_SUFFIXES:
         raise SurveyError("SURVEY_UNREADABLE", f"{path}: not a survey file by its suffix {suffix!r} "
                           f"(expected {', '.join(SURVEY_SUFFIXES)})")
+    size = path.stat().st_size
+    if size > SURVEY_MAX_BYTES:
+        raise SurveyError("SURVEY_TOO_LARGE", f"{path}: {size / 2**20:.0f} MiB, more than the {SURVEY_MAX_BYTES / 2**20:.0f} MiB "
+                          "a survey may have (plans wait while it is read): thin it or crop it to the work's area")
     name = name or path.name
     try:
         if suffix in (".las", ".laz"):
