@@ -1014,6 +1014,10 @@ static PyObject *core_run(Core *c, PyObject *args)
     int i, synced = 0;
     if (!PyArg_ParseTuple(args, "On", &commands, &n))
         return NULL;
+    if (c->plant == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "sim._native.Core: not made from a plant");
+        return NULL;
+    }
     if (n <= 0)
         Py_RETURN_NONE;
     for (i = 0; i < N_AXES; i++)
