@@ -1,4 +1,4 @@
-"""Every pattern on both machine classes and three designs at an angle to the machine (issue 25): 80 s lockstep jobs, each a process of its own, as many at once as there are cores; a start no pass plans from is run again from the start the refusal proposes."""
+"""Every pattern on both machine classes and three designs at an angle to the machine (issue 25): short lockstep jobs (a 2 m stretch of the dig line each, run until they end), each a process of its own, as many at once as there are cores; a start no pass plans from is run again from the start the refusal proposes. Prints BENCHMARKS.md's table of them too."""
 
 from __future__ import annotations
 
@@ -24,7 +24,10 @@ DESIGNS = {
     "cut slope 1:1.5 at 20 deg": (20.0, ((1.0, 0.0), (1.9, 0.0), (2.5, 1.2), (3.0, 1.2), (4.8, 0.0), (9.0, 0.0)), 4.0),
 }
 MACHINES = {"20 t": ("machine.toml", "demo-job.toml"), "13 t": ("machine-13t.toml", "demo-job-13t.toml")}
-DURATION_S = 80.0
+# Each job takes this long a stretch of the dig line down to the design, centred on its start
+# (the job's `extent_m`): a short job, that ends within DURATION_S.
+EXTENT_M = 2.0
+DURATION_S = 300.0
 # A point of the true front counts as in the ground outside the excavation when it is deeper
 # than this below the machine's terrain (the grid's cells, the estimate against the truth).
 TOLERANCE_M = 0.05
@@ -48,6 +51,7 @@ def _write_case(out: Path, machine: str, design: str, mode: str, start: tuple[fl
     text = re.sub(r'(?m)^mode = ".*?"', f'mode = "{mode}"', text)
     text = re.sub(r"(?m)^start_x_m = [-0-9.]+", f"start_x_m = {start[0]:.3f}", text)
     text = re.sub(r"(?m)^start_y_m = [-0-9.]+", f"start_y_m = {start[1]:.3f}", text)
+    text = re.sub(r"(?m)^(advance = .*)$", rf"\1\nextent_m = {EXTENT_M:g}", text)
     job = out / "job.toml"
     job.write_text(text)
     return job
@@ -83,7 +87,8 @@ def _case(machine: str, design: str, mode: str) -> dict:
             start = (float(found.group(1)), float(found.group(2)))
             continue
         break
-    out.update(state=s["state"], reason=(s.get("reason") or "")[:160], cycles=s["cycles"], m3=s["volume_m3"],
+    out.update(state=s["state"], reason=s.get("reason") or "", cycles=s["cycles"], m3=s["volume_m3"],
+               remaining_m3=s["remaining_m3"], sim_s=s["sim_seconds"],
                spilled_m3=spilled, overdig_cm=100.0 * (s["overdig_bucket_m"] or 0.0),
                m3_per_h=s["m3_per_h"] or 0.0,
                grade_rms_cm=100.0 * s["grade_rms_m"] if s.get("grade_rms_m") is not None else float("nan"),

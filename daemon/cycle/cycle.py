@@ -247,7 +247,12 @@ class WorkCycle:
         def work():
             plan, dig_swing, start_x = self._plan_dig(state, job, job.depth_m)
             pose = state.pose
-            region = self.site.region_from(pose.x_m, pose.y_m, (pose.heading_rad - dig_swing) % (2 * math.pi), self.starts.reach_m)
+            window = None
+            if job.extent_m is not None:  # the job's stretch of the line, centred on the start point
+                u = math.hypot(job.x_m - pose.x_m, job.y_m - pose.y_m)
+                window = (u - 0.5 * job.extent_m, u + 0.5 * job.extent_m)
+            region = self.site.region_from(pose.x_m, pose.y_m, (pose.heading_rad - dig_swing) % (2 * math.pi),
+                                           self.starts.reach_m, window)
             return plan, dig_swing, start_x, region, self.arc.make(state, state.joints["swing"].angle_rad, dig_swing, plan)
 
         return self.asker.ask("select_pattern", work, lambda ticket: self._selected(state, job, *ticket.result()),

@@ -3,9 +3,10 @@
 `JobRequest`: the excavation pattern (an operation mode of seed Fig. 4), the excavation start
 point in the site frame (X northing, Y easting, H; H may be left to the terrain), the depth
 (None: the soil class's approximate depth, seed 3.7(1)), the soil class (seed Table 2), an
-optional tip angle, and whether the system may go on to the next start point along the design
-by itself (``advance``, off unless asked). The truck (`daemon.shared.geometry.truck.TruckSpec`) and
-the unloading speed (the ``[cycle]`` table's `unload_speed`) are declared where their owners
+optional tip angle, whether the system may go on to the next start point along the design
+by itself (``advance``, off unless asked), and the length of the dig line the job takes
+(``extent_m``, centred on the start point; all the design within reach unless given). The
+truck (`daemon.shared.geometry.truck.TruckSpec`) and the unloading speed (the ``[cycle]`` table's `unload_speed`) are declared where their owners
 keep them. Each figure's unit and bounds are declared once, on its field; the job file, the
 operator schema and the work cycle read them from there.
 
@@ -86,6 +87,11 @@ class JobRequest:
     # the planner's range of the bucket tip angle (seed 3.8)
     tip_angle_rad: float | None = setting(None, unit="rad", doc="bucket tip angle", ge=TIP_ANGLE_MIN_RAD, le=TIP_ANGLE_MAX_RAD)
     advance: bool = setting(False, doc="the operator allows the system to go on along the design")
+    # The job's stretch of the dig line: the region is the design along it this long, centred
+    # on the start point, instead of all the design within reach (a short job, one stretch of
+    # a long cut at a time).
+    extent_m: float | None = setting(None, unit="m", doc="the length of the dig line the job takes down to the design, "
+                                     "centred on the start point (None: all the design within reach)", ge=0.5, le=30.0)
 
     def __post_init__(self) -> None:
         check_request(self)
@@ -104,6 +110,8 @@ class _JobTable:
     soil: str = like(JobRequest, "soil")
     advance: bool = setting(True, doc="go on to the next start point along the design until the region reaches it")
     unload_speed: float = like(CycleSettings, "unload_speed", 1.0, doc="unloading speed, share of the planned dump rate")
+    extent_m: float = like(JobRequest, "extent_m", math.nan, doc="the length of the dig line the job takes down to the design, "
+                           "centred on the start point (absent: all the design within reach)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -130,7 +138,7 @@ def load_job_file(path: Path | str) -> JobFile:
     raw = load_schema(_JobFile, read_toml(path), str(path))
     j = raw.job
     job = JobRequest(j.mode, j.start_x_m, j.start_y_m, None, None if math.isnan(j.depth_m) else j.depth_m, j.soil,
-                     None, j.advance)
+                     None, j.advance, None if math.isnan(j.extent_m) else j.extent_m)
 
     def resolve(p: str) -> Path:
         q = Path(p)

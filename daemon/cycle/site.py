@@ -92,17 +92,21 @@ class SiteModel:
         self.region, self._region_block = found
         return self.region
 
-    def region_from(self, x0_m: float, y0_m: float, azimuth_rad: float, reach_m: float) -> tuple[Region, Any]:
+    def region_from(self, x0_m: float, y0_m: float, azimuth_rad: float, reach_m: float,
+                    window_m: tuple[float, float] | None = None) -> tuple[Region, Any]:
         """`set_region`'s region and its cells, worked out without setting them (the planner
-        does it: the region's mask over the grid takes milliseconds)."""
-        s = np.arange(0.0, reach_m + 2.0, SECTION_STEP_M)
+        does it: the region's mask over the grid takes milliseconds). `window_m`: the stretch
+        of the line (from, to; m from the swing centre) the region is kept within (a job's
+        `extent_m`)."""
+        lo, hi = (0.0, reach_m + 2.0) if window_m is None else (max(0.0, window_m[0]), min(reach_m + 2.0, window_m[1]))
+        s = np.arange(lo, hi, SECTION_STEP_M)
         c, si = math.cos(azimuth_rad), math.sin(azimuth_rad)
         h = self.design.heights_at(x0_m + s * c, y0_m + s * si)
         inside = np.isfinite(h)
         if inside.any():
             s0, s1 = float(s[inside][0]), float(s[inside][-1])
         else:
-            s0, s1 = 0.0, reach_m
+            s0, s1 = (0.0, reach_m) if window_m is None else (lo, hi)
         region = Region(x0_m, y0_m, azimuth_rad, s0, s1, self.half_width_m)
         return region, self._block_of(region)
 
@@ -166,14 +170,20 @@ class SiteModel:
         return sec.terrain, sec.design
 
     def excess_along(self, frame: frames.BodyFrame, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """Body x samples along the boom plane inside the design, from where the machine's
-        front ends out to its reach (`reach_m`, from the boom foot pin), and the terrain's
-        height above the design there (m; negative: below)."""
+        """Body x samples along the boom plane inside the design (and the region, when one is
+        set), from where the machine's front ends out to its reach (`reach_m`, from the boom
+        foot pin), and the terrain's height above the design there (m; negative: below)."""
         x = np.arange(MIN_AHEAD_OF_FOOT_M, reach_m, SECTION_STEP_M)
         pts = frame.to_site_array(np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]))
         t = self.terrain.heights_at(pts[:, 0], pts[:, 1])
         d = self.design.heights_at(pts[:, 0], pts[:, 1])
         ok = np.isfinite(t) & np.isfinite(d)
+        r = self.region
+        if r is not None:
+            # within the region's stretch of the line (a sample step of slack: the region's
+            # ends are samples of the design along the line, these are others)
+            s = (pts[:, 0] - r.x0_m) * math.cos(r.azimuth_rad) + (pts[:, 1] - r.y0_m) * math.sin(r.azimuth_rad)
+            ok &= (s >= r.s0_m - SECTION_STEP_M) & (s <= r.s1_m + SECTION_STEP_M)
         return x[ok], (t - d)[ok]
 
     def start_candidates(self, frame: frames.BodyFrame, min_cut_m: float, reach_m: float, limit: int = 8,
