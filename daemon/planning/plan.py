@@ -228,8 +228,9 @@ def plan_pass(mode: str, start, depth: float | None, soil=None, terrain: Polylin
     """Plan one pass of `mode` (one of `MODES`) in the body frame.
 
     start: X, or (X, Z); X alone lies on the terrain. depth: m below the terrain at the start
-    (excavating modes; None: the soil's approximate depth, 3.7(1)); for shaping without a
-    design, the depth of the default section; for loading, the truck body's depth (the truck
+    (excavating modes; None: the soil's approximate depth, 3.7(1)); for shaping along a
+    design, the most a pass takes below the terrain (None: the soil's approximate depth; the
+    design is shaped a layer at a time), without one, the depth of the default section; for loading, the truck body's depth (the truck
     stands at X). soil: a Table 2 class name or a K_d value (default relatively-easy).
     terrain: the present terrain (default flat ground under the tracks); design: the design
     line, never planned below. machine: the settings (geometry and joints).
@@ -276,8 +277,14 @@ def plan_pass(mode: str, start, depth: float | None, soil=None, terrain: Polylin
         info.update(tip_angle_rad=alpha, pull_m=dig.pull_m, radius_scale=dig.radius_scale,
                     limited_by_design=dig.limited_by_design)
     elif mode in SHAPING_MODES:
-        d = 0.0 if depth is None else float(depth)
-        result = plan_shaping(mode, x_s, z_s, d, terrain, design, geometry, joints, target, spacing_m)
+        if design is not None:
+            # the design is shaped a layer at a time: at most the depth (the soil's
+            # approximate depth unless given) below the terrain
+            d = soils.approximate_depth_m(cls, geometry, kd) if depth is None else float(depth)
+            layer = d
+        else:
+            d, layer = (0.0 if depth is None else float(depth)), None
+        result = plan_shaping(mode, x_s, z_s, d, terrain, design, geometry, joints, target, spacing_m, layer)
         design = result.design
         x0, z0, p0 = result.path.start
         b = PathBuilder()

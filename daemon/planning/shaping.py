@@ -143,9 +143,23 @@ def clear_tip_angles(x, z, alpha, design: Polyline, geometry, step_rad: float = 
     return alpha
 
 
+def _layer_line(xs: np.ndarray, design: Polyline, terrain: Polyline, layer_m: float | None) -> Polyline:
+    """The line a shaping pass's tip follows over `xs` (descending): the design, raised where
+    the terrain stands more than `layer_m` above it to that far below the terrain (a layer at
+    a time down to the design, never a pass buried in the whole depth of the soil above it)."""
+    if layer_m is None:
+        return design
+    x = np.union1d(xs, terrain.vertices_between(float(xs.min()), float(xs.max())))
+    z = np.maximum(design.z_at(x), terrain.z_at(x) - layer_m)
+    return Polyline(x, z, f"{design.name}, {layer_m:.2f} m below the terrain at most")
+
+
 def plan_shaping(mode: str, x_start_m: float, z_start_m: float, depth_m: float, terrain: Polyline,
                  design: Polyline | None, geometry, joints, target_area_m2: float,
-                 spacing_m: float = SAMPLE_SPACING_M) -> ShapingResult:
+                 spacing_m: float = SAMPLE_SPACING_M, layer_m: float | None = None) -> ShapingResult:
+    """The shaping pass from the start x (module docstring). `depth_m`: the default section's
+    depth when there is no design; `layer_m`: the most the pass takes below the terrain (None:
+    down to the design wherever it goes)."""
     if mode not in SHAPING_MODES:
         raise PlanningError(f"unknown shaping mode {mode!r} (known: {', '.join(SHAPING_MODES)})")
     if design is None:
@@ -171,7 +185,8 @@ def plan_shaping(mode: str, x_start_m: float, z_start_m: float, depth_m: float, 
     # Tip positions along the design, its vertices included so that corners are exact.
     n = max(2, int(math.ceil(run_max / spacing_m)) + 1)
     xs = np.union1d(np.linspace(x0 - run_max, x0, n), design.vertices_between(x0 - run_max, x0))[::-1]
-    zs = design.z_at(xs)
+    guide = _layer_line(xs, design, terrain, layer_m)
+    zs = guide.z_at(xs)
     # Bucket full: stop where the swept area reaches one load.
     depth = np.maximum(0.0, terrain.z_at(xs) - zs)
     area = np.concatenate([[0.0], np.cumsum(0.5 * (depth[1:] + depth[:-1]) * -np.diff(xs))])
@@ -181,8 +196,10 @@ def plan_shaping(mode: str, x_start_m: float, z_start_m: float, depth_m: float, 
         x_end = xs[k - 1] + f * (xs[k] - xs[k - 1])
         keep = xs > x_end + 1e-9
         xs = np.concatenate([xs[keep], [x_end]])
-        zs = design.z_at(xs)
-    alpha = clear_tip_angles(xs, zs, bottom_tip_angles(xs, zs, design, geometry), design, geometry)
+        zs = guide.z_at(xs)
+    # the bottom plate along the line the tip follows (the design, or the layer above it), the
+    # whole bucket on or above the design
+    alpha = clear_tip_angles(xs, zs, bottom_tip_angles(xs, zs, guide, geometry), design, geometry)
     phi = kin.phi_for_tip_angle(alpha)
     x, z, phi = insert_pivots(xs, zs, phi)
     phi = shape.clip_attitude(x, z, phi, geometry, joints)

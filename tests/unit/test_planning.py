@@ -464,6 +464,29 @@ def test_shaping_keeps_the_bucket_bottom_parallel_to_the_slope(mode, start, desi
     assert checked > 30
 
 
+def test_shaping_takes_a_layer_at_a_time_where_the_soil_stands_deep_over_the_design():
+    """Issue 25: a cut-slope pass on a slope with up to 1.5 m of soil over it went along the
+    design buried in all of it (stalled, and held fast lifting out on the way to the truck).
+    It goes at most its depth below the terrain, on the design where the soil over it is
+    thinner than that, the whole bucket never below the design; without a depth, the soil's
+    approximate depth is the layer."""
+    terrain = Polyline.flat(GROUND)
+    for depth in (0.4, None):
+        plan = plan_pass("cut-slope", 6.6, depth, None, terrain, LONG_CUT, MACHINE)
+        layer = plan.request.depth_m
+        if depth is None:
+            assert layer == pytest.approx(soil.approximate_depth_m(soil.soil_class("relatively-easy"), G))
+        shaped = indices(plan, "shaping")
+        x, z = plan.path.x_m[shaped], plan.path.z_m[shaped]
+        d = LONG_CUT.z_at(x)
+        assert np.all(z >= d - 1e-9) and np.all(z >= GROUND - layer - 1e-9)
+        on_design = np.abs(z - d) < 1e-9
+        assert on_design.any() and (~on_design).any()  # the thin soil near the start to the design, then a layer
+        assert np.all(z[~on_design] == pytest.approx(GROUND - layer, abs=1e-9))
+        p = plan.path
+        assert lowest_clearance(p.x_m, p.z_m, p.phi_rad, LONG_CUT.z_at, G).min() >= -1e-6
+
+
 @pytest.mark.parametrize("case_id", ["cut-slope", "embankment-slope"])
 def test_shaping_does_not_cut_into_the_design_at_inflection_points(case_id):
     plan = planned(case_id)
