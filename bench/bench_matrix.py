@@ -1,4 +1,4 @@
-"""Every pattern on both machine classes and three designs at an angle to the machine (issue 25): short lockstep jobs (a 2 m stretch of the dig line each, run until they end), each a process of its own, as many at once as there are cores; a start no pass plans from is run again from the start the refusal proposes. Prints BENCHMARKS.md's table of them too."""
+"""Every pattern on both machine classes and three designs at an angle to the machine (issue 25): short lockstep jobs (a 2 m stretch of the dig line each, run until they end), each a process of its own, as many at once as there are cores; a start no pass plans from is run again from the start the refusal proposes. `python -m bench.bench_matrix` prints BENCHMARKS.md's table of them too."""
 
 from __future__ import annotations
 
@@ -97,39 +97,125 @@ def _case(machine: str, design: str, mode: str) -> dict:
     return out
 
 
-def run(quick: bool) -> list[Figure]:
+OVERDIG_BOUND_M = 0.03  # issue 25: no whole-bucket over-dig beyond 3 cm of the design
+REACHED = "the region reached the design"
+LEFT_WHERE = re.compile(r"\(([0-9.]+) m3 remain above the design\): x=[0-9.]+ m: (.*?); the soil left is up to "
+                        r"([0-9.]+) m above the design, deepest at X=([-0-9.]+) Y=([-0-9.]+)")
+KIND_THERE = re.compile(r"the design at the start (x=[0-9.]+ m) is (an? [a-z ]+?) \(")
+
+
+def refused_at_select(r: dict) -> bool:
+    """The case's pattern was refused at select (even from the proposed start): no job ran."""
+    return r["state"] == "failed" and r["cycles"] == 0
+
+
+def ending(r: dict) -> str | None:
+    """How a job that ran ended, in a few words: done with the region down to the design, or
+    done with the soil left (how much, where and why no pass takes it); None when it did not
+    end so (it failed, or was still working at DURATION_S)."""
+    if r["state"] != "done":
+        return None
+    if r["reason"].startswith(REACHED):
+        return "done"
+    found = LEFT_WHERE.search(r["reason"])
+    if found is None:
+        return None
+    why = found.group(2).split(": ")[-1] if "pass refused" in found.group(2) else found.group(2)
+    other = KIND_THERE.search(why)
+    why = f"the next start, {other.group(1)}, is on {other.group(2)}" if other else why.split("; ")[0].split(" (")[0]
+    return (f"done, {float(found.group(1)):.2f} m3 left, up to {float(found.group(3)):.2f} m above the design at "
+            f"X={found.group(4)} Y={found.group(5)}: {why}")
+
+
+def cases(quick: bool = False) -> list[tuple[str, str, str]]:
     from daemon.cycle.job import DIG_MODES
 
     machines = list(MACHINES)[:1] if quick else list(MACHINES)
     designs = list(DESIGNS)[:1] if quick else list(DESIGNS)
     modes = DIG_MODES[:2] if quick else DIG_MODES
-    cases = [(m, d, mode) for m in machines for d in designs for mode in modes]
+    return [(m, d, mode) for m in machines for d in designs for mode in modes]
+
+
+def run_cases(todo: list[tuple[str, str, str]], workers: int) -> list[dict]:
+    """`_case` of each, `workers` processes at once, in the order given."""
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(_case, *zip(*todo)))
+
+
+def table(results: list[dict]) -> list[str]:
+    """BENCHMARKS.md's table of the cases, a markdown line each."""
+    lines = ["| machine | design | pattern | select | job (cycles, simulated s: how it ended) | cycle mean (s) | m3 moved "
+             "| m3/h | m3 spilled | grade RMS (cm) | front nearest the ground outside the cut (cm; negative: above) "
+             "| over-dig, whole bucket (cm) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        head = f"| {r['machine']} | {r['design']} | {r['mode']} |"
+        if refused_at_select(r):
+            why = r["reason"].split("; ")[0].split(": ")[-1]
+            lines.append(f"{head} refused: {why[:90]} | - | - | - | - | - | - | - | - |")
+            continue
+        select = f"refused; proposal {r['proposed_moved_m']:g} m away taken" if "refused" in r else "taken"
+        how = ending(r) or f"{r['state']}: {r['reason'][:90]}"
+        lines.append(f"{head} {select} | {r['cycles']}, {r['sim_s']:.0f} s: {how} | {r['mean_cycle_s']:.1f} | {r['m3']:.2f} "
+                     f"| {r['m3_per_h']:.0f} | {r['spilled_m3']:.2f} | {r['grade_rms_cm']:.1f} | {r['below_ground_cm']:.1f} "
+                     f"| {r['overdig_cm']:.1f} |")
+    return lines
+
+
+def run(quick: bool) -> list[Figure]:
+    return figures(*measure(quick))
+
+
+def measure(quick: bool) -> tuple[list[dict], float]:
+    """Every case (`cases`), as many at once as there are cores, and the wall time (s)."""
+    todo = cases(quick)
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        results = list(pool.map(_case, *zip(*cases)))
-    wall_s = time.perf_counter() - t0
+    results = run_cases(todo, os.cpu_count() or 1)
+    return results, time.perf_counter() - t0
+
+
+def figures(results: list[dict], wall_s: float) -> list[Figure]:
+    todo = results
     figures: list[Figure] = []
-    worst_below = -math.inf
+    worst_below = worst_overdig = -math.inf
     for r in results:
         name = f"{r['machine']}, {r['design']}, {r['mode']}"
         if "refused" in r:
             figures.append(Figure(f"{name}: refused at select, rerun from the proposed start", r["proposed_moved_m"], "m away"))
+        if refused_at_select(r):
+            continue
         figures += [
-            Figure(f"{name}: cycles ({r['state']}{': ' + r['reason'][:70] if r['state'] == 'failed' else ''})", r["cycles"], ""),
+            Figure(f"{name}: cycles ({ending(r) or r['state'] + ': ' + r['reason'][:70]})", r["cycles"], ""),
+            Figure("  simulated time to its end", r["sim_s"], "s", f"< {DURATION_S:g} s"),
             Figure("  cycle time, mean", r["mean_cycle_s"], "s"),
             Figure("  moved (the machine's measure)", r["m3"], "m3"),
+            Figure("  left above the design in the region (the machine's measure)", r["remaining_m3"], "m3"),
             Figure("  productivity", r["m3_per_h"], "m3/h"),
             Figure("  grade RMS against the design in the region (the simulator's terrain)", r["grade_rms_cm"], "cm"),
             Figure("  spilled (the simulator's ledger)", r["spilled_m3"], "m3"),
             Figure("  the front below the terrain outside the excavation, deepest", r["below_ground_cm"], "cm",
                    f"<= {100 * TOLERANCE_M:g} cm"),
-            Figure("  over-dig max, the true whole bucket", r["overdig_cm"], "cm", "<= 3 cm"),
+            Figure("  over-dig max, the true whole bucket", r["overdig_cm"], "cm", f"<= {100 * OVERDIG_BOUND_M:g} cm"),
         ]
         if math.isfinite(r["below_ground_cm"]):
             worst_below = max(worst_below, r["below_ground_cm"])
+        worst_overdig = max(worst_overdig, r["overdig_cm"])
     figures += [
-        Figure(f"all {len(cases)} cases: the front below the terrain outside the excavation, deepest", worst_below, "cm",
+        Figure(f"all {len(todo)} cases: the front below the terrain outside the excavation, deepest", worst_below, "cm",
                f"<= {100 * TOLERANCE_M:g} cm"),
+        Figure("  over-dig max, the true whole bucket", worst_overdig, "cm", f"<= {100 * OVERDIG_BOUND_M:g} cm"),
+        Figure("  jobs ended as they should (done, or done saying where the soil left is and why)",
+               sum(ending(r) is not None for r in results if not refused_at_select(r)), "",
+               f"{sum(not refused_at_select(r) for r in results)}"),
         Figure(f"  wall time, {os.cpu_count() or 1} at once", wall_s, "s"),
     ]
     return figures
+
+
+if __name__ == "__main__":  # `python -m bench.bench_matrix [--quick]`: BENCHMARKS.md's table, then the figures
+    import sys
+
+    done, wall = measure("--quick" in sys.argv[1:])
+    print("\n".join(table(done)))
+    for figure in figures(done, wall):
+        print(figure.line())
