@@ -42,6 +42,7 @@ def test_six_phases_numbered_as_the_seed_with_table_1_roles():
     ({"depth_m": float("nan")}, "BAD_VALUE"),
     ({"x_m": float("inf")}, "BAD_VALUE"),
     ({"tip_angle_rad": 1.2}, "OUT_OF_RANGE"),  # beyond the planner's 10..50 deg (seed 3.8)
+    ({"extent_m": 0.1}, "OUT_OF_RANGE"),
 ])
 def test_a_bad_job_request_is_refused_with_a_stable_code(kwargs, code):
     args = {"mode": "trench", "x_m": 10.0, "y_m": 20.0, **kwargs}
@@ -253,6 +254,20 @@ def test_no_depth_change_once_the_pass_comes_up_out_of_its_cut(segment):
         cycle.set_depth(0.3)
     assert err.value.code == "BAD_PHASE" and "end_pass" in str(err.value)
     assert cycle.depth_m == 0.4  # refused: nothing changed
+
+
+def test_a_jobs_extent_keeps_its_region_and_its_next_starts_to_that_stretch_of_the_line():
+    site = _flat_site(0.5)
+    region = site.use_region(site.region_from(0.0, 5.0, 0.0, 9.88, (5.0, 7.0)))  # extent_m 2, centred 6 m out
+    assert region.s0_m == pytest.approx(5.0) and region.s1_m == pytest.approx(7.0, abs=0.06)
+    assert site.remaining_m3() == pytest.approx(2.0 * 1.0 * 0.5, rel=0.1)
+    frame = SimpleNamespace(to_site_array=lambda b: np.column_stack([b[:, 0], np.full(len(b), 5.0), b[:, 2]]))
+    cands = site.start_candidates(frame, 0.05, 9.88)
+    assert cands and all(4.95 <= x <= 7.05 for x, _ in cands)
+    site.terrain.h_m[45:75, :] = 9.52  # the stretch down to the design; the rest of the line is not
+    assert site.start_candidates(frame, 0.05, 9.88) == []
+    site.region = None
+    assert site.start_candidates(frame, 0.05, 9.88)  # the whole line has soil left
 
 
 def test_start_candidates_take_the_region_down_a_layer_at_a_time_from_the_far_side():
