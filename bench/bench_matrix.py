@@ -33,9 +33,11 @@ DURATION_S = 300.0
 TOLERANCE_M = 0.05
 
 
-def _write_case(out: Path, machine: str, design: str, mode: str, start: tuple[float, float] | None) -> Path:
+def _write_case(out: Path, machine: str, design: str, mode: str, start: tuple[float, float] | None,
+                extent_m: float | None = EXTENT_M) -> Path:
     """The job file of one case (and its design beside it): the machine's demo job with the
-    design, the mode and the start point replaced."""
+    design, the mode and the start point replaced, and the job's `extent_m` (None: the whole
+    design along the dig line)."""
     from daemon.shared.product_model import example
     from daemon.shared.settings import CONFIG_DIR
 
@@ -51,7 +53,8 @@ def _write_case(out: Path, machine: str, design: str, mode: str, start: tuple[fl
     text = re.sub(r'(?m)^mode = ".*?"', f'mode = "{mode}"', text)
     text = re.sub(r"(?m)^start_x_m = [-0-9.]+", f"start_x_m = {start[0]:.3f}", text)
     text = re.sub(r"(?m)^start_y_m = [-0-9.]+", f"start_y_m = {start[1]:.3f}", text)
-    text = re.sub(r"(?m)^(advance = .*)$", rf"\1\nextent_m = {EXTENT_M:g}", text)
+    if extent_m is not None:
+        text = re.sub(r"(?m)^(advance = .*)$", rf"\1\nextent_m = {extent_m:g}", text)
     job = out / "job.toml"
     job.write_text(text)
     return job

@@ -436,7 +436,7 @@ def test_a_way_to_the_truck_from_the_edge_of_the_reach_eases_the_bucket_for_the_
     the job goes on."""
     from bench.bench_matrix import _write_case
 
-    path = _write_case(tmp_path, "13 t", "floor 0.5 m at 330 deg", "trench", None)
+    path = _write_case(tmp_path, "13 t", "floor 0.5 m at 330 deg", "trench", None, extent_m=None)  # the whole floor
     sim = sim_config.load_file(CONFIG_DIR / "sim-13t.toml", list(sim_config.EXAMPLE_SITE_OVERRIDES))
     run = run_job_lockstep(load_file(CONFIG_DIR / "machine-13t.toml"), sim, path, duration_s=80.0)
     s = run.summary
