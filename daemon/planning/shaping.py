@@ -22,6 +22,12 @@ on the toe itself left the scoop to curl over it, 2.9-3.8 cm into the design). S
 design the three modes start on three different parts, and a floor pass stops at the foot of
 a wall instead of climbing it.
 
+Along a design the design is shaped a layer at a time (`layer_m`, the pass's depth): where the
+terrain stands more than that above the design, the tip follows a line that far below the
+terrain instead, the bottom plate along it and the whole bucket still on or above the design
+(a pass along the design under the whole depth of the soil stalled, and its bucket was held
+fast lifting out).
+
 The pass ends when the bucket is full (the swept area reaches one bucket load), after
 `SHAPING_RUN_M` of horizontal travel, where its part of the design ends (above), or where the
 design line ends; the bucket then curls over the design and the boom lifts it out, as in
