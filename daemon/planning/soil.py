@@ -9,8 +9,9 @@ and tip angle.
 The seed leaves the functions depth(K_d) and tip angle(K_d) "to be obtained in the future";
 the rules below are this project's engineering choices (docs/planning.md):
 
-- area of one pass in the boom plane: A = K_d * capacity / (width * SWELL_FACTOR), the bank
-  (in-situ) area that fills the bucket to K_d once loosened;
+- area of one pass in the boom plane: A = K_d * capacity / (width * swell), the bank
+  (in-situ) area that fills the bucket to K_d of its heaped capacity once loosened, with the
+  class's swell (loose / bank volume);
 - the shortest pass is the semicircle of Fig. 6 (left), depth d0 = sqrt(2 A / pi); each class
   digs at a fraction of d0 (1.0 for easy soil, less for harder soil so that the resistance
   drops, the horizontal pull making up the area);
@@ -26,9 +27,10 @@ from dataclasses import dataclass
 from daemon.planning.errors import PlanningError
 from daemon.shared.soil import TABLE_2
 
-# Loose volume / bank volume of dug earth: 1.2-1.3 for common soil; one figure for every class
-# keeps the table the only soil input (the operator's depth fine-tuning covers the rest).
-SWELL_FACTOR = 1.25
+# Loose volume / bank volume of dug earth per class: typical handbook values for the materials
+# Table 2 lists (the material tables of earthmoving handbooks: sand about 1.12, common earth
+# 1.25, damp clay and lightly blasted material 1.35, blasted rock 1.5-1.65) [E].
+_SWELL = {"easy": 1.12, "relatively-easy": 1.25, "slightly-difficult": 1.35, "difficult": 1.55}
 
 # Tip angle change per unit of depth fraction (d / d0) when the operator fine-tunes the depth.
 TIP_ANGLE_PER_DEPTH_FRACTION_RAD = math.radians(24.0)
@@ -45,6 +47,7 @@ class SoilClass:
     kd_max: float
     depth_fraction: float  # of the semicircle depth d0 (project's choice)
     tip_angle_rad: float  # at that depth (project's choice)
+    swell: float  # loose / bank volume [E]
 
     @property
     def kd(self) -> float:
@@ -67,7 +70,8 @@ _DEPTH_AND_TIP_ANGLE = {
 }
 
 SOIL_CLASSES: tuple[SoilClass, ...] = tuple(
-    SoilClass(c.name, c.severity, c.soils, c.kd_min, c.kd_max, *_DEPTH_AND_TIP_ANGLE[c.name]) for c in TABLE_2
+    SoilClass(c.name, c.severity, c.soils, c.kd_min, c.kd_max, *_DEPTH_AND_TIP_ANGLE[c.name], _SWELL[c.name])
+    for c in TABLE_2
 )
 
 DEFAULT_SOIL = "relatively-easy"
@@ -123,9 +127,10 @@ def soil_class(spec: str | float | SoilClass | None) -> SoilClass:
 
 
 def pass_area_m2(soil: SoilClass, geometry, kd: float | None = None) -> float:
-    """Area the pass sweeps in the boom plane (bank measure) for one bucket load."""
+    """Area the pass sweeps in the boom plane (bank measure) for one bucket load: K_d of
+    the heaped capacity, loose, over the bucket's width and the class's swell."""
     k = soil.kd if kd is None else kd
-    return k * geometry.bucket_capacity_m3 / (geometry.bucket_width_m * SWELL_FACTOR)
+    return k * geometry.bucket_capacity_m3 / (geometry.bucket_width_m * soil.swell)
 
 
 def semicircle_depth_m(area_m2: float) -> float:

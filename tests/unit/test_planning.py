@@ -120,7 +120,7 @@ def test_soil_sets_area_depth_and_tip_angle():
     easy = SOIL_CLASSES[0]
     # easy soil: the semicircle of Fig. 6 (left)
     assert depths[0] == pytest.approx(soil.semicircle_depth_m(areas[0]))
-    assert soil.pass_area_m2(easy, G) == pytest.approx(0.975 * 0.80 / (1.045 * soil.SWELL_FACTOR))
+    assert soil.pass_area_m2(easy, G) == pytest.approx(0.975 * 0.80 / (1.045 * 1.12))
     # tip angle: larger for soft soil than for harder (3.8), and it follows the depth
     angles = [soil.tip_angle_for_depth(c, d, G) for c, d in zip(SOIL_CLASSES, depths)]
     assert angles[0] > angles[1] > angles[2]
