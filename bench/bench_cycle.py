@@ -1,4 +1,4 @@
-"""Work cycle quality on the example job (lockstep, simulator truth): tracking, over-dig, grade, cycle time, m3/h."""
+"""Work cycle quality on the example job (lockstep, simulator truth): tracking, over-dig, grade, cycle time, m3/h, the passes' fill factor and the simulator's spill."""
 
 from __future__ import annotations
 
@@ -14,10 +14,16 @@ def run(quick: bool) -> list[Figure]:
     from daemon.shared.settings import CONFIG_DIR, load_file
     from sim import settings as sim_config
 
+    from bench.bench_cycle_seeds import PassLoads
+
     sim = sim_config.load_file(None, sim_config.EXAMPLE_SITE_OVERRIDES)
     duration = 60.0 if quick else 900.0  # the whole job: it ends when the region is done
-    run = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=duration)
+    loads = PassLoads()
+    run = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=duration, on_step=loads)
     s = run.summary
+    plant = run.lockstep.sim.plant
+    fills = [v * plant.soil.soil.swell / plant.geometry.bucket_capacity_m3 for v in loads.loads]
+    holding = sum(v for k, v in loads.spilled.items() if k in ("scooping", "lift"))
     phases = [e for e in run.cycle.events if e["event"] == "phase"]
     spans: dict[str, list[float]] = {}
     for a, b in zip(phases, phases[1:]):
@@ -41,6 +47,12 @@ def run(quick: bool) -> list[Figure]:
         Figure("tip tracking RMS, cutting", rms("cutting"), "cm"),
         Figure("tip tracking RMS, pull", rms("pull"), "cm"),
         Figure("tip tracking RMS, scooping", rms("scooping"), "cm"),
+        Figure("fill factor, mean of the passes (load at the pass's end, loose, over heaped)",
+               float(np.mean(fills)) if fills else float("nan"), "", "0.9-1.1"),
+        Figure("  passes filled 0.9-1.1", sum(0.9 <= f <= 1.1 for f in fills), ""),
+        Figure("  passes under half a bucket", sum(f < 0.5 for f in fills), ""),
+        Figure("soil spilled (simulator's ledger)", plant.ledger.spilled_m3, "m3", "<= 3 % of the moved"),
+        Figure("  of it while scooping and lifting", holding, "m3"),
         Figure("m3 moved / remaining above the design in the region", s["volume_m3"], "m3"),
         Figure("  remaining", s["remaining_m3"] if s["remaining_m3"] is not None else float("nan"), "m3"),
         Figure("over-dig max (true tip below the design, normal to it)", 100.0 * s["overdig_max_m"], "cm", "<= 3 cm"),
