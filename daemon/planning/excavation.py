@@ -44,7 +44,7 @@ Soil holding (3.3(1)), the part that differs between modes:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -85,14 +85,6 @@ AREA_TOLERANCE = 0.002
 AREA_ITERATIONS = 12
 MIN_DEPTH_M = 0.05
 SCOOP_OVERSAMPLING = 3
-# Pass sizing (`fit_depth`): layers down to the design evened out, each at most
-# LAYER_DEEPEST_SHARE of the asked depth (where the soil stands more than LAYER_TOLERANCE of a
-# pass above it); a pass whose row ahead holds a bucket load and less than SLIVER_SHARE of
-# another made shallower, to at most FIT_SHALLOWEST_SHARE of its depth, to take the row whole.
-LAYER_TOLERANCE = 0.05
-LAYER_DEEPEST_SHARE = 1.1
-SLIVER_SHARE = 0.6
-FIT_SHALLOWEST_SHARE = 0.6
 # Regeneration: the depth changes over BLEND_PER_DEPTH times the change, within these bounds.
 BLEND_PER_DEPTH = 6.0
 BLEND_MIN_M = 0.5
@@ -146,7 +138,6 @@ class ExcavationResult:
     radius_scale: float
     entry_phi_rad: float
     limited_by_design: bool = False  # the design ended the pull before a full bucket
-    depth_m: float = math.nan  # the depth the pass was planned for (`fit_depth`: not always the asked one)
 
 
 def reference_surface(terrain, x_start_m: float, z_start_m: float):
@@ -218,16 +209,13 @@ def entry_tip_angle(tip_angle_rad: float) -> float:
 
 
 def plan_excavation(spec: ExcavationSpec, terrain, design, geometry, joints, resume: Resume | None = None,
-                    spacing_m: float = SAMPLE_SPACING_M, fit: bool = False) -> ExcavationResult:
+                    spacing_m: float = SAMPLE_SPACING_M) -> ExcavationResult:
     """The pass's path (cutting/pull/scooping/lift, or blend/pull/... when resuming) with the
-    pull length that sweeps the target area (or the given pull). `fit`: a new pass whose pull
-    is solved is planned at `fit_depth` instead of the asked depth."""
+    pull length that sweeps the target area (or the given pull)."""
     if spec.mode not in EXCAVATION_MODES:
         raise PlanningError(f"unknown excavation mode {spec.mode!r} (known: {', '.join(EXCAVATION_MODES)})")
     if not spec.depth_m >= MIN_DEPTH_M:
         raise PlanningError(f"depth {spec.depth_m:g} m: must be at least {MIN_DEPTH_M:g} m")
-    if fit and resume is None and spec.pull_m is None and design is not None:
-        spec = replace(spec, depth_m=fit_depth(spec, terrain, design, geometry, joints, spacing_m))
     surface = reference_surface(terrain, spec.x_start_m, spec.z_start_m)
     ctx = _Context(spec, surface, terrain, design, geometry, joints, resume, spacing_m)
     done = resume.area_done_m2 if resume is not None else 0.0
@@ -270,52 +258,6 @@ def plan_excavation(spec: ExcavationSpec, terrain, design, geometry, joints, res
     # to dig: the trench's near end, the foot of a design slope); there the pass ends short of
     # a full bucket, and the plan says so.
     return _solve_pull(ctx, spec, target, done, path0, area0)
-
-
-def fit_depth(spec: ExcavationSpec, terrain, design, geometry, joints, spacing_m: float = SAMPLE_SPACING_M) -> float:
-    """The depth a new pass is planned at, from the asked one (`spec.depth_m`) and what is
-    left above the design (issue 26: full buckets, no slivers). The asked depth is the deepest
-    the soil lets the machine pull through (the operator's, or the soil class's, eased where a
-    pass stalled), so a pass goes deeper only a little:
-
-    - even layers: where the soil at the start stands e above the design, more than one pass
-      deep, the layers down to it are made equal, e / n with n the nearest whole number of
-      passes to e / depth that keeps each within `LAYER_DEEPEST_SHARE` of the asked depth, so
-      that the last layer over the design is not a thin one that only slivers can take;
-    - no slivers: where the row ahead (the soil down to the pass's depth, up to the design's
-      wall or slope ahead) holds one bucket load and less than `SLIVER_SHARE` of another, the
-      pass goes shallower (down to at most `FIT_SHALLOWEST_SHARE` of its depth) so that it
-      takes the row whole with one bucket load, instead of a full pass and a sliver.
-
-    Where the row cannot be measured at a depth (the reach, the joints), the depth before
-    that step is kept."""
-    asked = spec.depth_m
-    excess = spec.z_start_m - float(design.z_at(spec.x_start_m))
-    depth = asked
-    if excess > asked * (1.0 + LAYER_TOLERANCE):
-        n = max(1, round(excess / asked))
-        if excess / n > LAYER_DEEPEST_SHARE * asked:
-            n += 1
-        depth = excess / n
-    surface = reference_surface(terrain, spec.x_start_m, spec.z_start_m)
-
-    def row(d: float) -> float:
-        """The area the pass sweeps at depth d with its longest pull: the row ahead."""
-        ctx = _Context(replace(spec, depth_m=d), surface, terrain, design, geometry, joints, None, spacing_m)
-        return ctx.build(ctx.longest_pull(), 1.0)[1]
-
-    target = spec.target_area_m2
-    try:
-        here = row(depth)
-        if not target <= here <= target * (1.0 + SLIVER_SHARE):
-            return depth
-        shallowest = FIT_SHALLOWEST_SHARE * depth
-        low = row(shallowest)
-    except (PlanningError, kin.KinematicsError):
-        return depth
-    if low >= target:
-        return depth
-    return _solve(row, shallowest, depth, low, here, target)
 
 
 def _solve_pull(ctx, spec, target, done, path0, area0) -> ExcavationResult:
@@ -365,8 +307,7 @@ def _result(ctx, path: Path | None, pull_m: float, radius_scale: float, done_m2:
     # the constraints (tip raised over the floor, plate clear of the ground) can stretch the
     # sampling: sampled densely again, so that no step between two samples is one the joints
     # cannot follow
-    return ExcavationResult(ctx.settle(densify(ctx.add_lift(path))), done_m2 + dig_area, pull_m, radius_scale, ctx.entry_phi, limited,
-                            ctx.spec.depth_m)
+    return ExcavationResult(ctx.settle(densify(ctx.add_lift(path))), done_m2 + dig_area, pull_m, radius_scale, ctx.entry_phi, limited)
 
 
 def _solve(area, lo, hi, f_lo, f_hi, target) -> float:

@@ -263,7 +263,7 @@ def plan_pass(mode: str, start, depth: float | None, soil=None, terrain: Polylin
             )
         alpha = _tip_angle(tip_angle_rad, cls, d, geometry, kd)
         spec = ExcavationSpec(mode, x_s, z_s, d, alpha, target, pull_m)
-        dig = plan_excavation(spec, terrain, design, geometry, joints, spacing_m=spacing_m, fit=True)
+        dig = plan_excavation(spec, terrain, design, geometry, joints, spacing_m=spacing_m)
         # the approach ends in the attitude the cut starts with (the entry angle, raised where
         # the bottom plate must clear the ground behind the start)
         entry = kin.Pose(x_s, z_s, float(dig.path.phi_rad[0]))
@@ -274,7 +274,7 @@ def plan_pass(mode: str, start, depth: float | None, soil=None, terrain: Polylin
         path = b.build()
         area = dig.area_m2
         info.update(tip_angle_rad=alpha, pull_m=dig.pull_m, radius_scale=dig.radius_scale,
-                    limited_by_design=dig.limited_by_design, pass_depth_m=dig.depth_m)
+                    limited_by_design=dig.limited_by_design)
     elif mode in SHAPING_MODES:
         d = 0.0 if depth is None else float(depth)
         result = plan_shaping(mode, x_s, z_s, d, terrain, design, geometry, joints, target, spacing_m)

@@ -923,12 +923,7 @@ def test_a_pass_can_be_ended_anywhere_in_its_pull(case_id, fraction):
     plan = planned(case_id)
     a, b = plan.segments()[[n for n, _, _ in plan.segments()].index("pull")][1:]
     done = finish_here(plan, a + fraction * (b - a))
-    # it ends clear of the terrain: lifted there, or already there when the curled bucket rose
-    # over the wall behind it (the trench's pass, its layers evened out to 0.2 m, early in its pull)
-    end = done.path
-    clear = excavation._clear_height(float(end.x_m[-1]), float(end.phi_rad[-1]), plan.request.terrain,
-                                     plan.request.design, G)
-    assert end.segment[-1] == "lift" or end.z_m[-1] >= clear
+    assert done.path.segment[-1] == "lift"
     assert all(kin.within_limits(q, J) for q in done.q)
     if plan.request.design is not None:
         p = done.path
