@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import re
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
@@ -13,15 +15,43 @@ from bench import Figure
 SEEDS = tuple(range(1, 17))
 
 
-def _job(seed: int, duration_s: float) -> dict:
-    """One seed's job in a process of its own: its summary and the simulator's spill."""
+def write_job(out: Path, **job_keys) -> Path:
+    """The demo job with keys of its ``[job]`` table added or replaced (TOML values from
+    Python's: `auto_depth=True`, `depth_m=0.6`), its design and terrain the shipped ones,
+    written to `out`/job.toml."""
+    from daemon.shared.settings import CONFIG_DIR
+    from daemon.shared.settings_schema import toml_value
+
+    text = (CONFIG_DIR / "demo-job.toml").read_text()
+    for name in ("design", "terrain"):
+        text = re.sub(rf'(?m)^{name} = "(.*)"$', lambda m: f'{name} = "{CONFIG_DIR / m.group(1)}"', text)
+    for key, value in job_keys.items():
+        line = f"{key} = {toml_value(value)}"
+        text, n = re.subn(rf"(?m)^{key} = .*$", line, text)
+        if not n:
+            text = text.replace("[job]\n", f"[job]\n{line}\n", 1)
+    path = Path(out) / "job.toml"
+    path.write_text(text)
+    return path
+
+
+def _job(seed: int, duration_s: float, sim_overrides: tuple[str, ...] = (), job_keys: dict | None = None) -> dict:
+    """One seed's job in a process of its own: its summary, the simulator's spill, and how
+    often the automatic depth changed the depth. `sim_overrides`: of the simulator's file
+    (``soil.soil_class=difficult``); `job_keys`: of the demo job's ``[job]`` table."""
+    import tempfile
+
     from daemon.lockstep import run_job_lockstep
     from daemon.shared.settings import CONFIG_DIR, load_file
     from sim import settings as sim_config
 
-    sim = sim_config.load_file(None, [*sim_config.EXAMPLE_SITE_OVERRIDES, f"sim.seed={seed}"])
-    job = run_job_lockstep(load_file(), sim, CONFIG_DIR / "demo-job.toml", duration_s=duration_s)
-    return {**job.summary, "spilled_m3": job.lockstep.sim.plant.ledger.spilled_m3}
+    sim = sim_config.load_file(None, [*sim_config.EXAMPLE_SITE_OVERRIDES, f"sim.seed={seed}", *sim_overrides])
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_job(Path(tmp), **job_keys) if job_keys else CONFIG_DIR / "demo-job.toml"
+        job = run_job_lockstep(load_file(), sim, path, duration_s=duration_s)
+    changes = [e for e in job.cycle.events if e["event"] == "depth_changed"]
+    return {**job.summary, "spilled_m3": job.lockstep.sim.plant.ledger.spilled_m3,
+            "depth_changes": len(changes)}
 
 
 def run(quick: bool) -> list[Figure]:

@@ -414,6 +414,10 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "overdig_estimated_m": result.controller.overdig_max_m,
         "tracking": own["tracking"],
         "stalls": own["stalls"],
+        # the scripted operator's answers to stalled passes; the automatic depth's own are
+        # the depth_changed events
+        "depth_eased": script.depth_eased,
+        "passes_ended": script.passes_ended,
         "phase_median_s": own["phase_median_s"],
         "clock": own["clock"],
         "slowed_s": cycle.slowed_s,
@@ -421,5 +425,5 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "wall_seconds": result.wall_seconds,
         "realtime_factor": result.realtime_factor,
         "alarms": [f"{t:.2f} s {a}" for t, a in result.controller.alarms],
-        "events": [e for e in cycle.events if e["event"] in ("cycle_done", "job_done", "cycle_aborted", "pass_done")],
+        "events": [e for e in cycle.events if e["event"] in ("cycle_done", "job_done", "cycle_aborted", "pass_done", "depth_changed")],
     }

@@ -63,6 +63,7 @@ def _point(h_required: bool) -> Field:
 
 
 _DEPTH = _number(schema.DEPTH_MIN_M, schema.DEPTH_MAX_M)  # and no deeper than the machine digs
+_AUTO_DEPTH = {"auto_depth": Field("flag"), "depth_min_m": _DEPTH, "depth_max_m": _DEPTH}
 _BED = Field("object", keys={key: _field_range(TruckSpec, name) for key, name in schema.BED_FIELDS.items()},
              required=tuple(k for k in schema.BED_FIELDS if k not in schema.BED_OPTIONAL))
 
@@ -74,8 +75,8 @@ FIELDS.update({
     "select_pattern": Field("object", keys={
         "mode": Field("choice", choices=schema.MODES), "start": _point(h_required=False), "depth_m": _DEPTH,
         "soil": Field("choice", choices=schema.SOIL_CLASSES), "tip_angle_rad": _field_range(JobRequest, "tip_angle_rad"),
-        "advance": Field("flag")}, required=("mode", "start")),
-    "set_depth": Field("object", keys={"depth_m": _DEPTH}, required=("depth_m",)),
+        "advance": Field("flag"), **_AUTO_DEPTH}, required=("mode", "start")),
+    "set_depth": Field("object", keys={"depth_m": _DEPTH, **_AUTO_DEPTH}, required=("depth_m",)),
     "set_truck": Field("object", keys={"position": _point(h_required=True), "heading_rad": _field_range(TruckSpec, "heading_rad"),
                                        "bed": _BED}, required=("position", "heading_rad", "bed")),
     "set_unload_speed": Field("object", keys={"speed_pct": _number(schema.UNLOAD_SPEED_MIN_PCT, schema.UNLOAD_SPEED_MAX_PCT)},

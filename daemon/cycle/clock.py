@@ -5,7 +5,8 @@ bucket tip follow their references; it slows linearly from `cycle.slow_error_rad
 `slow_error_m` of the tip from the plan's tip) and stops at `cycle.stop_error_rad`
 (`stop_error_m`), so a pass through hard soil takes longer (the slowdown of seed 3.4(2), 3.6)
 instead of tripping the supervisor's tracking-error fault. `PlanClock` works out that speed
-(`speed`), keeps its account per moving phase (`run`, `report`) and says when a pass has
+(`speed`), keeps its account per moving phase (`run`, `report`) and of the pass under way in
+the excavate phase (`pass_speed`: the automatic depth's signal, `daemon.cycle.depth`), and says when a pass has
 stalled: a clock creeping below `STALL_SPEED` of real time, or a swing standing still short of
 its target, for `cycle.stall_s` (`watch`). Pure: no clock, no bus; times come
 in as arguments.
@@ -46,6 +47,8 @@ class PlanClock:
         # per moving phase: seconds, the plan's clock's seconds in them, and the seconds each
         # cause (a joint's error, or the tip's) held the clock below real time
         self.account: dict[str, dict] = {}
+        # the pass under way in the excavate phase: seconds, and the plan's clock's seconds in them
+        self.pass_s = self.pass_clock_s = 0.0
         self.stopped_s = 0.0  # how long the clock has stood still in this pass
         self.stalled = False  # the pass has stalled (told once per pass)
         self.stalls = 0
@@ -111,6 +114,18 @@ class PlanClock:
             acct["clock_s"] += dt * speed
             if speed < 0.999:
                 acct["slowed_by_s"][cause] = acct["slowed_by_s"].get(cause, 0.0) + dt
+        if phase == "excavate":
+            self.pass_s += dt
+            self.pass_clock_s += dt * speed
+
+    def pass_begins(self) -> None:
+        """A pass enters the excavate phase: its own account of the clock begins."""
+        self.pass_s = self.pass_clock_s = 0.0
+
+    def pass_speed(self) -> float | None:
+        """The plan clock's mean speed over the pass's excavate phase so far (1: real time;
+        None before it has run)."""
+        return self.pass_clock_s / self.pass_s if self.pass_s > 0 else None
 
     def watch(self, dt: float, held: bool) -> bool:
         """The stall watch for one tick: `held`, the clock standing (or creeping) or the swing

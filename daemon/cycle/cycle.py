@@ -11,7 +11,9 @@ motion whose gains apply. What happens in each phase (numbers as in seed 2.3 and
    bucket angle of the pattern) but never past its end before the swing has arrived, and,
    coming back from the truck, not before the bucket has swung clear of the truck's sides.
 3. EXCAVATE: the pass's cutting, pull or shaping, scooping and lift. `set_depth` regenerates
-   the rest of the pass from the measured tip pose (seed 3.3(3), `planning.regenerate`). The
+   the rest of the pass from the measured tip pose (seed 3.3(3), `planning.regenerate`); a
+   job with ``auto_depth`` has the machine change it from the measured excavation speed and
+   stalls, within the operator's bounds (`daemon.cycle.depth`, event ``depth_changed``). The
    executed path of the cutting edge lowers the machine's terrain (`SiteModel.sweep`, a
    sample per tick; `record_sweep` at the pass's end).
 4. SWING_TO_TRUCK: the target azimuth from the truck's and the machine's positions and the
@@ -55,12 +57,14 @@ clock, no bus, no thread; times come in as arguments.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
 from daemon.cycle.arc import SwingGround
 from daemon.cycle.clock import STALL_SPEED, PlanClock
+from daemon.cycle.depth import AutoDepth, DepthChange
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobError, JobRequest, check_request, check_value
 from daemon.cycle.loading import TruckApproach
 from daemon.cycle.machine import body_frame, swing_for
@@ -116,6 +120,7 @@ class WorkCycle:
         self.phase = Phase.SELECT
         self.job: JobRequest | None = None
         self.depth_m: float | None = None
+        self.auto_depth: AutoDepth | None = None  # the job's automatic depth, when it asked for it
         self.unload_speed = self.cfg.unload_speed
         self.started = False
         self.plan: Plan | None = None
@@ -257,6 +262,7 @@ class WorkCycle:
         if self.phase not in (Phase.SELECT, Phase.DONE):  # pragma: no cover - nothing moves the phase meanwhile
             raise JobError("BUSY", f"the cycle went on to {self.phase.value} while the pattern was planned")
         self.job, self.depth_m = job, job.depth_m
+        self.auto_depth = AutoDepth.for_job(job, self.geometry) if job.auto_depth else None
         self.plan, self.plan_t, self.dig_swing = plan, 0.0, dig_swing
         self.plan_start_x_m = start_x
         self.parking = False
@@ -285,41 +291,90 @@ class WorkCycle:
         self._event("truck_set", x_m=truck.x_m, y_m=truck.y_m, heading_rad=truck.heading_rad)
         return {"distance_m": d}
 
-    def set_depth(self, depth_m: float, on_reply: Reply | None = None):
+    def set_depth(self, depth_m: float, on_reply: Reply | None = None, **job_changes):
         """Phase 3: the operator's fine-tuning of the depth; the pass is regenerated from where
         the bucket is (seed 3.3(3)) when it is under way, else kept for the next passes. The
-        reply dict, or PLANNING while the regenerated pass is made (the reply to `on_reply`)."""
-        depth_m = check_value(JobRequest, "depth_m", depth_m)
+        reply dict, or PLANNING while the regenerated pass is made (the reply to `on_reply`).
+        `job_changes`: the job's ``auto_depth``, ``depth_min_m``, ``depth_max_m`` anew (the
+        depth must lie within the bounds in force, the job's or these)."""
+        depth_m = float(check_value(JobRequest, "depth_m", depth_m))
         self.asker.refuse_while_planning("set_depth")
-        if self.plan is not None and self.phase in (Phase.TRAVEL, Phase.EXCAVATE) and not self.parking:
+        if job_changes and self.job is None:
+            raise JobError("NO_PATTERN", "the automatic depth and its bounds are the job's: select_pattern first")
+        job = dataclasses.replace(self.job, depth_m=depth_m, **job_changes) if self.job is not None else None
+        if self._pass_takes_depth():
             segment = self.plan.segment_at(self.plan_t)
             if segment in ("scooping", "lift"):
                 # the pass is coming up out of its cut: there is no depth left to change
                 raise JobError("BAD_PHASE", f"the pass is {segment}: its depth no longer applies; end_pass lifts it out from here")
-            state = self._need_state()
-            tip = state.tip_body
-            rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in kin.FRONT_JOINTS))
-            plan, plan_t, depth = self.plan, self.plan_t, float(depth_m)
+            return self._regenerate(depth_m, lambda: self._depth_set(depth_m, True, job if job_changes else None), on_reply)
+        return self._depth_set(depth_m, False, job if job_changes else None)
 
-            def work() -> Plan:
-                try:
-                    return regenerate(plan, plan_t, depth, pose=tip, rates=rates)
-                except (PlanningError, kin.KinematicsError) as exc:
-                    raise JobError("UNREACHABLE", f"depth {depth:g} m refused: {exc}") from exc
+    def _pass_takes_depth(self) -> bool:
+        """A pass is on its way or under way: a new depth regenerates it."""
+        return self.plan is not None and self.phase in (Phase.TRAVEL, Phase.EXCAVATE) and not self.parking
 
-            def take(ticket: PlanTicket) -> dict:
-                self.plan, self.plan_t = ticket.result(), 0.0
-                self.clock.clear()
-                self.message = ""
-                return self._depth_set(depth, True)
+    def _regenerate(self, depth: float, then: Callable[[], Any], on_reply: Reply | None):
+        """The rest of the pass under way planned anew at `depth` from the bucket's pose
+        (beside the tick), then `then()` (the reply)."""
+        state = self._need_state()
+        tip = state.tip_body
+        rates = kin.JointAngles(*(state.joints[n].rate_rad_s for n in kin.FRONT_JOINTS))
+        plan, plan_t = self.plan, self.plan_t
 
-            return self.asker.ask("set_depth", work, take, self.t_last_s or 0.0, on_reply)
-        return self._depth_set(float(depth_m), False)
+        def work() -> Plan:
+            try:
+                return regenerate(plan, plan_t, depth, pose=tip, rates=rates)
+            except (PlanningError, kin.KinematicsError) as exc:
+                raise JobError("UNREACHABLE", f"depth {depth:g} m refused: {exc}") from exc
 
-    def _depth_set(self, depth_m: float, regenerated: bool) -> dict:
+        def take(ticket: PlanTicket) -> dict:
+            self.plan, self.plan_t = ticket.result(), 0.0
+            self.clock.clear()
+            self.message = ""
+            return then()
+
+        return self.asker.ask("set_depth", work, take, self.t_last_s or 0.0, on_reply)
+
+    def _depth_set(self, depth_m: float, regenerated: bool, job: JobRequest | None) -> dict:
+        """The operator's depth in force (and `job`, with its automatic depth anew, when given)."""
         self.depth_m = depth_m
+        if job is not None:
+            self.job = job
+            if not job.auto_depth:
+                self.auto_depth = None
+            elif self.auto_depth is None:
+                self.auto_depth = AutoDepth.for_job(job, self.geometry)
+            else:
+                self.auto_depth.bounds(*job.depth_bounds_m)
+        if self.auto_depth is not None:
+            self.auto_depth.operator_set()
         self._event("depth_set", depth_m=self.depth_m, regenerated=regenerated)
         return {"depth_m": self.depth_m, "regenerated": regenerated}
+
+    def _auto_changed(self, change: DepthChange, in_pass: bool) -> None:
+        """The automatic depth's `change`: the depth in force for the next passes, and, when
+        `in_pass` (a stall in the cut), the rest of the pass under way regenerated at it."""
+
+        def done(regenerated: bool, why: str = "") -> None:
+            self.depth_m = change.new_m
+            self._event("depth_changed", **change.to_dict(), regenerated=regenerated)
+            if regenerated:
+                self.message = f"the pass stalled: the automatic depth eased it to {change.new_m:.2f} m"
+            elif why:
+                self.message = why
+
+        def replied(_result, error: JobError | None) -> None:
+            if error is not None:
+                done(False, f"the automatic depth's {change.new_m:.2f} m is for the next passes: {error}; end_pass")
+
+        if in_pass:
+            try:
+                self._regenerate(change.new_m, lambda: done(True), replied)
+            except JobError as exc:  # the inline planner refused it at once
+                replied(None, exc)
+            return
+        done(False)
 
     def end_pass(self, on_reply: Reply | None = None):
         """Phase 3: the operator ends the pass where the bucket is (a stalled cut the depth
@@ -447,9 +502,20 @@ class WorkCycle:
         stuck = self.swing.stuck(state.joints.get("swing")) and (not self.swing.ground_held or self._held_plan is not None)
         if self.clock.watch(dt, (speed < STALL_SPEED or stuck) and moving):
             seg = self.plan.segment_at(self.plan_t)
-            self._event("stalled", segment=seg, phase=self.phase.value, depth_m=self.current_depth_m())
+            auto = self.auto_depth if self.phase is Phase.EXCAVATE else None
+            eased = auto.on_stall(self.current_depth_m(), self.clock.pass_speed()) if auto is not None else None
+            # eased in the cut (the pass regenerated); else the depth is the next passes' and
+            # the operator ends the pass (a pass coming up out of its cut has no depth to change)
+            in_pass = eased is not None and eased.why == "stalled" and seg not in ("scooping", "lift")
+            self._event("stalled", segment=seg, phase=self.phase.value, depth_m=self.current_depth_m(),
+                        auto_depth_m=eased.new_m if in_pass else None)
             if self.phase is Phase.EXCAVATE:
                 self.message = f"the pass stalled in {seg}: the soil holds the bucket; change the depth (set_depth)"
+                if eased is not None:
+                    self._auto_changed(eased, in_pass)
+                if auto is not None and not in_pass:
+                    self.message = (f"the pass stalled in {seg}: the automatic depth holds {self.depth_m or 0.0:.2f} m "
+                                    "for the next passes; end_pass")
             elif self.phase is Phase.TRAVEL and stuck:
                 # the swing back to the dig stands still short of it: the pass cannot start here
                 self._abort(t_s, f"the swing back to the dig is held at {measured['swing']:.2f} rad (target "
@@ -600,6 +666,11 @@ class WorkCycle:
         self.pass_cut_m3 = cut.volume_m3 if cut is not None else 0.0
         self._event("pass_done", passes=self.passes, cut_m3=self.pass_cut_m3, remaining_m3=self.remaining_m3,
                     mode=self.plan.mode if self.plan else None)
+        auto = self.auto_depth
+        if auto is not None and self.plan is not None and self.plan.mode != "loading":
+            change = auto.on_pass_done(self.plan.request.depth_m, self.clock.pass_speed(), auto.fill(self.pass_cut_m3))
+            if change is not None:
+                self._auto_changed(change, False)
 
     def _begin_loading(self, state, measured, t_s: float, then: Callable[[], Any] | None = None,
                        on_reply: Reply | None = None):
@@ -845,6 +916,9 @@ class WorkCycle:
     def _set_phase(self, phase: Phase, t_s: float) -> None:
         if phase is Phase.EXCAVATE and self.phase is not Phase.EXCAVATE:
             self.records.pass_begins(t_s)
+            self.clock.pass_begins()
+            if self.auto_depth is not None:
+                self.auto_depth.pass_begins(self.current_depth_m())
         if phase is not self.phase:
             self._event("phase", phase=phase.value, previous=self.phase.value, cycle=self.cycle_index)
             self.phase = phase
@@ -878,6 +952,8 @@ class WorkCycle:
             "stalled": self.clock.stalled,
             "stalls": self.clock.stalls,
             "depth_m": self.depth_m,
+            "auto_depth": None if self.auto_depth is None else {
+                "min_m": self.auto_depth.low_m, "max_m": self.auto_depth.high_m, "changes": len(self.auto_depth.changes)},
             "unload_speed": self.unload_speed,
             "planning": self.planning,
             "plans_late": self.asker.plans_late,

@@ -4,7 +4,9 @@
 point in the site frame (X northing, Y easting, H; H may be left to the terrain), the depth
 (None: the soil class's approximate depth, seed 3.7(1)), the soil class (seed Table 2), an
 optional tip angle, and whether the system may go on to the next start point along the design
-by itself (``advance``, off unless asked). The truck (`daemon.shared.geometry.truck.TruckSpec`) and
+by itself (``advance``, off unless asked), and whether the machine may change the depth by
+itself from the measured excavation speed and stalls (``auto_depth``, off unless asked; within
+the operator's bounds `depth_min_m`..`depth_max_m`, `daemon.cycle.depth`). The truck (`daemon.shared.geometry.truck.TruckSpec`) and
 the unloading speed (the ``[cycle]`` table's `unload_speed`) are declared where their owners
 keep them. Each figure's unit and bounds are declared once, on its field; the job file, the
 operator schema and the work cycle read them from there.
@@ -34,6 +36,11 @@ SOIL_NAMES = tuple(c.name for c in SOIL_CLASSES)
 # cycle's search for a next start point begins here, and the demo job's late passes start
 # between 0.5 and 1 m (the operator schema's 1 m refused such a start the cycle digs).
 MIN_AHEAD_OF_FOOT_M = 0.5
+# The work cycle's range of the depth below the terrain at the start: every depth the operator
+# gives (the job's, a change, the automatic depth's bounds) lies in it. The shallowest: a cut no
+# deeper than the GNSS's height noise (2 cm, 1 sigma) is not one; the scripted operator's eased
+# depth stops there.
+DEPTH_MIN_M, DEPTH_MAX_M = 0.05, 3.0
 
 
 class JobError(BackhoeError):
@@ -78,17 +85,35 @@ class JobRequest:
     y_m: float = setting(unit="m", doc="start point, site Y (easting)", ge=-SITE_XY_LIMIT_M, le=SITE_XY_LIMIT_M)
     h_m: float | None = setting(None, unit="m", doc="start point, site H (None: on the present terrain)",
                                 ge=SITE_H_MIN_M, le=SITE_H_MAX_M)
-    # The depth below the terrain at the start. The shallowest: a cut no deeper than the GNSS's
-    # height noise (2 cm, 1 sigma) is not one; the scripted operator's eased depth stops there.
     depth_m: float | None = setting(None, unit="m", doc="depth below the terrain at the start (None: the soil's approximate depth)",
-                                    ge=0.05, le=3.0)
+                                    ge=DEPTH_MIN_M, le=DEPTH_MAX_M)
     soil: str = setting("relatively-easy", doc="seed Table 2 class", choices=SOIL_NAMES)
     # the planner's range of the bucket tip angle (seed 3.8)
     tip_angle_rad: float | None = setting(None, unit="rad", doc="bucket tip angle", ge=TIP_ANGLE_MIN_RAD, le=TIP_ANGLE_MAX_RAD)
     advance: bool = setting(False, doc="the operator allows the system to go on along the design")
+    auto_depth: bool = setting(False, doc="the machine changes the depth from the measured excavation speed and stalls")
+    depth_min_m: float | None = setting(None, unit="m", doc="the shallowest depth the machine may set (None: the cycle's shallowest)",
+                                        ge=DEPTH_MIN_M, le=DEPTH_MAX_M)
+    depth_max_m: float | None = setting(None, unit="m", doc="the deepest depth the machine may set (None: the cycle's deepest)",
+                                        ge=DEPTH_MIN_M, le=DEPTH_MAX_M)
 
     def __post_init__(self) -> None:
         check_request(self)
+        low, high = self.depth_bounds_m
+        problems = []
+        if low > high:
+            problems.append(f"depth_min_m: {low:g} m is deeper than depth_max_m, {high:g} m")
+        elif self.depth_m is not None and not low <= self.depth_m <= high:
+            problems.append(f"depth_m: {self.depth_m:g} m lies outside depth_min_m..depth_max_m, {low:g}..{high:g} m")
+        if problems:
+            raise JobError("OUT_OF_RANGE", "; ".join(problems))
+
+    @property
+    def depth_bounds_m(self) -> tuple[float, float]:
+        """The operator's bounds of the depth (m): what the automatic depth may set, and where
+        the job's own depth lies; the cycle's range where the operator gave none."""
+        return (DEPTH_MIN_M if self.depth_min_m is None else self.depth_min_m,
+                DEPTH_MAX_M if self.depth_max_m is None else self.depth_max_m)
 
 
 # ----------------------------------------------------------------------------------------
@@ -103,6 +128,9 @@ class _JobTable:
     depth_m: float = like(JobRequest, "depth_m", math.nan, doc="depth below the terrain at the start (absent: the soil's approximate depth)")
     soil: str = like(JobRequest, "soil")
     advance: bool = setting(True, doc="go on to the next start point along the design until the region reaches it")
+    auto_depth: bool = like(JobRequest, "auto_depth")
+    depth_min_m: float = like(JobRequest, "depth_min_m", math.nan, doc=f"the shallowest depth the machine may set (absent: {DEPTH_MIN_M:g} m)")
+    depth_max_m: float = like(JobRequest, "depth_max_m", math.nan, doc=f"the deepest depth the machine may set (absent: {DEPTH_MAX_M:g} m)")
     unload_speed: float = like(CycleSettings, "unload_speed", 1.0, doc="unloading speed, share of the planned dump rate")
 
 
@@ -129,8 +157,11 @@ def load_job_file(path: Path | str) -> JobFile:
     path = Path(path)
     raw = load_schema(_JobFile, read_toml(path), str(path))
     j = raw.job
-    job = JobRequest(j.mode, j.start_x_m, j.start_y_m, None, None if math.isnan(j.depth_m) else j.depth_m, j.soil,
-                     None, j.advance)
+    def given(value: float) -> float | None:
+        return None if math.isnan(value) else value
+
+    job = JobRequest(j.mode, j.start_x_m, j.start_y_m, None, given(j.depth_m), j.soil, None, j.advance, j.auto_depth,
+                     given(j.depth_min_m), given(j.depth_max_m))
 
     def resolve(p: str) -> Path:
         q = Path(p)

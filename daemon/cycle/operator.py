@@ -5,7 +5,8 @@ the control tick instead: enables the machine once its sensors are fresh, sets t
 selects the excavation pattern and start point with ``advance`` on (so that the system goes
 on along the design by itself, Table 1), starts the job and keeps the deadman held until the
 work cycle reports the job done; on a stalled pass it eases the depth (`eased_depth`) or ends
-the pass. A refused request or a latched fault ends the script with the reason; the machine
+the pass (with the job's ``auto_depth`` the machine eases it itself, `daemon.cycle.depth`: the
+script ends a pass only when the machine could not). A refused request or a latched fault ends the script with the reason; the machine
 is then disabled. A pattern planned beside the tick (the service's planner) is waited for
 before `start`; while the cycle waits for a plan the script asks nothing more of it. `backhoe run --job` and `backhoe demo --lockstep` use it; the processes
 demo runs the same decisions as a real Zenoh client (`daemon.operator.job_client`).
@@ -16,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from daemon.cycle.cycle import WorkCycle
+from daemon.cycle.depth import STALL_DEPTH_FACTOR  # a stalled pass: 30 % off the depth
 from daemon.cycle.job import JobError, JobRequest
 from daemon.cycle.planner import PLANNING
 from daemon.shared.geometry.truck import TruckSpec
@@ -25,8 +27,7 @@ from daemon.shared.settings_schema import closed_range
 
 
 WAIT_FOR_POSE_S = 15.0
-STALL_DEPTH_FACTOR = 0.7  # a stalled pass: the scripted operator takes 30 % off the depth
-# ... but no shallower than the cycle takes a depth: it ends the pass instead
+# The scripted operator eases a stalled pass as the automatic depth does, but no shallower than the cycle takes a depth: it ends the pass instead
 MIN_EASED_DEPTH_M = closed_range(JobRequest, "depth_m")[0]
 
 
@@ -114,7 +115,9 @@ class JobScript:
             if cycle.stalled and cycle.phase.value == "excavate":
                 # what the operator of seed 2.3(3) does when the cut slows: a shallower depth
                 # (or, when no shallower pass can be planned from here, ends the pass)
-                depth = eased_depth(cycle.current_depth_m())
+                # (with the automatic depth the machine eases it itself: a pass still stalled
+                # is one it could not ease, at its bound or refused, and the script ends it)
+                depth = None if cycle.auto_depth is not None else eased_depth(cycle.current_depth_m())
                 try:
                     if depth is None:
                         raise JobError("TOO_SHALLOW", "no shallower depth to try")

@@ -13,7 +13,8 @@ through an `OperatorClient`, whose session (token and heartbeat) holds the deadm
    file's pattern and start point, with ``advance`` so that the system goes on along the
    design), ``start``;
 3. on a ``stalled`` event while the pass still stands in ``excavate``: ``set_depth`` 30 %
-   shallower (`eased_depth`), or ``end_pass`` when none is left to try or it is refused;
+   shallower (`eased_depth`), or ``end_pass`` when none is left to try or it is refused (with
+   the job's automatic depth the machine eases it itself: ``end_pass`` when it could not);
 4. done on ``job_done``; failed on ``cycle_aborted``, the work ending otherwise, a latched
    lifecycle (FAULT, ESTOP), a refused command or the machine gone silent.
 
@@ -223,7 +224,8 @@ class JobClient:
         if not (view.get("stalled") and view.get("phase") == "excavate"):
             return
         self._stalls_handled = max(self._stalls_handled, view.get("stalls", 0))
-        depth = eased_depth(view.get("current_depth_m"))
+        # the machine's automatic depth eases a stalled pass itself; one still stalled it could not
+        depth = None if view.get("auto_depth") is not None else eased_depth(view.get("current_depth_m"))
         if depth is not None:
             try:
                 self._command("set_depth", depth_m=depth)

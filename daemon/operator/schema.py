@@ -325,8 +325,8 @@ ENVELOPE_KEYS = ("v", "operator")
 ARG_KEYS: dict[str, tuple[str, ...]] = {
     "enable": ("takeover", "lease_ms", "session"),
     "disable": (),
-    "select_pattern": ("mode", "start", "depth_m", "soil", "tip_angle_rad", "advance"),
-    "set_depth": ("depth_m",),
+    "select_pattern": ("mode", "start", "depth_m", "soil", "tip_angle_rad", "advance", "auto_depth", "depth_min_m", "depth_max_m"),
+    "set_depth": ("depth_m", "auto_depth", "depth_min_m", "depth_max_m"),
     "set_truck": ("position", "heading_rad", "bed"),
     "set_unload_speed": ("speed_pct",),
     "end_pass": (),
@@ -474,6 +474,21 @@ def parse_request(verb: str, payload: bytes | str | None, limits: Limits, operat
     return Request(verb, operator_id, validate_args(verb, args, limits))
 
 
+AUTO_DEPTH_KEYS = ("auto_depth", "depth_min_m", "depth_max_m")
+
+
+def _auto_depth_args(check: _Problems, args: dict[str, Any], verb: str, limits: Limits) -> dict[str, Any]:
+    """The automatic depth's keys that `args` gives (`JobRequest`'s fields; the bounds within
+    the depth's range and the machine's digging depth)."""
+    out: dict[str, Any] = {}
+    if "auto_depth" in args:
+        out["auto_depth"] = check(_bool, args, "auto_depth", verb, False)
+    for key in AUTO_DEPTH_KEYS[1:]:
+        if key in args:
+            out[key] = check(_bounded, args, key, verb, JobRequest, key, high=limits.max_depth_m)
+    return out
+
+
 def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, Any]:
     """The typed, range-checked arguments of `verb` (defaults filled in)."""
     if verb == "enable":
@@ -496,14 +511,19 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
                "advance": check(_bool, args, "advance", verb, False)}
         depth = check(_bounded, args, "depth_m", verb, JobRequest, "depth_m", required=False, high=limits.max_depth_m)
         tip = check(_bounded, args, "tip_angle_rad", verb, JobRequest, "tip_angle_rad", required=False)
+        auto = _auto_depth_args(check, args, verb, limits)
         check.raise_any()
         if depth is not None:
             out["depth_m"] = depth
         if tip is not None:
             out["tip_angle_rad"] = tip
-        return out
+        return {**out, **auto}
     if verb == "set_depth":
-        return {"depth_m": _bounded(args, "depth_m", verb, JobRequest, "depth_m", high=limits.max_depth_m)}
+        check = _Problems()
+        depth = check(_bounded, args, "depth_m", verb, JobRequest, "depth_m", high=limits.max_depth_m)
+        auto = _auto_depth_args(check, args, verb, limits)
+        check.raise_any()
+        return {"depth_m": depth, **auto}
     if verb == "set_truck":
         check = _Problems()
         bed = check(_object, args, "bed", verb, tuple(BED_FIELDS))

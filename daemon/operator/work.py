@@ -51,7 +51,8 @@ def job_request(args: dict[str, Any]) -> JobRequest:
     """select_pattern's validated arguments as the cycle's `JobRequest`."""
     start = args["start"]
     return JobRequest(args["mode"], start["x_m"], start["y_m"], start.get("h_m"), args.get("depth_m"), args["soil"],
-                      args.get("tip_angle_rad"), args["advance"])
+                      args.get("tip_angle_rad"), args["advance"], args.get("auto_depth", False), args.get("depth_min_m"),
+                      args.get("depth_max_m"))
 
 
 def truck_spec(args: dict[str, Any]) -> TruckSpec:
@@ -74,8 +75,8 @@ def cycle_input(verb: str, args: dict[str, Any]) -> Any:
             return truck
     except JobError as exc:
         raise refusal(verb, exc) from exc
-    if verb == "set_depth":
-        return args["depth_m"]
+    if verb == "set_depth":  # the depth, and the automatic depth's keys given
+        return args["depth_m"], {k: args[k] for k in schema.AUTO_DEPTH_KEYS if k in args}
     if verb == "set_unload_speed":
         return args["speed_pct"] / 100.0  # the cycle takes a share of the planned dump rate
     return None
@@ -92,7 +93,8 @@ def apply(cycle, verb: str, value: Any, on_reply=None) -> dict[str, Any] | Any:
         if verb == "set_truck":
             return cycle.set_truck(value)
         if verb == "set_depth":
-            return cycle.set_depth(value, on_reply=on_reply)
+            depth, job_changes = value
+            return cycle.set_depth(depth, on_reply=on_reply, **job_changes)
         if verb == "set_unload_speed":
             return cycle.set_unload_speed(value)
         if verb == "end_pass":
@@ -119,6 +121,11 @@ def select_pattern_args(job: JobRequest) -> dict[str, Any]:
         out["depth_m"] = job.depth_m
     if job.tip_angle_rad is not None:
         out["tip_angle_rad"] = job.tip_angle_rad
+    if job.auto_depth:
+        out["auto_depth"] = True
+    for key in ("depth_min_m", "depth_max_m"):
+        if getattr(job, key) is not None:
+            out[key] = getattr(job, key)
     return out
 
 
