@@ -45,7 +45,9 @@ VERSION = 1
 # heartbeat the machine times (the deadman), enable's `session`, E_TOO_LARGE and
 # E_RATE_LIMITED, strict input, reset by any live operator once no live session holds
 # control, latches kept over a restart (the legacy cmd/<verb> takes estop only).
-REVISION = 7
+# 8: the automatic depth (select_pattern's and set_depth's auto_depth, depth_min_m,
+# depth_max_m; the event depth_changed; the stalled event's auto_depth_m).
+REVISION = 8
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
 # The patterns an operator selects: the work cycle's (`daemon.cycle.job.DIG_MODES`, seed Fig. 4),
