@@ -64,7 +64,7 @@ from typing import Any, Callable
 
 from daemon.cycle.arc import SwingGround
 from daemon.cycle.clock import STALL_SPEED, PlanClock
-from daemon.cycle.depth import AutoDepth, DepthChange
+from daemon.cycle.depth import JUDGED_MODES, AutoDepth, DepthChange
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobError, JobRequest, check_request, check_value
 from daemon.cycle.loading import TruckApproach
 from daemon.cycle.machine import body_frame, swing_for
@@ -502,7 +502,7 @@ class WorkCycle:
         stuck = self.swing.stuck(state.joints.get("swing")) and (not self.swing.ground_held or self._held_plan is not None)
         if self.clock.watch(dt, (speed < STALL_SPEED or stuck) and moving):
             seg = self.plan.segment_at(self.plan_t)
-            auto = self.auto_depth if self.phase is Phase.EXCAVATE else None
+            auto = self.auto_depth if self.phase is Phase.EXCAVATE and self.plan.mode in JUDGED_MODES else None
             eased = auto.on_stall(self.current_depth_m(), self.clock.pass_speed()) if auto is not None else None
             # eased in the cut (the pass regenerated); else the depth is the next passes' and
             # the operator ends the pass (a pass coming up out of its cut has no depth to change)
@@ -667,7 +667,7 @@ class WorkCycle:
         self._event("pass_done", passes=self.passes, cut_m3=self.pass_cut_m3, remaining_m3=self.remaining_m3,
                     mode=self.plan.mode if self.plan else None)
         auto = self.auto_depth
-        if auto is not None and self.plan is not None and self.plan.mode != "loading":
+        if auto is not None and self.plan is not None and self.plan.mode in JUDGED_MODES:
             change = auto.on_pass_done(self.plan.request.depth_m, self.clock.pass_speed(), auto.fill(self.pass_cut_m3))
             if change is not None:
                 self._auto_changed(change, False)

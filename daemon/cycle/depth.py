@@ -26,7 +26,9 @@ while the bucket follows its plan and slows as the soil holds the bucket back. T
   swinging about the depth the soil allows (the clock gives little warning of a stall: in
   difficult soil a pass 17 cm deep ran at 0.98, one of 22 cm stalled).
 
-No pass is made deeper than one bucket load allows (the semicircle of seed Fig. 6 that sweeps
+The rule judges the passes of the excavating patterns (`JUDGED_MODES`: upward, downward,
+trench); a shaping pass follows the design, not a depth. No pass is made deeper than one
+bucket load allows (the semicircle of seed Fig. 6 that sweeps
 one load: the planner refuses a deeper one). Pure: numbers in, a `DepthChange` or None out.
 """
 
@@ -36,8 +38,10 @@ import math
 from dataclasses import dataclass
 
 from daemon.cycle.job import JobRequest
+from daemon.planning.excavation import EXCAVATION_MODES
 from daemon.planning.soil import SWELL_FACTOR, pass_area_m2, semicircle_depth_m, soil_class
 
+JUDGED_MODES = EXCAVATION_MODES
 # A stalled pass: 30 % off the depth at once (the scripted operator's easing too).
 STALL_DEPTH_FACTOR = 0.7
 # The plan clock's mean speed over a pass's excavate phase (1: real time). Measured on the demo

@@ -13,6 +13,8 @@ from daemon.lockstep import run_job_lockstep
 from daemon.shared.settings import load_file
 from sim import settings as sim_config
 
+pytestmark = pytest.mark.timeout(900)  # two jobs of 100 s in lockstep: 1-2 min each on a busy machine
+
 DURATION_S = 100.0
 START_DEPTH_M = 0.5  # the soil stalls a pass 22 cm deep (BENCHMARKS.md, the automatic depth)
 

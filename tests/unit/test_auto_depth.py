@@ -190,13 +190,13 @@ def test_the_plan_clock_keeps_the_pass_s_own_mean_speed_in_excavate():
     assert clock.pass_speed() == pytest.approx((0.9 + 1.5) / 4.0)
 
 
-def _stalling_cycle(auto: bool, segment: str = "cutting") -> WorkCycle:
+def _stalling_cycle(auto: bool, segment: str = "cutting", mode: str = "trench") -> WorkCycle:
     """A work cycle in the cut of a pass planned 0.44 m deep, its plan's clock about to have
     crept for cycle.stall_s (the regeneration recorded, not planned)."""
     cycle = WorkCycle(load_file(), _flat_site())
     cycle.job = JobRequest("trench", 1.0, 2.0, auto_depth=auto)
     cycle.auto_depth = AutoDepth.for_job(cycle.job, GEOMETRY) if auto else None
-    cycle.plan = SimpleNamespace(segment_at=lambda t: segment, mode="trench", request=SimpleNamespace(depth_m=0.44))
+    cycle.plan = SimpleNamespace(segment_at=lambda t: segment, mode=mode, request=SimpleNamespace(depth_m=0.44))
     cycle.phase = Phase.EXCAVATE
     if auto:
         cycle.auto_depth.pass_begins(0.44)
@@ -234,8 +234,10 @@ def test_a_pass_done_fast_and_half_full_deepens_the_next_passes_and_says_so():
     assert change[0]["regenerated"] is False and not cycle.regenerated  # for the next passes
 
 
-def test_with_the_automatic_depth_off_a_pass_changes_no_depth():
-    cycle = _stalling_cycle(False)
+@pytest.mark.parametrize("auto, mode", [(False, "trench"), (True, "floor")])
+def test_with_the_automatic_depth_off_or_on_a_shaping_pass_a_pass_changes_no_depth(auto, mode):
+    """A shaping pass follows the design, not a depth: the rule does not judge it."""
+    cycle = _stalling_cycle(auto, mode=mode)
     cycle.clock.pass_begins()
     cycle.clock.run(5.0, 0.4, "tip", "excavate")  # a slow pass
     cycle.records.record_sweep = lambda: SimpleNamespace(volume_m3=0.1, cells=())
