@@ -245,3 +245,19 @@ def test_with_the_automatic_depth_off_or_on_a_shaping_pass_a_pass_changes_no_dep
     cycle._finish_pass(10.0)
     assert cycle.depth_m is None and not [e for e in cycle.events if e["event"] == "depth_changed"]
     assert math.isinf(AutoDepth.for_job(cycle.job, GEOMETRY).ceiling_m)
+
+
+@pytest.mark.parametrize("auto_depth, sent", [(None, ("set_depth", {"depth_m": pytest.approx(0.308)})),
+                                              ({"min_m": 0.05, "max_m": 3.0, "changes": 1}, ("end_pass", {}))])
+def test_the_zenoh_scripted_operator_leaves_a_stall_to_the_machine_s_automatic_depth(auto_depth, sent):
+    """JobClient on a pass still stalled in excavate: it eases the depth itself only when the
+    machine has no automatic depth; with one, the machine could not ease it: it ends the pass."""
+    from daemon.operator.job_client import JobClient
+
+    script = JobClient(SimpleNamespace(), JobRequest("trench", 1.0, 2.0), None)
+    view = {"t_s": 5.0, "stalled": True, "phase": "excavate", "stalls": 1, "current_depth_m": 0.44, "auto_depth": auto_depth}
+    script.latest = {"cycle": view}
+    commands = []
+    script._command = lambda verb, **args: commands.append((verb, args)) or {}
+    script._stalled({"kind": "stalled", "t_s": 5.0})
+    assert commands == [sent]
