@@ -11,7 +11,7 @@ import numpy as np
 from bench import Figure
 from bench.bench_cycle_seeds import _job
 
-SEEDS = tuple(range(1, 9))
+SEEDS = tuple(range(1, 17))
 DURATION_S = 300.0
 # (case, the simulator's overrides)
 SOILS = (("shipped soil", ()), ("difficult soil", ("soil.soil_class=difficult",)))
