@@ -75,7 +75,7 @@ FIELDS.update({
     "select_pattern": Field("object", keys={
         "mode": Field("choice", choices=schema.MODES), "start": _point(h_required=False), "depth_m": _DEPTH,
         "soil": Field("choice", choices=schema.SOIL_CLASSES), "tip_angle_rad": _field_range(JobRequest, "tip_angle_rad"),
-        "advance": Field("flag"), **_AUTO_DEPTH}, required=("mode", "start")),
+        "advance": Field("flag"), "extent_m": _field_range(JobRequest, "extent_m"), **_AUTO_DEPTH}, required=("mode", "start")),
     "set_depth": Field("object", keys={"depth_m": _DEPTH, **_AUTO_DEPTH}, required=("depth_m",)),
     "set_truck": Field("object", keys={"position": _point(h_required=True), "heading_rad": _field_range(TruckSpec, "heading_rad"),
                                        "bed": _BED}, required=("position", "heading_rad", "bed")),

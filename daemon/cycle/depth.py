@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 from daemon.cycle.job import JobRequest
 from daemon.planning.excavation import EXCAVATION_MODES
-from daemon.planning.soil import SWELL_FACTOR, pass_area_m2, semicircle_depth_m, soil_class
+from daemon.planning.soil import pass_area_m2, semicircle_depth_m, soil_class
 
 JUDGED_MODES = EXCAVATION_MODES
 # A stalled pass: 30 % off the depth at once (the scripted operator's easing too).
@@ -79,13 +79,15 @@ class AutoDepth:
     """The rule's state for one job: the bounds, the ceiling a slow or stalled depth left, the
     pass under way's start depth and whether it stalled, and the changes made."""
 
-    def __init__(self, low_m: float, high_m: float, deepest_m: float, capacity_m3: float):
+    def __init__(self, low_m: float, high_m: float, deepest_m: float, capacity_m3: float, swell: float):
         """`low_m`..`high_m`: the operator's bounds (m); `deepest_m`: the deepest pass one
         bucket load allows (the planner's semicircle depth for the job's soil);
-        `capacity_m3`: the bucket's heaped capacity."""
+        `capacity_m3`: the bucket's heaped capacity; `swell`: the job's soil class's (loose /
+        bank volume)."""
         self.low_m, self.high_m = low_m, high_m
         self.deepest_m = deepest_m
         self.capacity_m3 = capacity_m3
+        self.swell = swell
         self.ceiling_m = math.inf  # no deeper than this (below a depth that stalled or ran slow)
         self.start_m: float | None = None  # the depth the pass under way began with
         self.stalled = 0  # how often the pass under way stalled
@@ -94,12 +96,13 @@ class AutoDepth:
     @classmethod
     def for_job(cls, job: JobRequest, geometry) -> AutoDepth:
         """The rule for `job` on a machine of `geometry` (its bucket)."""
-        deepest = semicircle_depth_m(pass_area_m2(soil_class(job.soil), geometry))
-        return cls(*job.depth_bounds_m, deepest, geometry.bucket_capacity_m3)
+        soil = soil_class(job.soil)
+        deepest = semicircle_depth_m(pass_area_m2(soil, geometry))
+        return cls(*job.depth_bounds_m, deepest, geometry.bucket_capacity_m3, soil.swell)
 
     def fill(self, cut_m3: float) -> float:
         """The bucket's fill after a pass that cut `cut_m3` (bank): loose, of the heaped capacity."""
-        return cut_m3 * SWELL_FACTOR / self.capacity_m3
+        return cut_m3 * self.swell / self.capacity_m3
 
     def bounds(self, low_m: float, high_m: float) -> None:
         """The operator set new bounds."""

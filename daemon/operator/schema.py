@@ -344,7 +344,8 @@ ENVELOPE_KEYS = ("v", "operator")
 ARG_KEYS: dict[str, tuple[str, ...]] = {
     "enable": ("takeover", "lease_ms", "session"),
     "disable": (),
-    "select_pattern": ("mode", "start", "depth_m", "soil", "tip_angle_rad", "advance", "auto_depth", "depth_min_m", "depth_max_m"),
+    "select_pattern": ("mode", "start", "depth_m", "soil", "tip_angle_rad", "advance", "extent_m", "auto_depth", "depth_min_m",
+                       "depth_max_m"),
     "set_depth": ("depth_m", "auto_depth", "depth_min_m", "depth_max_m"),
     "set_truck": ("position", "heading_rad", "bed"),
     "set_unload_speed": ("speed_pct",),
@@ -531,12 +532,15 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
                "advance": check(_bool, args, "advance", verb, False)}
         depth = check(_bounded, args, "depth_m", verb, JobRequest, "depth_m", required=False, high=limits.max_depth_m)
         tip = check(_bounded, args, "tip_angle_rad", verb, JobRequest, "tip_angle_rad", required=False)
+        extent = check(_bounded, args, "extent_m", verb, JobRequest, "extent_m", required=False)
         auto = _auto_depth_args(check, args, verb, limits)
         check.raise_any()
         if depth is not None:
             out["depth_m"] = depth
         if tip is not None:
             out["tip_angle_rad"] = tip
+        if extent is not None:
+            out["extent_m"] = extent
         return {**out, **auto}
     if verb == "set_depth":
         check = _Problems()

@@ -62,8 +62,8 @@ def job_request(args: dict[str, Any]) -> JobRequest:
     """select_pattern's validated arguments as the cycle's `JobRequest`."""
     start = args["start"]
     return JobRequest(args["mode"], start["x_m"], start["y_m"], start.get("h_m"), args.get("depth_m"), args["soil"],
-                      args.get("tip_angle_rad"), args["advance"], args.get("auto_depth", False), args.get("depth_min_m"),
-                      args.get("depth_max_m"))
+                      args.get("tip_angle_rad"), args["advance"], args.get("extent_m"), args.get("auto_depth", False),
+                      args.get("depth_min_m"), args.get("depth_max_m"))
 
 
 def truck_spec(args: dict[str, Any]) -> TruckSpec:
@@ -158,6 +158,8 @@ def select_pattern_args(job: JobRequest) -> dict[str, Any]:
         out["depth_m"] = job.depth_m
     if job.tip_angle_rad is not None:
         out["tip_angle_rad"] = job.tip_angle_rad
+    if job.extent_m is not None:
+        out["extent_m"] = job.extent_m
     if job.auto_depth:
         out["auto_depth"] = True
     for key in ("depth_min_m", "depth_max_m"):

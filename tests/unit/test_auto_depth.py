@@ -26,7 +26,7 @@ GEOMETRY = load_file().geometry
 
 
 def _rule(low=0.05, high=3.0, deepest=0.58) -> AutoDepth:
-    return AutoDepth(low, high, deepest, 0.8)
+    return AutoDepth(low, high, deepest, 0.8, soil_class("relatively-easy").swell)
 
 
 def _pass(rule: AutoDepth, depth: float, speed: float, fill: float):

@@ -483,3 +483,22 @@ def test_the_docs_list_the_patterns_and_the_depth_range_the_verbs_take():
     assert f"`depth_m` ({low:g}-{high:g} {unit}, the work cycle's range" in row
     assert "loading" not in schema.MODES
     assert invalid("select_pattern", json.dumps({"v": 1, "mode": "loading", "start": POINT})).startswith("select_pattern: mode")
+
+
+def test_select_pattern_takes_a_job_s_stretch_of_the_dig_line_within_its_bounds():
+    """`extent_m` (issue 25's short jobs): taken within the job's 0.5-30 m and handed to the
+    cycle's JobRequest; outside them refused naming the key; and the Zenoh scripted operator
+    sends a job file's stretch, so the processes demo digs what lockstep digs."""
+    from daemon.cycle.job import JobRequest
+    from daemon.operator import work
+
+    start = {"x_m": 11540.0, "y_m": 22620.0}
+    args = request("select_pattern", json.dumps({"v": 1, "mode": "trench", "start": start, "extent_m": 2.0})).args
+    assert args["extent_m"] == 2.0 and work.job_request(args).extent_m == 2.0
+    assert "extent_m" not in request("select_pattern", json.dumps({"v": 1, "mode": "trench", "start": start})).args
+    assert work.job_request(request("select_pattern", json.dumps({"v": 1, "mode": "trench", "start": start})).args).extent_m is None
+    for bad in (0.2, 31.0):
+        assert "extent_m" in invalid("select_pattern", json.dumps({"v": 1, "mode": "trench", "start": start, "extent_m": bad}))
+    sent = work.select_pattern_args(JobRequest("trench", 11540.0, 22620.0, extent_m=2.0))
+    assert sent["extent_m"] == 2.0
+    assert work.job_request(request("select_pattern", json.dumps({"v": 1, **sent})).args) == JobRequest("trench", 11540.0, 22620.0, extent_m=2.0)
