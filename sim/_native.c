@@ -482,52 +482,53 @@ static int grid_buffer(PyObject *array, Py_buffer *view, const char *what)
     return 0;
 }
 
+/* A grid the terrain holds, read again when its array was replaced: 1 when it was (the view
+ * and the object now the new one's), 0 when it is the same, -1 on an error. */
+static int grid_in(const Field *f, PyObject **obj, Py_buffer *view, const char *what)
+{
+    PyObject *a = field_get(f);
+    if (a == NULL)
+        return -1;
+    if (a == *obj) {
+        Py_DECREF(a);
+        return 0;
+    }
+    if (*obj != NULL) {
+        PyBuffer_Release(view);
+        Py_CLEAR(*obj);
+    }
+    if (grid_buffer(a, view, what) < 0) {
+        Py_DECREF(a);
+        return -1;
+    }
+    *obj = a;
+    return 1;
+}
+
 /* The terrain's parts that change: its ceiling's bound and the highest ground, and its arrays
  * when they were replaced (refresh_ceiling makes a new ceiling). */
 static int terrain_in(Core *c)
 {
-    PyObject *h, *k;
+    int changed;
     if (field_read(&c->fields[F_CEILING_BOUND], &c->ceiling_bound) < 0 ||
         field_read(&c->fields[F_MAX_HEIGHT], &c->max_height) < 0)
         return -1;
-    h = field_get(&c->fields[F_HEIGHTS]);
-    if (h == NULL)
+    changed = grid_in(&c->fields[F_HEIGHTS], &c->heights_obj, &c->heights, "heights_m");
+    if (changed < 0)
         return -1;
-    if (h != c->heights_obj) {
-        if (c->heights_obj != NULL) {
-            PyBuffer_Release(&c->heights);
-            Py_CLEAR(c->heights_obj);
-        }
-        if (grid_buffer(h, &c->heights, "heights_m") < 0) {
-            Py_DECREF(h);
-            return -1;
-        }
-        c->heights_obj = h;
+    if (changed) {
         c->nx = c->heights.shape[0];
         c->ny = c->heights.shape[1];
     }
-    else
-        Py_DECREF(h);
-    k = field_get(&c->fields[F_CEILING]);
-    if (k == NULL)
+    changed = grid_in(&c->fields[F_CEILING], &c->ceiling_obj, &c->ceiling, "ceiling");
+    if (changed < 0)
         return -1;
-    if (k != c->ceiling_obj) {
-        if (c->ceiling_obj != NULL) {
-            PyBuffer_Release(&c->ceiling);
-            Py_CLEAR(c->ceiling_obj);
-        }
-        if (grid_buffer(k, &c->ceiling, "ceiling") < 0) {
-            Py_DECREF(k);
-            return -1;
-        }
-        c->ceiling_obj = k;
+    if (changed) {
         c->nbx = c->ceiling.shape[0];
         c->nby = c->ceiling.shape[1];
         if (get_double(c->terrain, "_block_m", &c->block) < 0)
             return -1;
     }
-    else
-        Py_DECREF(k);
     return 0;
 }
 
