@@ -65,8 +65,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tip-angle", type=float, metavar="RAD", help="bucket tip angle, rad")
     p.add_argument("--advance", action="store_true",
                    help="let the machine go on to the next start point along the design by itself until the region reaches it")
+    p.add_argument("--extent", type=float, metavar="M",
+                   help="dig only this length of the dig line (0.5-30 m), centred on the start point (default: all the design in reach)")
+    _auto_depth_options(p)
     p = add("set_depth", "change the depth of excavation (seed 2.3 (3))")
     p.add_argument("depth", type=float, metavar="M")
+    _auto_depth_options(p)
     p = add("set_truck", "the dump truck: position, heading and bed")
     for k in ("x", "y", "h"):
         p.add_argument(f"--{k}", type=float, required=True, metavar="M",
@@ -135,6 +139,26 @@ def _fail(exc) -> int:
     return EXIT_NO_REPLY if exc.code == E_NO_REPLY else EXIT_REFUSED
 
 
+def _auto_depth_options(p: argparse.ArgumentParser) -> None:
+    """select_pattern's and set_depth's automatic depth (docs/work-cycle.md, "Automatic depth")."""
+    p.add_argument("--auto-depth", action=argparse.BooleanOptionalAction, default=None,
+                   help="let the machine change the depth itself from the excavation speed and stalls (set_depth: "
+                        "absent leaves it as it is)")
+    p.add_argument("--depth-min", type=float, metavar="M", help="the shallowest depth the machine may set, m")
+    p.add_argument("--depth-max", type=float, metavar="M", help="the deepest depth the machine may set, m")
+
+
+def _auto_depth_args(args) -> dict:
+    out: dict = {}
+    if args.auto_depth is not None:
+        out["auto_depth"] = args.auto_depth
+    if args.depth_min is not None:
+        out["depth_min_m"] = args.depth_min
+    if args.depth_max is not None:
+        out["depth_max_m"] = args.depth_max
+    return out
+
+
 def _arguments(args) -> dict:
     v = args.verb_name
     if v == "enable":
@@ -152,9 +176,11 @@ def _arguments(args) -> dict:
             out["soil"] = args.soil
         if args.tip_angle is not None:
             out["tip_angle_rad"] = args.tip_angle
-        return out
+        if args.extent is not None:
+            out["extent_m"] = args.extent
+        return {**out, **_auto_depth_args(args)}
     if v == "set_depth":
-        return {"depth_m": args.depth}
+        return {"depth_m": args.depth, **_auto_depth_args(args)}
     if v == "set_truck":
         bed = {"length_m": args.bed_length, "width_m": args.bed_width, "height_m": args.bed_height}
         if args.side_height is not None:

@@ -502,3 +502,32 @@ def test_select_pattern_takes_a_job_s_stretch_of_the_dig_line_within_its_bounds(
     sent = work.select_pattern_args(JobRequest("trench", 11540.0, 22620.0, extent_m=2.0))
     assert sent["extent_m"] == 2.0
     assert work.job_request(request("select_pattern", json.dumps({"v": 1, **sent})).args) == JobRequest("trench", 11540.0, 22620.0, extent_m=2.0)
+
+
+def test_backhoe_op_sends_a_job_s_stretch_and_its_automatic_depth_as_the_schema_takes_them():
+    """`backhoe op select_pattern ... --extent --auto-depth --depth-min --depth-max` and `backhoe
+    op set_depth D --no-auto-depth`: the payloads carry the keys docs/operator-api.md gives,
+    and the schema takes them as sent; without the options nothing of them is sent."""
+    import argparse
+
+    from daemon.cli import op
+
+    parser = argparse.ArgumentParser()
+    op.register(parser.add_subparsers())
+
+    def sent(*argv):
+        a = parser.parse_args(["op", *argv])
+        return a.verb if hasattr(a, "verb") else argv[0], op._arguments(a)
+
+    _, args = sent("select_pattern", "trench", "--x", "11540", "--y", "22620", "--extent", "2", "--auto-depth",
+                   "--depth-min", "0.1", "--depth-max", "0.6")
+    assert args == {"mode": "trench", "start": {"x_m": 11540.0, "y_m": 22620.0}, "extent_m": 2.0, "auto_depth": True,
+                    "depth_min_m": 0.1, "depth_max_m": 0.6}
+    taken = request("select_pattern", json.dumps({"v": 1, **args})).args
+    assert {k: taken[k] for k in ("extent_m", "auto_depth", "depth_min_m", "depth_max_m")} == \
+        {"extent_m": 2.0, "auto_depth": True, "depth_min_m": 0.1, "depth_max_m": 0.6}
+    _, args = sent("set_depth", "0.5", "--no-auto-depth")
+    assert args == {"depth_m": 0.5, "auto_depth": False}
+    assert request("set_depth", json.dumps({"v": 1, **args})).args["auto_depth"] is False
+    assert sent("set_depth", "0.5")[1] == {"depth_m": 0.5}
+    assert sent("select_pattern", "trench", "--x", "1", "--y", "2")[1] == {"mode": "trench", "start": {"x_m": 1.0, "y_m": 2.0}}
