@@ -439,14 +439,13 @@ class WorkCycle:
             if self.site.region is not None:
                 self.remaining_m3 = self.site.remaining_m3()
             fit = done.fit
-            self._event("survey_loaded", name=fit.name, source=fit.source, format=fit.kind, points=fit.points,
-                        cells=fit.cells, changed_cells=done.changed_cells, volume_change_m3=done.volume_change_m3,
-                        remaining_m3=self.remaining_m3)
+            what = {"name": fit.name, "source": fit.source, "format": fit.kind, "points": fit.points, "cells": fit.cells,
+                    "changed_cells": done.changed_cells, "volume_change_m3": done.volume_change_m3,
+                    "remaining_m3": self.remaining_m3}
+            self._event("survey_loaded", **what)
             if self.on_survey is not None:
                 self.on_survey(done)
-            return {"name": fit.name, "source": fit.source, "format": fit.kind, "points": fit.points, "cells": fit.cells,
-                    "changed_cells": done.changed_cells, "volume_change_m3": done.volume_change_m3,
-                    "remaining_m3": self.remaining_m3, "sha256": fit.sha256}
+            return {**what, "sha256": fit.sha256}
 
         return self.surveys.load(request, taken, on_reply)
 
