@@ -88,4 +88,4 @@ def job_cycle(settings: Settings, site: SiteSettings, job_file: Any, depth_chang
     design = load_design(site, job_file.design_path)
     cycle = build_work_cycle(settings, site, design, job_file.terrain_path, (job_file.truck.x_m, job_file.job.y_m))
     cycle.unload_speed = job_file.unload_speed
-    return cycle, JobScript(cycle, job_file.job, job_file.truck, depth_changes)
+    return cycle, JobScript(cycle, job_file.job, job_file.truck, depth_changes, finish=job_file.finish)

@@ -252,12 +252,15 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     protection = load_protection(settings, site, cycle.site.design) if protect else None
     truth = JobTruth(cycle)
     next_report = [1.0]
+    surveyed = _SimulatorSurvey(script, cycle, view_dir)
 
     recorder: list[Any] = []
     extra = on_step
 
     def on_step(t_s: float, controller: Controller, sim: Any) -> None:
         truth.sample(t_s, controller, sim)
+        if surveyed.sim is None:
+            surveyed.sim = sim
         if extra is not None:
             extra(t_s, controller, sim)
         if view_dir is not None:
@@ -276,6 +279,7 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
     finally:
         cycle.flush_pass(cycle.t_last_s or 0.0)  # a pass under way when the run ends: as far as it went
         asbuilt_report = writer.close() if writer is not None else None
+        surveyed.close()
     summary = job_summary(cycle, script, result, truth)
     if asbuilt_report is not None:
         summary["asbuilt"] = asbuilt_report
@@ -287,6 +291,39 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
             paths = write_replay(view_dir, recorder[0].trace())
             summary["replay"] = {k: str(v) for k, v in paths.items()}
     return JobRun(summary, cycle, result)
+
+
+class _SimulatorSurvey:
+    """The scripted operator's survey source in lockstep (`JobScript.survey`, for a job that
+    asks for the finishing): the simulator's ground as it is, written as a LAS file (in the
+    view directory, or a folder of its own removed at the end), and the grade of that ground
+    against the design in the region kept with the finishing's round (`grade_before`)."""
+
+    def __init__(self, script: Any, cycle: Any, where: Path | str | None):
+        self.sim: Any = None
+        self.script, self.cycle = script, cycle
+        self._own = where is None
+        self._dir = Path(where) if where is not None else None
+        if script.finish and script.survey is None:
+            script.survey = self
+
+    def __call__(self, n: int) -> str:
+        import tempfile
+
+        from sim.survey import survey_of
+
+        if self._dir is None:
+            self._dir = Path(tempfile.mkdtemp(prefix="backhoe-survey-"))
+        path = self._dir / f"survey-{n}.las"
+        survey_of(self.sim, path)
+        self.script.progress.finishing[-1]["grade_before"] = self.cycle.site.grade(self.sim.plant.terrain.heights_at)
+        return str(path)
+
+    def close(self) -> None:
+        if self._own and self._dir is not None:
+            import shutil
+
+            shutil.rmtree(self._dir, ignore_errors=True)
 
 
 # The true whole bucket is checked against the design while the tip is this close above it.
@@ -451,6 +488,10 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         # the depth_changed events
         "depth_eased": script.depth_eased,
         "passes_ended": script.passes_ended,
+        # the finishing after the excavation (the job file's finish): when the excavation
+        # ended, and each round's survey and finish replies, with the grade before it
+        "t_excavated_s": script.progress.t_excavated_s,
+        "finishing": script.progress.finishing,
         "phase_median_s": own["phase_median_s"],
         "clock": own["clock"],
         "slowed_s": cycle.slowed_s,
@@ -458,5 +499,6 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "wall_seconds": result.wall_seconds,
         "realtime_factor": result.realtime_factor,
         "alarms": [f"{t:.2f} s {a}" for t, a in result.controller.alarms],
-        "events": [e for e in cycle.events if e["event"] in ("cycle_done", "job_done", "cycle_aborted", "pass_done", "depth_changed")],
+        "events": [e for e in cycle.events if e["event"] in ("cycle_done", "job_done", "cycle_aborted", "pass_done", "depth_changed",
+                                                               "finishing_started", "survey_loaded")],
     }

@@ -89,6 +89,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", help="the survey's name in the as-built record (default: the file's name)")
     p.add_argument("--las-axes", choices=LAS_AXES, help="a LAS file's x and y: EN (x easting, the default) or NE")
     add("end_pass", "end a stalled pass where the bucket is: on to the truck with what it holds")
+    p = add("finish", "after the job's excavation: where the present terrain stands above the design, and the finishing "
+                      "passes that would shape it; --confirm begins them")
+    p.add_argument("--confirm", action="store_true", help="begin the finishing passes (without it nothing moves)")
     add("start", "start the work cycle")
     add("pause", "pause: HOLD, plan kept")
     add("resume", "resume after pause, takeover or deadman")
@@ -195,6 +198,8 @@ def _arguments(args) -> dict:
         if args.las_axes:
             out["las_axes"] = args.las_axes
         return out
+    if v == "finish":
+        return {"confirm": True} if args.confirm else {}
     if v == "estop":
         return {"reason": args.reason} if args.reason else {}
     return {}

@@ -65,6 +65,7 @@ from typing import Any, Callable
 from daemon.cycle.arc import SwingGround
 from daemon.cycle.clock import STALL_SPEED, PlanClock
 from daemon.cycle.depth import JUDGED_MODES, AutoDepth, DepthChange
+from daemon.cycle.finish import FINISH_MIN_CUT_M3, FINISH_PASSES_MAX, Finishing, finishing_job
 from daemon.cycle.job import MIN_AHEAD_OF_FOOT_M, JobError, JobRequest, check_request, check_value
 from daemon.cycle.loading import TruckApproach
 from daemon.cycle.machine import body_frame, swing_for
@@ -112,6 +113,7 @@ class WorkCycle:
         self.loading = TruckApproach(settings, site)
         self.arc = SwingGround(settings, site)
         self.starts = StartPoints(settings, site, self.arc)
+        self.finisher = Finishing(self.starts, self.cfg.finish_tolerance_m)
         self.records = CycleRecords(site, self.geometry)
         self.asker = PlanAsker(planner if planner is not None else InlinePlanner(), self.cfg.plan_late_s, self._event,
                                self._plan_late)
@@ -149,6 +151,9 @@ class WorkCycle:
         self.remaining_m3: float | None = None
         self.message = "waiting for the operator: select_pattern, set_truck, start"
         self.last_dig_depth_m: float | None = None  # the depth the last pass was planned for
+        self.finishing = False  # the job's finishing passes are under way (`finish`)
+        self.finish_passes = 0  # finishing passes since the operator confirmed them
+        self.finish_tried: list[float] = []  # body x of finishing starts that cut next to nothing
 
     # -- what the service, the operator interface and the reports read ----------------------
     @property
@@ -271,6 +276,7 @@ class WorkCycle:
         if self.phase not in (Phase.SELECT, Phase.DONE):  # pragma: no cover - nothing moves the phase meanwhile
             raise JobError("BUSY", f"the cycle went on to {self.phase.value} while the pattern was planned")
         self.job, self.depth_m = job, job.depth_m
+        self.finishing = False
         self.auto_depth = AutoDepth.for_job(job, self.geometry) if job.auto_depth else None
         self.plan, self.plan_t, self.dig_swing = plan, 0.0, dig_swing
         self.plan_start_x_m = start_x
@@ -449,6 +455,57 @@ class WorkCycle:
 
         return self.surveys.load(request, taken, on_reply)
 
+    def finish(self, confirm: bool = False, on_reply: Reply | None = None):
+        """After the job's excavation (phase DONE, the machine parked): the finishing passes
+        (`daemon.cycle.finish`) on the present terrain, the last survey taken in included.
+        Planned beside the tick; the reply says where the terrain stands more than
+        `cycle.finish_tolerance_m` above the design and the first pass. Without `confirm`
+        nothing changes (the operator is asked); with it the passes begin, along the design
+        until none is left (then DONE again, event ``job_done`` with ``finishing``). The reply
+        dict, or PLANNING (the reply to `on_reply`)."""
+        if self.phase is not Phase.DONE or not self.finished or self.parking:
+            where = "parking" if self.phase is Phase.DONE else self.phase.value
+            raise JobError("BAD_PHASE", f"finishing follows the job's excavation (phase {Phase.DONE.value}, the machine "
+                                        f"parked); the cycle is {where}")
+        if self.job is None or self.dig_swing is None:
+            raise JobError("NO_PATTERN", "no job to finish: select_pattern and start, and finish once its excavation is done")
+        if self.loading.truck is None:
+            raise JobError("NO_TRUCK", "no truck position set (set_truck): the scrapings go to the truck")
+        self.asker.refuse_while_planning("finish")
+        state = self._need_state()
+        job, swing, depth = self.job, self.dig_swing, self.depth_m
+        layer = depth or self.last_dig_depth_m or 0.0
+
+        def work():  # reads the cycle, changes nothing
+            found, refused, left = self.finisher.next_pass(state, job, depth, swing, layer, [])
+            arc = self.arc.make(state, state.joints["swing"].angle_rad, swing, found[0]) if found and confirm else None
+            return found, refused, left, arc
+
+        return self.asker.ask("finish", work, lambda ticket: self._finish_found(confirm, *ticket.result()),
+                              self.t_last_s or 0.0, on_reply)
+
+    def _finish_found(self, confirm: bool, found, refused: list[str], left: list[dict], arc) -> dict:
+        t_s = self.t_last_s or 0.0
+        tolerance = self.finisher.tolerance_m
+        what = {"tolerance_m": tolerance, "excess_m3": self.site.excess_m3(tolerance), "left_at": left,
+                "first_pass": None if found is None else {"mode": found[0].mode, "start_body_x_m": found[2],
+                                                          "plan_duration_s": found[0].duration_s}}
+        if found is None:
+            return {**what, "confirmed": False, "reason": self.finisher.why_done(refused, left)}
+        if not confirm:
+            return {**what, "confirmed": False, "reason": "finishing passes plan from here: confirm to begin them"}
+        if self.phase is not Phase.DONE:  # pragma: no cover - nothing moves the phase meanwhile
+            raise JobError("BUSY", f"the cycle went on to {self.phase.value} while the finishing was planned")
+        self.finishing, self.finish_passes, self.finish_tried = True, 0, []
+        self.plan, self.plan_t, self.plan_start_x_m = found
+        self.arc.use(arc, self.dig_swing, self.plan)
+        self.started, self.parking = True, False
+        self.message = "finishing: shaping passes along the design"
+        self._event("finishing_started", tolerance_m=tolerance, excess_m3=what["excess_m3"], left_at=left,
+                    mode=found[0].mode, start_x_m=found[2])
+        self._set_phase(Phase.SELECT, t_s)
+        return {**what, "confirmed": True, "reason": self.message}
+
     def set_unload_speed(self, share: float) -> dict:
         self.unload_speed = check_value(CycleSettings, "unload_speed", share)
         return {"unload_speed": self.unload_speed}
@@ -470,6 +527,7 @@ class WorkCycle:
         """End the job: the machine holds where it is, the plan is dropped (and one being made)."""
         self.asker.drop("the job was stopped")
         self.started = False
+        self.finishing = False
         self._record_cut(self.t_last_s or 0.0)
         self.plan = None
         self._set_phase(Phase.DONE, self.t_last_s or 0.0)
@@ -744,12 +802,21 @@ class WorkCycle:
         self.records.cycles.append(record)
         self._event("cycle_done", **record.to_dict(), remaining_m3=self.remaining_m3)
         job = self.job
-        if job is not None and job.advance and self.passes < self.cfg.max_passes:
+        if self.finishing:
+            self.finish_passes += 1
+            if self.pass_cut_m3 < FINISH_MIN_CUT_M3:
+                self.finish_tried.append(self.plan_start_x_m)
+        more = self.finish_passes < FINISH_PASSES_MAX if self.finishing else job is not None and job.advance
+        if job is not None and more and self.passes < self.cfg.max_passes:
             loading_plan = self.plan
+            finishing, tried = self.finishing, list(self.finish_tried)
 
             def work():  # the next pass along the design: reads the cycle, changes nothing
                 layer = self.depth_m or self.last_dig_depth_m or 0.0  # one pass's depth
-                found, refused, left = self.starts.next_pass(state, self.job, self.depth_m, self.dig_swing, layer)
+                if finishing:
+                    found, refused, left = self.finisher.next_pass(state, self.job, self.depth_m, self.dig_swing, layer, tried)
+                else:
+                    found, refused, left = self.starts.next_pass(state, self.job, self.depth_m, self.dig_swing, layer)
                 # the swing back to the dig: with the next pass, or parking on the way to the truck's end
                 arc = self.arc.make(state, state.joints["swing"].angle_rad, self.dig_swing,
                                     found[0] if found is not None else loading_plan)
@@ -772,16 +839,21 @@ class WorkCycle:
             self._set_phase(Phase.TRAVEL, t_s)
             return
         self.arc.use(arc, self.dig_swing, self.plan)
-        self._end_cycles(self.job, t_s, why_no_pass(refused, left_at, self.remaining_m3, self.cfg.min_cut_m), left_at)
+        why = (self.finisher.why_done(refused, left_at) if self.finishing
+               else why_no_pass(refused, left_at, self.remaining_m3, self.cfg.min_cut_m))
+        self._end_cycles(self.job, t_s, why, left_at)
 
     def _end_cycles(self, job: JobRequest | None, t_s: float, done_why: str | None = None, left_at: list[dict] | None = None) -> None:
         """No next pass: park over the dig area and end the job (or wait for the operator)."""
         left_at = left_at or []
-        if done_why is None:
-            done_why = f"the pass limit of {self.cfg.max_passes} was reached" if job is not None and job.advance else ""
+        advancing = job is not None and (job.advance or self.finishing)
+        if done_why is None and self.finishing and self.finish_passes >= FINISH_PASSES_MAX:
+            done_why = f"the finishing's limit of {FINISH_PASSES_MAX} passes was reached"
+        elif done_why is None:
+            done_why = f"the pass limit of {self.cfg.max_passes} was reached" if advancing else ""
         # back over the dig area: up, swing clear of the truck, then the rest of the loading plan
         self._park()
-        if job is not None and job.advance:
+        if advancing:
             self._end_job(t_s, done_why, left_at)
         else:
             self.started = False
@@ -797,7 +869,9 @@ class WorkCycle:
         self.message = f"job done: {why}"
         self._set_phase(Phase.DONE, t_s)
         self._event("job_done", reason=why, cycles=len(self.records.cycles), cut_m3=self.site.cut_m3,
-                    remaining_m3=self.remaining_m3, left_at=list(left_at or []))
+                    remaining_m3=self.remaining_m3, left_at=list(left_at or []), finishing=self.finishing,
+                    excess_m3=self.site.excess_m3(self.finisher.tolerance_m))
+        self.finishing = False
 
     def _park(self) -> None:
         if self.plan is not None and self.plan.mode == "loading":
@@ -900,6 +974,9 @@ class WorkCycle:
         """The approach is held in soil the terrain model does not have (soil spilled or
         pushed there): the pass starts where the bucket is, its depth counted from there."""
         tip, job, depth, dig_swing = state.tip_body, self.job, self.depth_m, self.dig_swing
+        if self.finishing and self.plan is not None:  # a finishing pass: the shaping of the design there
+            job = finishing_job(job, self.plan.mode)
+        advancing = job.advance or self.finishing
 
         def work():
             try:
@@ -907,16 +984,17 @@ class WorkCycle:
             except (PlanningError, kin.KinematicsError) as exc:
                 # where the soil is left, for the operator, when none can be dug from here
                 layer = self.depth_m or self.last_dig_depth_m or 0.0  # one pass's depth
-                return None, (exc, left_at(*self.starts.candidates(state, self.dig_swing, layer)) if job.advance else [])
+                return None, (exc, left_at(*self.starts.candidates(state, self.dig_swing, layer)) if advancing else [])
 
-        self.asker.ask("start_here", work, lambda ticket: self._started_here(tip, job, *ticket.result()), self.t_last_s or 0.0)
+        self.asker.ask("start_here", work, lambda ticket: self._started_here(tip, advancing, *ticket.result()),
+                       self.t_last_s or 0.0)
 
-    def _started_here(self, tip, job: JobRequest, plan: Plan | None, failed) -> None:
+    def _started_here(self, tip, advancing: bool, plan: Plan | None, failed) -> None:
         t_s = self.t_last_s or 0.0
         if plan is None:
             exc, left = failed
             why = f"the approach is held in soil the terrain model does not have, and no pass starts there: {exc}"
-            if job.advance:
+            if advancing:
                 # what is left is where the machine cannot dig it from here: lift out and end
                 self.plan = None
                 self._park()
@@ -935,6 +1013,7 @@ class WorkCycle:
         self._record_cut(t_s)
         self.plan = None
         self.started = False
+        self.finishing = False
         self.parking = False
         self.swing.target = None
         self.loading.sector = None
@@ -987,5 +1066,6 @@ class WorkCycle:
             "planning": self.planning,
             "plans_late": self.asker.plans_late,
             "survey": self.surveys.current.fit.name if self.surveys.current is not None else None,
+            "finishing": self.finishing,
             "message": self.message,
         }

@@ -142,6 +142,8 @@ class _JobTable:
     unload_speed: float = like(CycleSettings, "unload_speed", 1.0, doc="unloading speed, share of the planned dump rate")
     extent_m: float = like(JobRequest, "extent_m", math.nan, doc="the length of the dig line the job takes down to the design, "
                            "centred on the start point (absent: all the design within reach)")
+    finish: bool = setting(False, doc="once the excavation is done, the operator has the site surveyed and confirms the "
+                                      "finishing passes (finish)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -159,6 +161,7 @@ class JobFile:
     design_path: Path
     terrain_path: Path
     unload_speed: float
+    finish: bool = False  # the scripted operator confirms the finishing after the excavation
 
 
 def load_job_file(path: Path | str) -> JobFile:
@@ -177,4 +180,4 @@ def load_job_file(path: Path | str) -> JobFile:
         q = Path(p)
         return q if q.is_absolute() else (path.parent / q)
 
-    return JobFile(job, raw.truck, resolve(raw.design), resolve(raw.terrain), j.unload_speed)
+    return JobFile(job, raw.truck, resolve(raw.design), resolve(raw.terrain), j.unload_speed, j.finish)

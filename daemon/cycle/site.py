@@ -139,6 +139,18 @@ class SiteModel:
     def remaining_m3(self) -> float:
         return self.volumes().cut_m3
 
+    def excess_m3(self, above_m: float) -> float:
+        """The volume of the terrain more than `above_m` above the design in the region (m3;
+        all the terrain when no region is set): what the finishing passes are for."""
+        if self.region is None:
+            h, d, area = self.terrain.h_m, self._design_h, self.terrain.cell_area_m2
+        else:
+            block, mask = self._block()
+            h, d = np.where(mask, self.terrain.h_m[block], np.nan), self._design_h[block]
+            area = self.terrain.cell_area_m2
+        over = h - d - above_m
+        return float(np.sum(over[np.isfinite(over) & (over > 0.0)]) * area)
+
     def grade(self, heights_at=None) -> dict:
         """A surface against the design over the region's cells: the error (surface - design)
         RMS and largest magnitude, and the deepest over-dig (m). `heights_at(x, y)` gives the

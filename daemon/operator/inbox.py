@@ -606,6 +606,16 @@ class OperatorInbox:
             if self.cycle is None:
                 raise CommandError(schema.E_STATE, "load_survey: no work cycle in this daemon, so no present terrain to "
                                    "survey again (run it with a job or a design and terrain)")
+        elif verb == "finish":
+            if self.cycle is None:
+                raise CommandError(schema.E_STATE, "finish: no work cycle in this daemon (run it with a job or a design and terrain)")
+            if args["confirm"]:  # the finishing passes move the machine: as start does
+                if not self._enabled:
+                    raise CommandError(schema.E_STATE, "finish: not enabled")
+                if self._lifecycle() in LATCHED:
+                    raise CommandError(schema.E_STATE, f"finish: machine in {self._lifecycle()}; reset first")
+                if self._run != "idle":
+                    raise CommandError(schema.E_STATE, f"finish: work is {self._run}; the finishing follows the job's end")
         elif verb == "end_pass":
             if self.cycle is None:
                 raise CommandError(schema.E_STATE, "end_pass: no work cycle in this daemon (run it with a job or a design and terrain)")
@@ -654,6 +664,11 @@ class OperatorInbox:
             return "stopped: the plan is dropped, valves Block; select_pattern and start to dig again"
         if verb == "end_pass":
             return f"pass ended where the bucket is; on to the truck (phase {result['phase']})"
+        if verb == "finish":
+            if result["confirmed"]:
+                self._run = "running"
+                return f"finishing: the {result['first_pass']['mode']} passes along the design begin"
+            return result["reason"]
         if verb == "load_survey":
             return (f"survey {result['name']} taken in: {result['changed_cells']} of its {result['cells']} cells changed "
                     f"the present terrain ({result['volume_change_m3']:+.3f} m3); the next pass plans on it")

@@ -49,8 +49,10 @@ VERSION = 1
 # load_survey (a new survey replaces the present terrain during a job), telemetry's
 # cycle.survey, the event survey_loaded, query/records' surveys and each pass's meta.survey.
 # 9: the automatic depth (select_pattern's and set_depth's auto_depth, depth_min_m,
-# depth_max_m; the event depth_changed; the stalled event's auto_depth_m).
-REVISION = 9
+# depth_max_m; the event depth_changed; the stalled event's auto_depth_m). 10: the verb finish
+# (the finishing passes after the excavation, asked and confirmed), the events
+# finishing_started and job_done's finishing and excess_m3, telemetry's cycle.finishing.
+REVISION = 10
 
 # The seed's operation modes (Fig. 4): three excavating, three shaping, and loading.
 # The patterns an operator selects: the work cycle's (`daemon.cycle.job.DIG_MODES`, seed Fig. 4),
@@ -67,6 +69,7 @@ VERBS = (
     "set_unload_speed",
     "load_survey",
     "end_pass",
+    "finish",
     "start",
     "pause",
     "resume",
@@ -351,6 +354,7 @@ ARG_KEYS: dict[str, tuple[str, ...]] = {
     "set_unload_speed": ("speed_pct",),
     "load_survey": ("file", "name", "las_axes"),
     "end_pass": (),
+    "finish": ("confirm",),
     "start": (),
     "pause": (),
     "resume": (),
@@ -574,6 +578,8 @@ def validate_args(verb: str, args: dict[str, Any], limits: Limits) -> dict[str, 
             out["name"] = check(_text, args, "name", verb, SURVEY_NAME_MAX_CHARS)
         check.raise_any()
         return out
+    if verb == "finish":
+        return {"confirm": _bool(args, "confirm", verb, False)}
     if verb == "estop":
         reason = args.get("reason", "")
         if not isinstance(reason, str) or len(reason) > ESTOP_REASON_MAX_CHARS:

@@ -21,13 +21,14 @@ from daemon.operator import schema
 from daemon.operator.schema import CommandError
 
 # The verbs that act on the work cycle when one is wired (applied in the control tick).
-CYCLE_VERBS = ("select_pattern", "set_depth", "set_truck", "set_unload_speed", "load_survey", "end_pass", "start", "stop")
+CYCLE_VERBS = ("select_pattern", "set_depth", "set_truck", "set_unload_speed", "load_survey", "end_pass", "finish", "start",
+               "stop")
 
 # `daemon.cycle.job.JobError` codes -> the interface's stable codes; the cycle's own code is
 # kept in the reply as `error.cycle_code`.
 CYCLE_ERROR_CODES = {
     "BUSY": schema.E_STATE,  # select_pattern while a pass is under way
-    "BAD_PHASE": schema.E_STATE,  # end_pass outside excavate
+    "BAD_PHASE": schema.E_STATE,  # end_pass outside excavate, finish before the job's excavation is done
     "NO_PATTERN": schema.E_STATE,
     "NO_TRUCK": schema.E_STATE,  # start before set_truck
     "DONE": schema.E_STATE,  # start after the job is done: select a new pattern
@@ -114,6 +115,8 @@ def cycle_input(verb: str, args: dict[str, Any], survey_dir: Path | None = None)
         return args["speed_pct"] / 100.0  # the cycle takes a share of the planned dump rate
     if verb == "load_survey":
         return SurveyRequest(str(survey_path(args["file"], survey_dir)), args.get("name"), args["las_axes"])
+    if verb == "finish":
+        return args["confirm"]
     return None
 
 
@@ -136,6 +139,8 @@ def apply(cycle, verb: str, value: Any, on_reply=None) -> dict[str, Any] | Any:
             return cycle.load_survey(value, on_reply=on_reply)
         if verb == "end_pass":
             return cycle.end_pass(on_reply=on_reply)
+        if verb == "finish":
+            return cycle.finish(value, on_reply=on_reply)
         if verb == "start":
             return cycle.start()
         if verb == "stop":
@@ -236,7 +241,8 @@ def cycle_event(event: dict[str, Any], passes: int) -> tuple[str, dict[str, Any]
     """One `WorkCycle.events` entry as (kind, data) for `backhoe/<m>/events`: `phase`
     (phase, previous, cycle, passes), `cycle_completed` (duration_s, volume_m3 and the
     cycle's record), the others under their own names (stalled, pattern_selected,
-    truck_set, depth_set, pass_done, pass_ended, unloading_moved, survey_loaded, cycle_aborted, job_done)."""
+    truck_set, depth_set, pass_done, pass_ended, unloading_moved, survey_loaded, finishing_started, cycle_aborted,
+    job_done)."""
     data = {k: v for k, v in event.items() if k != "event"}
     kind = event["event"]
     if kind == "cycle_done":

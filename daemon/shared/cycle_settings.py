@@ -33,5 +33,8 @@ class CycleSettings:
     unload_positions: int = setting(3, doc="dump points spread front to rear over the truck bed", ge=1, le=9)
     unload_speed: float = setting(1.0, doc="default unloading speed, share of the planned dump rate (the operator sets it)", ge=0.1, le=1.0)
     min_cut_m: float = setting(0.05, unit="m", doc="terrain less than this above the design is finished (no further pass)", gt=0.0, le=1.0)
+    finish_tolerance_m: float = setting(
+        0.02, unit="m", doc="after the excavation, the finishing passes shape the terrain standing more than this above the design "
+                            "(the operator confirms them: finish)", gt=0.0, le=0.5)
     region_half_width_m: float = setting(0.45, unit="m", doc="half width of the region dug from one standing point (about half the bucket width)", gt=0.05, le=5.0)
     max_passes: int = setting(60, doc="a job ends after this many passes even if the region is not finished", ge=1, le=10000)

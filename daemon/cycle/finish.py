@@ -1,0 +1,109 @@
+"""The finishing passes: after the excavation, shaping passes that take the last layer along
+the design and clean the floor of what spilled (seed 3.3(2), 3.8; Table 1: the operator
+confirms them).
+
+The excavation passes end a job when the region is down to within `cycle.min_cut_m` of the
+design, or when no further pass can be planned; what is left is a layer of a few centimetres
+and the heaps of soil spilled in the scooping and on the way to the truck, which the
+machine's terrain knows only after a survey (`load_survey`). The finishing looks along the dig
+line for the terrain standing more than `cycle.finish_tolerance_m` above the design
+(`SiteModel.start_candidates` with that bound: the deepest first, the far side first on a
+tie), and plans from there the shaping pass of the design's kind under it (a floor, a cut
+slope rising away from the machine, an embankment slope falling away from it:
+`daemon.planning.shaping.design_kind`): the tip follows the design toward the machine, the
+whole bucket on or above it, and each pass's scrapings go to the truck like any load. A start
+whose pass cut less than FINISH_MIN_CUT_M3 is not tried again in the same finishing (soil the
+bucket cannot reach from there: without it the same pass would be planned again and again).
+Pure: no clock, no bus; the searches run in the planner beside the tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from daemon.cycle.job import JobRequest
+from daemon.cycle.machine import body_frame
+from daemon.cycle.start import StartPoints, left_at
+from daemon.shared.geometry import kinematics as kin
+from daemon.planning import Plan, PlanningError
+from daemon.planning.shaping import design_kind
+
+# A finishing pass sweeping less than this (m2, in the boom plane) is not worth the cycle: a
+# layer 2 cm thick over half a metre.
+FINISH_MIN_AREA_M2 = 0.01
+# A finishing pass that cut less than this (bank m3, the machine's measure) from its start
+# leaves the start out of the rest of the finishing (module docstring) ...
+FINISH_MIN_CUT_M3 = 0.005
+# ... and so does every start within this of it (m along the dig line: the candidates' spacing).
+FINISH_TRIED_M = 0.3
+# The finishing ends after this many passes even where the terrain still stands above the
+# tolerance (each is a whole cycle to the truck and back).
+FINISH_PASSES_MAX = 20
+
+
+def finishing_job(job: JobRequest, mode: str) -> JobRequest:
+    """The job's request for one finishing pass: its soil, depth (the most a pass takes below
+    the terrain) and tip angle, the shaping `mode` of the design under the start."""
+    return dataclasses.replace(job, mode=mode)
+
+
+class Finishing:
+    """The finishing passes of a job from where the machine stands (module docstring)."""
+
+    def __init__(self, starts: StartPoints, tolerance_m: float):
+        self.starts = starts
+        self.site = starts.site
+        self.tolerance_m = tolerance_m
+
+    def candidates(self, state, dig_swing: float, layer_m: float, tried: list[float]):
+        """The dig line's body frame, where the terrain stands more than the tolerance above
+        the design on it (body x, the height above the design there), best first, and those
+        of them a finishing pass may start from (the starts `tried` left out)."""
+        frame = body_frame(state, dig_swing, self.starts.geometry)
+        found = self.site.start_candidates(frame, self.tolerance_m, self.starts.reach_m, layer_m=layer_m)
+        return frame, found, [(x, e) for x, e in found if all(abs(x - t) > FINISH_TRIED_M for t in tried)]
+
+    def mode_at(self, state, dig_swing: float, x: float) -> str | None:
+        """The shaping mode of the design under body x on the dig line (None: no design there)."""
+        _, design = self.site.section(body_frame(state, dig_swing, self.starts.geometry))
+        if design is None or not design.x_m[0] < x <= design.x_m[-1]:
+            return None
+        return design_kind(float(design.slope_at(x, side=-1.0)))
+
+    def plan_at(self, state, job: JobRequest, x: float, depth, dig_swing: float) -> Plan:
+        """The finishing pass from body x: the shaping mode of the design there."""
+        mode = self.mode_at(state, dig_swing, x)
+        if mode is None:
+            raise PlanningError(f"no design under x={x:.2f} m on the dig line")
+        return self.starts.plan_at(state, finishing_job(job, mode), x, None, depth, dig_swing)
+
+    def next_pass(self, state, job: JobRequest, depth, dig_swing: float, layer_m: float, tried: list[float]):
+        """The next finishing pass: (plan, 0.0, start x) or None, why each start was refused,
+        and where the terrain still stands above the tolerance (`left_at`) when none plans."""
+        frame, above, candidates = self.candidates(state, dig_swing, layer_m, tried)
+        refused = [f"x={x:.2f} m: a finishing pass from there cut less than {FINISH_MIN_CUT_M3:g} m3"
+                   for x, _ in above if (x, _) not in candidates]
+        for x, _ in candidates:
+            try:
+                plan = self.plan_at(state, job, x, depth, dig_swing)
+            except (PlanningError, kin.KinematicsError) as exc:
+                refused.append(f"x={x:.2f} m: {exc}")
+                continue
+            if plan.area_m2 < FINISH_MIN_AREA_M2:
+                refused.append(f"x={x:.2f} m: the {plan.mode} pass would sweep only {plan.area_m2:.3f} m2")
+                continue
+            return (plan, 0.0, x), refused, left_at(frame, above)
+        return None, refused, left_at(frame, above)
+
+    def why_done(self, refused: list[str], left: list[dict]) -> str:
+        """Why the finishing ends: the dig line is within the tolerance of the design, or no
+        finishing pass can be planned from here (the first refusal, where the soil is left)."""
+        tol = f"{self.tolerance_m:g} m"
+        above = self.site.excess_m3(self.tolerance_m)
+        if not left:
+            return f"finished: the terrain along the dig line is within {tol} of the design ({above:.3f} m3 above it by more in the region)"
+        deepest = max(left, key=lambda c: c["excess_m"])
+        first = f": {refused[0]}" if refused else ""
+        return (f"finished as far as it can be from here: no finishing pass plans from the {len(left)} places more than {tol} "
+                f"above the design{first}; up to {deepest['excess_m']:.2f} m above it at X={deepest['x_m']:.2f} "
+                f"Y={deepest['y_m']:.2f} (`left_at`)")
