@@ -476,6 +476,8 @@ def job_summary(cycle: Any, script: Any, result: LockstepResult, truth: JobTruth
         "grade_rms_m": grade["rms_m"],
         "grade_max_m": grade["max_m"],
         "grade_cells": grade["cells"],
+        "grade_normal_rms_m": grade["normal_rms_m"],  # normal to the design: on the 1:0.25 wall a quarter of the vertical
+        "grade_parts": grade["parts"],  # floor (within 1:10 of level) and slopes
         "overdig_max_m": truth.overdig_m,
         "overdig_vertical_m": truth.overdig_vertical_m,
         "overdig_bucket_m": truth.overdig_bucket_m,

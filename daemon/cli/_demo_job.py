@@ -114,6 +114,11 @@ def print_summary(summary: dict) -> None:
               f"{fill['mean']:.2f}, per cycle " + " ".join(f"{f['fill_factor']:.2f}" for f in fill["per_cycle"]))
     print(f"  grade error against the design ({summary.get('grade_source', '')}): RMS {_fmt(summary['grade_rms_m'], '.3f', ' m')}, "
           f"max {_fmt(summary['grade_max_m'], '.3f', ' m')}; over-dig max {_fmt(summary['overdig_max_m'], '.3f', ' m')}")
+    parts = summary.get("grade_parts") or {}
+    if parts:
+        print(f"  grade error normal to the design: RMS {_fmt(summary.get('grade_normal_rms_m'), '.3f', ' m')}; on the floor "
+              f"RMS {_fmt(parts['floor']['rms_m'], '.3f', ' m')}, on the slopes {_fmt(parts['slopes']['normal_rms_m'], '.3f', ' m')} "
+              f"normal ({_fmt(parts['slopes']['rms_m'], '.3f', ' m')} vertical)")
     order = [p.value for p in MOVING_PHASES]
     phases = summary.get("phase_median_s") or {}
     if phases:

@@ -6,9 +6,10 @@ The excavation passes end a job when the region is down to within `cycle.min_cut
 design, or when no further pass can be planned; what is left is a layer of a few centimetres
 and the heaps of soil spilled in the scooping and on the way to the truck, which the
 machine's terrain knows only after a survey (`load_survey`). The finishing looks along the dig
-line for the terrain standing more than `cycle.finish_tolerance_m` above the design
-(`SiteModel.start_candidates` with that bound: the deepest first, the far side first on a
-tie), and plans from there the shaping pass of the design's kind under it (a floor, a cut
+line for the terrain standing more than `cycle.finish_tolerance_m` above the design, normal to
+it (`SiteModel.start_candidates` with that bound: the deepest first, the far side first on a
+tie; on the trench's 1:0.25 wall a vertical excess four times the bound, where a 10 cm cell
+of a survey spans 40 cm of the design's height), and plans from there the shaping pass of the design's kind under it (a floor, a cut
 slope rising away from the machine, an embankment slope falling away from it:
 `daemon.planning.shaping.design_kind`): the tip follows the design toward the machine, the
 whole bucket on or above it, and each pass's scrapings go to the truck like any load. A start
@@ -20,6 +21,7 @@ Pure: no clock, no bus; the searches run in the planner beside the tick.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from daemon.cycle.job import JobRequest
 from daemon.cycle.machine import body_frame
@@ -36,6 +38,8 @@ FINISH_MIN_AREA_M2 = 0.01
 FINISH_MIN_CUT_M3 = 0.005
 # ... and so does every start within this of it (m along the dig line: the candidates' spacing).
 FINISH_TRIED_M = 0.3
+# At most this many places along the dig line are looked at (the candidates lie 0.3 m apart).
+FINISH_PLACES = 40
 # The finishing ends after this many passes even where the terrain still stands above the
 # tolerance (each is a whole cycle to the truck and back).
 FINISH_PASSES_MAX = 20
@@ -60,7 +64,11 @@ class Finishing:
         the design on it (body x, the height above the design there), best first, and those
         of them a finishing pass may start from (the starts `tried` left out)."""
         frame = body_frame(state, dig_swing, self.starts.geometry)
-        found = self.site.start_candidates(frame, self.tolerance_m, self.starts.reach_m, layer_m=layer_m)
+        found = self.site.start_candidates(frame, self.tolerance_m, self.starts.reach_m, FINISH_PLACES, layer_m)
+        _, design = self.site.section(frame)
+        if design is not None:  # the excess normal to the design
+            found = [(x, e) for x, e in found
+                     if e / math.sqrt(1.0 + float(design.slope_at(x, side=-1.0)) ** 2) > self.tolerance_m]
         return frame, found, [(x, e) for x, e in found if all(abs(x - t) > FINISH_TRIED_M for t in tried)]
 
     def mode_at(self, state, dig_swing: float, x: float) -> str | None:

@@ -30,6 +30,9 @@ from daemon.shared.product_model.terrain import EdgeSweep
 SECTION_STEP_M = 0.05
 # The grade's over-dig normal to the design is looked for among this many deepest cells.
 GRADE_NORMAL_CELLS = 50
+# A cell whose design is within this gradient of level is on a floor (1:10, as
+# `daemon.planning.shaping.FLOOR_GRADIENT_MAX`); steeper, on a slope.
+GRADE_FLOOR_GRADIENT = 0.1
 
 
 @dataclass(frozen=True)
@@ -154,28 +157,47 @@ class SiteModel:
     def grade(self, heights_at=None) -> dict:
         """A surface against the design over the region's cells: the error (surface - design)
         RMS and largest magnitude, and the deepest over-dig (m). `heights_at(x, y)` gives the
-        surface (default: the machine's own terrain, its as-built record)."""
+        surface (default: the machine's own terrain, its as-built record). Besides, the error
+        normal to the design (the vertical one times the cosine of the design's gradient at
+        the cell: on the trench's 1:0.25 wall a quarter of it) as `normal_rms_m`, and both
+        RMS over the cells on a floor (the design within 1:10 of level) and on the slopes
+        (`parts`): on a steep wall a vertical error is mostly the cells' size, a cell 10 cm
+        across spanning 40 cm of the design's height there."""
+        empty = {"rms_m": None, "max_m": None, "overdig_m": 0.0, "overdig_vertical_m": 0.0, "cells": 0, "normal_rms_m": None,
+                 "parts": {}}
         if self.region is None:
-            return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "overdig_vertical_m": 0.0, "cells": 0}
+            return empty
         mask = volumes.region_mask(self.terrain, self.region.polygon())
         xx, yy = self.terrain.centres()
         d = self._design_h[mask]
         h = self.terrain.h_m[mask] if heights_at is None else np.asarray(heights_at(xx[mask], yy[mask]), dtype=float)
         ok = np.isfinite(d) & np.isfinite(h)
         if not ok.any():
-            return {"rms_m": None, "max_m": None, "overdig_m": 0.0, "overdig_vertical_m": 0.0, "cells": 0}
+            return empty
         err = h[ok] - d[ok]
+        gx, gy = np.gradient(self._design_h, self.terrain.cell_m)
+        gradient = np.hypot(gx, gy)[mask][ok]
+        gradient = np.where(np.isfinite(gradient), gradient, 0.0)  # a cell at the design's edge: as a floor
+        normal = err / np.sqrt(1.0 + gradient * gradient)
+        floor = gradient <= GRADE_FLOOR_GRADIENT
+
+        def rms(e: np.ndarray) -> float | None:
+            return float(np.sqrt(np.mean(e * e))) if e.size else None
+
+        parts = {name: {"rms_m": rms(err[k]), "normal_rms_m": rms(normal[k]), "cells": int(k.sum())}
+                 for name, k in (("floor", floor), ("slopes", ~floor))}
         # over-dig normal to the design (a vertical measure on a 1:0.25 wall reads four times
         # the depth), for the cells below it
-        normal = 0.0
+        deepest = 0.0
         cx, cy, ch = xx[mask][ok], yy[mask][ok], h[ok]
         below = np.flatnonzero(err < 0.0)
         for k in below[np.argsort(err[below])][:GRADE_NORMAL_CELLS]:
-            if -err[k] <= normal:
+            if -err[k] <= deepest:
                 break  # the normal depth is at most the vertical one: none deeper left
-            normal = max(normal, depth_below(self.design, float(cx[k]), float(cy[k]), float(ch[k]), float(-err[k]), 0.02))
+            deepest = max(deepest, depth_below(self.design, float(cx[k]), float(cy[k]), float(ch[k]), float(-err[k]), 0.02))
         return {"rms_m": float(np.sqrt(np.mean(err * err))), "max_m": float(np.max(np.abs(err))),
-                "overdig_m": normal, "overdig_vertical_m": float(max(0.0, -err.min())), "cells": int(ok.sum())}
+                "overdig_m": deepest, "overdig_vertical_m": float(max(0.0, -err.min())), "cells": int(ok.sum()),
+                "normal_rms_m": rms(normal), "parts": parts}
 
     # -- sections --------------------------------------------------------------------------
     def section(self, frame: frames.BodyFrame) -> tuple[Polyline | None, Polyline | None]:
