@@ -84,6 +84,7 @@ FIELDS.update({
     "load_survey": Field("object", keys={"file": Field("text", hi=schema.SURVEY_FILE_MAX_CHARS),
                                          "name": Field("text", hi=schema.SURVEY_NAME_MAX_CHARS),
                                          "las_axes": Field("choice", choices=schema.LAS_AXES)}, required=("file",)),
+    "finish": Field("object", keys={"confirm": Field("flag")}),
     "estop": Field("object", keys={"reason": Field("reason")}),
 })
 

@@ -24,6 +24,13 @@ motion whose gains apply. What happens in each phase (numbers as in seed 2.3 and
    or, when the operator asked for it (``advance``), on to the next start point along the
    design until the region reaches it (then DONE).
 
+After the job's excavation (DONE, the machine parked) the operator may have it finished
+(`finish`, `daemon.cycle.finish`): asked, the cycle says where the present terrain (a survey
+taken in since included) stands above the design by more than `cycle.finish_tolerance_m`;
+confirmed, shaping passes along the design take that last layer and the spilled soil, through
+the same phases (each load to the truck), from one place to the next until none is left
+(DONE again, ``job_done`` with ``finishing``).
+
 The plan's clock runs at real time while every joint follows its reference; it slows when a
 joint falls more than `cycle.slow_error_rad` behind and stops at `cycle.stop_error_rad`, so a
 pass through hard soil takes longer (the slowdown of seed 3.4(2), 3.6) instead of tripping the

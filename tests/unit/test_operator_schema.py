@@ -292,6 +292,8 @@ VALID = [
     ("load_survey", {"file": "/srv/surveys/drone 2026-12-18.las"}, {"file": "/srv/surveys/drone 2026-12-18.las", "las_axes": "EN"}),
     ("load_survey", {"file": "s.las", "name": "drone, 10:30", "las_axes": "NE"}, {"file": "s.las", "name": "drone, 10:30", "las_axes": "NE"}),
     ("end_pass", {}, {}),
+    ("finish", {}, {"confirm": False}),
+    ("finish", {"confirm": True}, {"confirm": True}),
     ("start", {}, {}),
     ("pause", {}, {}),
     ("resume", {}, {}),
