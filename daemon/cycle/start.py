@@ -41,10 +41,12 @@ class StartPoints:
         self.machine = scaled_machine(settings, self.cfg.plan_rate_share)
         self.reach_m = kin.max_reach_m(settings.geometry, settings.joints)  # the tip from the boom foot pin
 
-    def plan_at(self, state, job: JobRequest, x: float, z: float | None, depth, swing: float) -> Plan:
-        """The job's pass (its pattern, soil and tip angle) from body x (and z) at `swing`."""
+    def plan_at(self, state, job: JobRequest, x: float, z: float | None, depth, swing: float, terrain=None) -> Plan:
+        """The job's pass (its pattern, soil and tip angle) from body x (and z) at `swing`;
+        `terrain`: the terrain line it plans on (default the boom plane's section)."""
         frame = body_frame(state, swing, self.geometry)
-        terrain, design = self.site.section(frame)
+        section, design = self.site.section(frame)
+        terrain = section if terrain is None else terrain
         start = (x, z) if z is not None else x
         rise_over = None
         if self.swing_ground is not None and "swing" in state.joints:

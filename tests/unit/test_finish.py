@@ -121,6 +121,19 @@ def test_finish_asked_says_where_and_changes_nothing_and_confirmed_begins_the_pa
     assert err.value.detail["cycle_code"] == "BAD_PHASE"
 
 
+def test_a_heap_beside_the_boom_plane_is_finished_too():
+    """Spill beside the plane, under the bucket's width but not under its middle: the
+    finishing sees it across the region's width and plans its pass on it."""
+    cycle = _done_cycle()
+    cycle.site.terrain.h_m[HEAP] = FLOOR_M + 0.005
+    cycle.site.terrain.h_m[80:86, 52:55] = FLOOR_M + HEAP_M  # Y 5.2-5.5 m: 0.2-0.5 m beside the plane at Y 5
+    asked = finish(cycle, {})
+    assert asked["first_pass"] is not None and asked["first_pass"]["mode"] == "floor", asked
+    assert 6.0 - 0.15 - 0.05 <= asked["first_pass"]["start_body_x_m"] <= 6.6 - 0.15 + 0.05
+    assert [round(p["y_m"], 1) for p in asked["left_at"]] == [5.0] * len(asked["left_at"])  # said on the dig line
+    assert all(p["excess_m"] == pytest.approx(HEAP_M, abs=0.006) for p in asked["left_at"])
+
+
 def test_nothing_to_finish_within_the_tolerance_and_a_start_that_cut_nothing_is_not_tried_again():
     cycle = _done_cycle()
     cycle.site.terrain.h_m[HEAP] = FLOOR_M + 0.015  # within the 2 cm tolerance
