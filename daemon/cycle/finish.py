@@ -46,8 +46,10 @@ FINISH_TRIED_M = 0.3
 # At most this many places along the dig line are looked at (the candidates lie 0.3 m apart) ...
 FINISH_PLACES = 40
 # ... each judged by the terrain at these shares of the region's half width to either side of
-# the boom plane (its edges and its middle).
-ACROSS_SHARES = (-1.0, -0.5, 0.0, 0.5, 1.0)
+# the boom plane (0.3 m of 0.45 at most: a survey's cell at the cut's edge may take its height
+# from a point on the ground beside the cut, 2 m higher on the demo's trench, and planned on,
+# every pass from there was refused).
+ACROSS_SHARES = (-2.0 / 3.0, -1.0 / 3.0, 0.0, 1.0 / 3.0, 2.0 / 3.0)
 # The finishing ends after this many passes even where the terrain still stands above the
 # tolerance (each is a whole cycle to the truck and back).
 FINISH_PASSES_MAX = 20
@@ -70,7 +72,7 @@ class Finishing:
     def under_bucket(self, frame):
         """Along the dig line of `frame` (body x from where the front ends to the reach,
         within the region's stretch of it): the highest terrain across the region's width
-        (body z; NaN where none is known) and the most it stands above the design there (m;
+        (at ACROSS_SHARES of it; body z, NaN where none is known) and the most it stands above the design there (m;
         NaN off the design)."""
         site = self.site
         x = np.arange(MIN_AHEAD_OF_FOOT_M, self.starts.reach_m, SECTION_STEP_M)
