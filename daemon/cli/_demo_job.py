@@ -304,7 +304,7 @@ def _job_processes(settings, job_path: Path, terrain: Path, asbuilt: Path, out: 
               f"or as 'viewer'; the passwords are in {out / CONSOLE_LOGINS})", flush=True)
         taken_over = threading.Event()  # the console's operator took control: the demo goes on until --timeout or Ctrl-C
         client.subscribe("events", lambda ev: taken_over.set() if ev.get("kind") == "takeover" and ev.get("to") != DEMO_OPERATOR else None)
-        script = JobClient(client, job_file.job, job_file.truck, job_file.unload_speed)
+        script = JobClient(client, job_file.job, job_file.truck, job_file.unload_speed, finish=job_file.finish)
         script.start()
         finished = procs.wait(run, line, args.timeout, "job", print_every_s=10.0, poll_s=0.25,
                               done=lambda: script.finished and not taken_over.is_set())

@@ -15,8 +15,13 @@ through an `OperatorClient`, whose session (token and heartbeat) holds the deadm
 3. on a ``stalled`` event while the pass still stands in ``excavate``: ``set_depth`` 30 %
    shallower (`eased_depth`), or ``end_pass`` when none is left to try or it is refused (with
    the job's automatic depth the machine eases it itself: ``end_pass`` when it could not);
-4. done on ``job_done``; failed on ``cycle_aborted``, the work ending otherwise, a latched
-   lifecycle (FAULT, ESTOP), a refused command or the machine gone silent.
+4. done on ``job_done``; with the job file's ``finish``, the excavation's ``job_done`` is
+   followed, once the work has ended (the machine parked, ``work_ended``), by ``finish`` with
+   ``confirm``, and the job is done on the finishing's ``job_done`` (or at once when nothing
+   is left to finish). No survey is taken first: the simulator's process takes none on
+   request while it runs, so the machine finishes its own terrain (the layer its passes left;
+   the spill it does not know of stays). Failed on ``cycle_aborted``, the work ending
+   otherwise, a latched lifecycle (FAULT, ESTOP), a refused command or the machine gone silent.
 
 `start()` runs it on a thread of its own; `progress` (a `JobProgress`) says where it is, with
 the controller's clock for `t_started_s` and `t_done_s`; `close()` stops it (the caller
@@ -48,7 +53,7 @@ STALL_VIEW_WAIT_S = 1.0  # how long to wait for telemetry as new as a stall even
 
 class JobClient:
     def __init__(self, client: OperatorClient, job: JobRequest, truck: TruckSpec, unload_speed: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, finish: bool = False):
         self.client = client
         self.job = job
         self.truck = truck
@@ -63,6 +68,9 @@ class JobClient:
         self.latest: dict[str, Any] | None = None  # the last telemetry sample
         self.alarm = ""  # the last alarm event's text (why the machine stopped)
         self._t_latest = -float("inf")
+        self.finish = finish  # the finishing confirmed after the excavation (step 4)
+        self._excavated: str | None = None  # the excavation's job_done reason, while the finishing is to come
+        self._finish_sent = False
         self._events: queue.Queue[dict[str, Any] | None] = queue.Queue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -203,16 +211,33 @@ class JobClient:
             self.alarm = event.get("text") or ""
         elif kind == "stalled":
             self._stalled(event)
+        elif kind == "job_done" and self.finish and not self._finish_sent:
+            self._excavated = event.get("reason") or ""
+            p.t_excavated_s = event.get("t_s")
+            log.info("excavation done: %s; the finishing once the machine has parked", self._excavated)
         elif kind == "job_done":
-            p.state, p.t_done_s = "done", event.get("t_s")
-            p.reason = event.get("reason") or ""
-            log.info("job done: %s", p.reason)
+            self._done(event.get("t_s"), event.get("reason") or "")
         elif kind == "cycle_aborted":
             self._fail(event.get("reason") or "the pass was aborted")
+        elif kind == "work_ended" and self._excavated is not None and not self._finish_sent:
+            self._finish_sent = True
+            try:
+                result = self._command("finish", confirm=True).get("result") or {}
+            except CommandError as exc:  # the excavation is done all the same
+                result = {"confirmed": False, "reason": f"finish refused: {exc.code}: {exc.message}"}
+            p.finishing.append({"round": 1, "t_s": event.get("t_s"), "finish": {k: v for k, v in result.items() if k != "left_at"}})
+            if not result.get("confirmed"):
+                self._done(event.get("t_s"), result.get("reason") or "")
         elif kind == "work_ended":
             self._fail(event.get("reason") or "the work ended")
         elif kind == "lifecycle" and event.get("to") in ("FAULT", "ESTOP"):
             self._fail(f"machine went to {event['to']}: {event.get('alarm') or self.alarm}".rstrip(": "))
+
+    def _done(self, t_s: float | None, reason: str) -> None:
+        p = self.progress
+        p.state, p.t_done_s = "done", t_s
+        p.reason = reason if self._excavated is None else f"{self._excavated}; finishing: {reason}"
+        log.info("job done: %s", p.reason)
 
     def _stalled(self, event: dict[str, Any]) -> None:
         """What JobScript does while the cycle says stalled in excavate: judged on telemetry
