@@ -148,3 +148,30 @@ def test_nothing_to_finish_within_the_tolerance_and_a_start_that_cut_nothing_is_
     again, refused, left = cycle.finisher.next_pass(state, cycle.job, None, 0.0, layer, [x])
     assert again is None or abs(again[2] - x) > FINISH_TRIED_M
     assert any("cut less than" in r for r in refused) and left
+
+
+@pytest.mark.parametrize("confirmed", [True, False])
+def test_the_zenoh_scripted_operator_confirms_the_finishing_once_the_excavation_s_work_has_ended(confirmed):
+    """JobClient with the job file's finish: the excavation's job_done does not end the job;
+    the work ending after it (the machine parked) is answered with finish and confirm; the
+    job is done on the finishing's job_done, or at once when nothing was left to finish."""
+    from daemon.operator.job_client import JobClient
+
+    script = JobClient(SimpleNamespace(), JobRequest("trench", 1.0, 2.0, advance=True), None, finish=True)
+    script.progress.state = "working"
+    commands = []
+    result = {"confirmed": confirmed, "reason": "finishing: shaping passes along the design" if confirmed else
+              "finished: the terrain along the dig line is within 0.02 m of the design", "left_at": []}
+    script._command = lambda verb, **args: commands.append((verb, args)) or {"result": result}
+    script._on_event({"kind": "job_done", "t_s": 300.0, "reason": "the region reached the design"})
+    assert not script.finished and commands == []
+    script._on_event({"kind": "work_ended", "t_s": 304.0, "reason": "job done: the region reached the design"})
+    assert commands == [("finish", {"confirm": True})]
+    assert script.progress.t_excavated_s == 300.0 and script.progress.finishing[0]["finish"]["confirmed"] is confirmed
+    if confirmed:
+        assert not script.finished
+        script._on_event({"kind": "job_done", "t_s": 350.0, "reason": "finished: within 0.02 m", "finishing": True})
+    assert script.finished and script.progress.state == "done"
+    assert script.progress.reason.startswith("the region reached the design; finishing: ")
+    script._on_event({"kind": "work_ended", "t_s": 352.0, "reason": "job done"})  # the finishing's work ending
+    assert script.progress.state == "done" and len(commands) == 1
