@@ -560,9 +560,10 @@ class WorkCycle:
         self._in_free_air = False
         self._gate_speed = 1.0
         measured = {n: e.angle_rad for n, e in state.joints.items()}
-        # (a swing's table of the ground is in use while the swing has a target: one left from
-        # the parking at a job's end is not, and a survey after the job is taken in at once)
-        self.surveys.step(t_s, self.asker.asked is not None or (self.arc.table is not None and self.swing.target is not None))
+        # (a swing's table of the ground is in use while the work goes on: one left from the
+        # parking at a job's end is not, and a survey after the job is taken in at once)
+        self.surveys.step(t_s, self.asker.asked is not None
+                          or (self.arc.table is not None and (self.started or self.parking)))
         if lifecycle in (Lifecycle.FAULT, Lifecycle.ESTOP, Lifecycle.INACTIVE):
             if self.asker.asked is not None:
                 if self.started or self.asker.asked.kind != "select_pattern":
