@@ -50,6 +50,9 @@ FINISH_PLACES = 40
 # from a point on the ground beside the cut, 2 m higher on the demo's trench, and planned on,
 # every pass from there was refused).
 ACROSS_SHARES = (-2.0 / 3.0, -1.0 / 3.0, 0.0, 1.0 / 3.0, 2.0 / 3.0)
+# A finishing pass refused (its way toward the machine beyond a joint's range near the tracks,
+# most often) is tried again with these shorter runs along the design (m).
+SHORTER_RUNS_M = (1.5, 0.8)
 # The finishing ends after this many passes even where the terrain still stands above the
 # tolerance (each is a whole cycle to the truck and back).
 FINISH_PASSES_MAX = 20
@@ -132,13 +135,24 @@ class Finishing:
         return frame, found, [(x, e) for x, e in found if all(abs(x - t) > FINISH_TRIED_M for t in tried)]
 
     def plan_at(self, state, job: JobRequest, x: float, depth, dig_swing: float) -> Plan:
-        """The finishing pass from body x: the shaping mode of the design there."""
+        """The finishing pass from body x: the shaping mode of the design there, along it
+        toward the machine as far as a shaping pass goes, or, refused, SHORTER_RUNS_M."""
         frame = body_frame(state, dig_swing, self.starts.geometry)
         section, design = self.site.section(frame)
         if design is None or not design.x_m[0] < x <= design.x_m[-1]:
             raise PlanningError(f"no design under x={x:.2f} m on the dig line")
         mode = design_kind(float(design.slope_at(x, side=-1.0)))
-        return self.starts.plan_at(state, finishing_job(job, mode), x, None, depth, dig_swing, self.terrain_line(frame, section))
+        request, terrain = finishing_job(job, mode), self.terrain_line(frame, section)
+        try:
+            return self.starts.plan_at(state, request, x, None, depth, dig_swing, terrain)
+        except (PlanningError, kin.KinematicsError) as exc:
+            refused = exc
+        for run in SHORTER_RUNS_M:  # the whole run toward the machine refused: a shorter one
+            try:
+                return self.starts.plan_at(state, request, x, None, depth, dig_swing, terrain, run)
+            except (PlanningError, kin.KinematicsError):
+                continue
+        raise refused
 
     def next_pass(self, state, job: JobRequest, depth, dig_swing: float, layer_m: float, tried: list[float]):
         """The next finishing pass: (plan, 0.0, start x) or None, why each start was refused,

@@ -41,9 +41,11 @@ class StartPoints:
         self.machine = scaled_machine(settings, self.cfg.plan_rate_share)
         self.reach_m = kin.max_reach_m(settings.geometry, settings.joints)  # the tip from the boom foot pin
 
-    def plan_at(self, state, job: JobRequest, x: float, z: float | None, depth, swing: float, terrain=None) -> Plan:
+    def plan_at(self, state, job: JobRequest, x: float, z: float | None, depth, swing: float, terrain=None,
+                pull_m: float | None = None) -> Plan:
         """The job's pass (its pattern, soil and tip angle) from body x (and z) at `swing`;
-        `terrain`: the terrain line it plans on (default the boom plane's section)."""
+        `terrain`: the terrain line it plans on (default the boom plane's section); `pull_m`:
+        `plan_pass`'s (a shaping pass's longest run)."""
         frame = body_frame(state, swing, self.geometry)
         section, design = self.site.section(frame)
         terrain = section if terrain is None else terrain
@@ -52,7 +54,7 @@ class StartPoints:
         if self.swing_ground is not None and "swing" in state.joints:
             rise_over = self.swing_ground.envelope(state, state.joints["swing"].angle_rad, swing)
         return plan_pass(job.mode, start, depth, job.soil, terrain, design, self.machine, from_pose=state.tip_body,
-                         clearance_m=self.cfg.clearance_m, tip_angle_rad=job.tip_angle_rad, rise_over=rise_over)
+                         clearance_m=self.cfg.clearance_m, tip_angle_rad=job.tip_angle_rad, rise_over=rise_over, pull_m=pull_m)
 
     def propose(self, state, job: JobRequest, depth, swing: float, x: float, here_too: bool = False) -> dict | None:
         """The nearest start point to body x `x` on the dig line at `swing` from which the

@@ -235,6 +235,8 @@ def plan_pass(mode: str, start, depth: float | None, soil=None, terrain: Polylin
     terrain: the present terrain (default flat ground under the tracks); design: the design
     line, never planned below. machine: the settings (geometry and joints).
     from_pose / start_rates: where the machine is now (default: standby, at rest).
+    pull_m: the excavating modes' pull (None: solved for one bucket load); for shaping, the
+    longest run along the design toward the machine (None: `shaping.SHAPING_RUN_M`).
     rise_over: ground the approach first rises above where it starts (the highest ground
     along the swing to the dig, `daemon.cycle.arc.SwingGround.envelope`): the bucket swings
     there before it goes on, not only in this boom plane.
@@ -284,7 +286,7 @@ def plan_pass(mode: str, start, depth: float | None, soil=None, terrain: Polylin
             layer = d
         else:
             d, layer = (0.0 if depth is None else float(depth)), None
-        result = plan_shaping(mode, x_s, z_s, d, terrain, design, geometry, joints, target, spacing_m, layer)
+        result = plan_shaping(mode, x_s, z_s, d, terrain, design, geometry, joints, target, spacing_m, layer, pull_m)
         design = result.design
         x0, z0, p0 = result.path.start
         b = PathBuilder()

@@ -162,10 +162,12 @@ def _layer_line(xs: np.ndarray, design: Polyline, terrain: Polyline, layer_m: fl
 
 def plan_shaping(mode: str, x_start_m: float, z_start_m: float, depth_m: float, terrain: Polyline,
                  design: Polyline | None, geometry, joints, target_area_m2: float,
-                 spacing_m: float = SAMPLE_SPACING_M, layer_m: float | None = None) -> ShapingResult:
+                 spacing_m: float = SAMPLE_SPACING_M, layer_m: float | None = None,
+                 run_m: float | None = None) -> ShapingResult:
     """The shaping pass from the start x (module docstring). `depth_m`: the default section's
     depth when there is no design; `layer_m`: the most the pass takes below the terrain (None:
-    down to the design wherever it goes)."""
+    down to the design wherever it goes); `run_m`: the longest run toward the machine (None:
+    SHAPING_RUN_M)."""
     if mode not in SHAPING_MODES:
         raise PlanningError(f"unknown shaping mode {mode!r} (known: {', '.join(SHAPING_MODES)})")
     if design is None:
@@ -185,7 +187,7 @@ def plan_shaping(mode: str, x_start_m: float, z_start_m: float, depth_m: float, 
             f"{a_pass} shapes {KIND_WORDS[mode]}; the design at the start x={x0:.2f} m is {KIND_WORDS[kind]}, "
             f"gradient {slope:+.2f}: start on {KIND_WORDS[mode].split(' (')[0]}, or choose {kind}"
         )
-    run_max = min(SHAPING_RUN_M, x0 - part_end(design, x0, mode))
+    run_max = min(SHAPING_RUN_M if run_m is None else run_m, x0 - part_end(design, x0, mode))
     if run_max <= 1e-3:
         raise PlanningError(f"{a_pass} from x={x0:.2f} m: no {mode} of the design on the machine's side of it")
     # Tip positions along the design, its vertices included so that corners are exact.
