@@ -107,6 +107,7 @@ def run_lockstep(
     cycle: Any = None,
     frame_delay_s: tuple[float, float] = (0.0, 0.0),
     host_delay_s: Callable[[float], float] | None = None,
+    on_step_due: Callable[[], float] | None = None,
 ) -> LockstepResult:
     """Controller and plant on one simulated clock, stepped at the physics step.
 
@@ -118,6 +119,15 @@ def run_lockstep(
     `frame_delay_s` (to the controller, to the machine) holds the frames back that long, in
     whole physics steps, as a slower bus, a gateway or a busy host would; the controller
     stamps them when they reach it (its clock, not the sample's), as the service does.
+
+    The run stops only on the physics steps at which something can happen (the machine sends,
+    a tick is due, a held-back frame arrives, `on_step` has work) and the plant takes the steps
+    between in one call: the same steps, in the same order, with the same floats as a step at
+    a time. `on_step(t_s, controller, sim)` is called on every physics step, unless
+    `on_step_due` is given: then on the steps the run stops on, which include every step at
+    or after the time `on_step_due()` returns (asked after each stop), so a hook that has
+    work only now and then says when. `until(controller)` is asked on the steps the run stops
+    on (the controller changes on no other).
     """
     from sim.machine import SimMachine
 
@@ -160,8 +170,17 @@ def run_lockstep(
     schedule.start(0.0)
     to_sim(controller.startup_frames(0.0), 0.0)
     tick_at: float | None = None  # a tick called for, to run then (host_delay_s)
+    every_step = on_step is not None and on_step_due is None
+    k = 0
     try:
-        for k in range(1, n_steps + 1):
+        while k < n_steps:
+            # The next step at which anything can happen; the steps before it change only the
+            # plant, which takes them in one call.
+            if every_step:
+                k += 1
+            else:
+                k = _next_event_step(k, n_steps, step_s, sim, schedule, tick_at, to_sim_late, to_controller_late,
+                                     on_step_due() if on_step is not None else math.inf)
             t = k * step_s
             sim.advance_to(t)
             while to_sim_late and to_sim_late[0][0] <= t + 1e-9:
@@ -204,6 +223,39 @@ def run_lockstep(
     if link is not None:
         result.bus_load_pct = link.loads(sim.t_s)
     return result
+
+
+def _next_event_step(k: int, n_steps: int, step_s: float, sim: Any, schedule: TickSchedule, tick_at: float | None,
+                     to_sim_late: collections.deque, to_controller_late: collections.deque, hook_s: float) -> int:
+    """The first physics step after step `k` (at most `n_steps`) at which `run_lockstep` has
+    anything to do: the machine may send (`SimMachine.next_send_step`), the tick is due (its
+    schedule's wake-up, or `tick_at` when a tick waits for the host), a held-back frame is due,
+    or the `on_step` hook has work (`hook_s`). Each test is the loop's own, on the same float
+    step time, so the step found is the one a step at a time would act on."""
+    last = min(n_steps, sim.next_send_step())
+    if tick_at is not None:
+        last = min(last, _first_step(k, last, step_s, tick_at - 1e-9))
+    elif schedule.due_s is not None:
+        last = min(last, _first_step(k, last, step_s, schedule.wakeup_s() - 1e-9))
+    for late in (to_sim_late, to_controller_late):
+        if late:
+            due = late[0][0]
+            c = max(k + 1, int(due / step_s) - 1)
+            while c < last and not due <= c * step_s + 1e-9:
+                c += 1
+            last = min(last, c)
+    if hook_s < math.inf:
+        last = min(last, _first_step(k, last, step_s, hook_s))
+    return max(last, k + 1)
+
+
+def _first_step(k: int, last: int, step_s: float, t_s: float) -> int:
+    """The first step after `k` whose time (step * step_s) is not before `t_s`, or `last` if
+    none before it is."""
+    c = max(k + 1, int(t_s / step_s) - 1) if t_s > 0.0 else k + 1
+    while c < last and c * step_s < t_s:
+        c += 1
+    return min(c, last)
 
 
 @dataclass
@@ -270,9 +322,19 @@ def run_job_lockstep(settings: Settings, sim_settings: Any, job_path: Path | str
             next_report[0] += 1.0
             progress(t_s, cycle)
 
+    def on_step_due() -> float:
+        # the hooks' own next sample; the recorder's a little early (it reads the plant's clock)
+        due = truth.next_s
+        if view_dir is not None:
+            due = min(due, recorder[0].next_sample_s - 1e-6 if recorder else -math.inf)
+        if progress is not None:
+            due = min(due, next_report[0])
+        return due
+
     try:
         result = run_lockstep(settings, sim_settings, operator, duration_s, site, transport, protection,
-                              until=lambda _: script.finished, on_step=on_step, cycle=cycle, frame_delay_s=frame_delay_s)
+                              until=lambda _: script.finished, on_step=on_step, cycle=cycle, frame_delay_s=frame_delay_s,
+                              on_step_due=on_step_due if extra is None else None)
     finally:
         cycle.flush_pass(cycle.t_last_s or 0.0)  # a pass under way when the run ends: as far as it went
         asbuilt_report = writer.close() if writer is not None else None
@@ -359,6 +421,11 @@ class JobTruth:
         self._next_s = 0.0
         self.fills: list[dict] = []  # one per scoop: cycle, t_s, bucket_m3 (bank), load_m3 (loose), fill_factor
         self._scooping = False
+
+    @property
+    def next_s(self) -> float:
+        """The simulated time of the next sample: `sample` does nothing before it."""
+        return self._next_s
 
     def sample(self, t_s: float, controller: Controller, sim: Any) -> None:
         if t_s < self._next_s:

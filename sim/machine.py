@@ -222,6 +222,15 @@ class SimMachine:
     def next_step_time_s(self) -> float:
         return self.t0_s + (self.steps + 1) * self.step_s
 
+    def next_send_step(self) -> int:
+        """The first physics step (counted as `steps` is) at which the machine may put a frame
+        on the bus of its own accord: the next step when frames wait in the outbox or faults
+        are injected (a fault may begin on any step), else the next step its nodes send on
+        (a multiple of `_emit_every`). Until then, only a received frame puts one there."""
+        if self.outbox or self.faults.faults:
+            return self.steps + 1
+        return (self.steps // self._emit_every + 1) * self._emit_every
+
     def advance_to(self, t_s: float) -> None:
         """Integrate in physics steps while the next step's time is not after `t_s`.
 

@@ -127,6 +127,11 @@ class TraceRecorder:
 
     # -- recording ---------------------------------------------------------------------------
 
+    @property
+    def next_sample_s(self) -> float:
+        """The plant time of the next sample (`maybe_sample` records none before it)."""
+        return self._next_s
+
     def maybe_sample(self, phase: str | None = None) -> bool:
         """Record if a sample is due on the plant's clock; True when one was recorded."""
         if self.plant.t_s + 1e-9 < self._next_s:
