@@ -153,30 +153,35 @@ class Layout:
 
 
 class Reader:
-    """Unpacks the raw values of some signals of a message, in a fixed order."""
+    """Unpacks the raw values of some signals of a message, in a fixed order.
 
-    __slots__ = ("fields", "_spec")
+    `read` is compiled once per reader (`_compile`): one expression of shifts and masks over
+    the payload integer per signal, signed ones sign-extended, with no loop at run time."""
+
+    __slots__ = ("fields", "_spec", "read")
 
     def __init__(self, fields: tuple[Field, ...]) -> None:
         self.fields = fields
         self._spec = tuple((f.shift, f.mask, f.sign_bit) for f in fields)
-
-    def read(self, data: bytes) -> list[int]:
-        """Raw values of the reader's signals from `data`."""
-        word = int.from_bytes(data, "little")
-        out = []
+        terms = []
         for shift, mask, sign_bit in self._spec:
-            value = (word >> shift) & mask
-            if value & sign_bit:
-                value -= sign_bit << 1
-            out.append(value)
-        return out
+            term = f"(word >> {shift}) & {mask}"
+            terms.append(f"((({term}) ^ {sign_bit}) - {sign_bit})" if sign_bit else f"({term})")
+        body = ", ".join(terms)
+        self.read = _compile(
+            "read", "data", f"word = _from_bytes(data, 'little')\n    return ({body},)",
+            "Raw values of the reader's signals from `data`, in order.",
+        )
 
 
 class Writer:
-    """Packs the raw values of some signals of a message, in a fixed order, into a payload."""
+    """Packs the raw values of some signals of a message, in a fixed order, into a payload.
 
-    __slots__ = ("fields", "_spec", "_fill", "_length")
+    `pack(*raws)` is compiled once per writer (`_compile`): the other bits' ones and each
+    raw value masked and shifted into place, in one expression; it takes exactly one raw
+    value a signal (TypeError otherwise, as any function called with too few or too many)."""
+
+    __slots__ = ("fields", "_spec", "_fill", "_length", "pack")
 
     def __init__(self, layout: Layout, fields: tuple[Field, ...]) -> None:
         self.fields = fields
@@ -186,15 +191,19 @@ class Writer:
         for f in fields:
             fill &= ~(f.mask << f.shift)
         self._fill = fill
+        names = [f"r{i}" for i in range(len(fields))]
+        word = " | ".join([str(fill)] + [f"(({n} & {mask}) << {shift})" for n, (shift, mask) in zip(names, self._spec)])
+        self.pack = _compile(
+            "pack", ", ".join(names), f"return ({word}).to_bytes({layout.length}, 'little')",
+            "Payload holding the raw values for the writer's signals, in order, and 1 in all other bits.",
+        )
 
-    def pack(self, *raws: int) -> bytes:
-        """Payload holding `raws` for the writer's signals, in order, and 1 in all other bits."""
-        spec = self._spec
-        if len(raws) != len(spec):
-            raise ValueError(f"{len(raws)} raw values for {len(spec)} signals")
-        word = self._fill
-        i = 0
-        for shift, mask in spec:  # indexing: cheaper than zip() on a message's few signals
-            word |= (raws[i] & mask) << shift
-            i += 1
-        return word.to_bytes(self._length, "little")
+
+def _compile(name: str, args: str, body: str, doc: str):
+    """The function `name(args)` with `body`, made from source: the layouts' shifts, masks and
+    lengths are integer literals in it, which nothing but integers ever fills in."""
+    namespace = {"_from_bytes": int.from_bytes}
+    exec(f"def {name}({args}):\n    {body}\n", namespace)  # noqa: S102 - integers only, as the docstring says
+    function = namespace[name]
+    function.__doc__ = doc
+    return function

@@ -24,15 +24,21 @@ class Frame:
     data: bytes
     is_extended_id: bool
 
-    def __post_init__(self) -> None:
-        limit = MAX_EXTENDED_ID if self.is_extended_id else MAX_STANDARD_ID
-        if not 0 <= self.arbitration_id <= limit:
-            kind = "extended" if self.is_extended_id else "standard"
-            raise ValueError(f"{kind} CAN id 0x{self.arbitration_id:X} out of range")
-        if type(self.data) is not bytes:
-            object.__setattr__(self, "data", bytes(self.data))
-        if len(self.data) > MAX_DATA_BYTES:
-            raise ValueError(f"CAN payload of {len(self.data)} bytes is too long")
+    def __init__(self, arbitration_id: int, data: bytes, is_extended_id: bool) -> None:
+        # written out, not generated with a __post_init__: every frame either way passes here
+        if not 0 <= arbitration_id <= (MAX_EXTENDED_ID if is_extended_id else MAX_STANDARD_ID):
+            kind = "extended" if is_extended_id else "standard"
+            raise ValueError(f"{kind} CAN id 0x{arbitration_id:X} out of range")
+        if type(data) is not bytes:
+            data = bytes(data)
+        if len(data) > MAX_DATA_BYTES:
+            raise ValueError(f"CAN payload of {len(data)} bytes is too long")
+        _set(self, "arbitration_id", arbitration_id)
+        _set(self, "data", data)
+        _set(self, "is_extended_id", is_extended_id)
+
+
+_set = object.__setattr__  # the frozen dataclass's own way of setting a field
 
 
 def j1939_id(priority: int, pgn: int, source_address: int) -> int:

@@ -136,6 +136,13 @@ class SimMachine:
             heartbeat_timeout_s=machine.valves.heartbeat_timeout_s,
             flow_step_pct=codec.valve_flow_step_pct,
         )
+        # Per encoder, what `_emit` reads every period: its joint's name, its node, the joint,
+        # and the noise on its angle (1 sigma, rad: the sim file's counts of its resolution).
+        counts = sim.noise.encoder_counts
+        self._encoder_sources = tuple(
+            (name, node, self.joints[name], counts * (2.0 * math.pi / getattr(machine.joints, name).encoder_counts_per_rev))
+            for name, node in self.encoders.values()
+        )
         self.estop = EstopNode()
         # Each kind of frame the nodes send, every so many physics steps: its period is the DBC's.
         self.period_steps = {kind: max(1, round(codec.periods_s[kind] / self.step_s)) for kind in SENT}
@@ -318,11 +325,8 @@ class SimMachine:
             sent = False
             faults = self.faults if self.faults.faults else None
             gauss = self.noise.gauss
-            encoder_counts = self.sim.noise.encoder_counts
-            for node_id, (name, node) in self.encoders.items():
-                joint = self.joints[name]
-                counts_rad = 2.0 * math.pi / getattr(self.machine.joints, name).encoder_counts_per_rev
-                angle = joint.angle_rad + gauss(encoder_counts * counts_rad)
+            for name, node, joint, sigma in self._encoder_sources:
+                angle = joint.angle_rad + gauss(sigma)
                 rate = joint.rate_rad_s
                 if faults is not None:
                     stuck = faults.find(self.t_s - self.t0_s, "encoder", "stuck", name)
@@ -335,8 +339,9 @@ class SimMachine:
                     if noisy is not None:
                         angle += faults.rng.normal(0.0, noisy.value)
                 frames = node.pdo(codec, angle, rate)
-                sent = sent or bool(frames)
-                out.extend(frames)
+                if frames:
+                    out.extend(frames)
+                    sent = True
             if sent:
                 self.latency.burst(self.t_s)
         if step % periods[EncoderHeartbeat] == 0:
