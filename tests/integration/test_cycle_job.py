@@ -442,3 +442,25 @@ def test_a_way_to_the_truck_from_the_edge_of_the_reach_eases_the_bucket_for_the_
     s = run.summary
     assert s["state"] in ("working", "done") and s["cycles"] >= 3, (s["state"], s["cycles"], s["reason"])
     assert not any("no way to the truck" in (e.get("reason") or "") for e in run.cycle.events)
+
+
+def test_the_job_stopping_only_where_something_happens_digs_as_a_step_at_a_time():
+    """`run_job_lockstep`'s own hooks (the truth's 10 ms samples, the progress each second)
+    say when they next have work, so the run stops on few physics steps; a hook of the
+    caller's without `on_step_due` makes it stop on every one. Both dig the same job to the
+    bit: the same summary, the truth's over-dig and the fill of the first scoop (both from its
+    samples) included, and the same progress calls."""
+    import json
+
+    def run(on_step):
+        seconds = []
+        job = run_job_lockstep(load_file(), _sim(), JOB, duration_s=16.0, on_step=on_step,
+                               progress=lambda t, cycle: seconds.append((t, cycle.phase.value)))
+        summary = {k: v for k, v in job.summary.items() if k not in ("wall_seconds", "realtime_factor")}
+        return json.dumps(summary, sort_keys=True, default=repr), seconds, job
+
+    fast, fast_seconds, job = run(None)
+    slow, slow_seconds, _ = run(lambda t, controller, sim: None)
+    assert fast == slow
+    assert fast_seconds == slow_seconds and len(fast_seconds) == 16
+    assert job.summary["fill_factor"]["per_cycle"], "the first scoop ended within the run"

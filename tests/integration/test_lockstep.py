@@ -197,6 +197,62 @@ def test_valve_commands_keep_their_period_when_sensor_sets_do_not_complete(setti
     assert abs(beats.mean() - hb) < 0.01 * hb and beats.max() <= hb + 0.5 * period + 1e-9, beats
 
 
+def _late_host(t_s: float) -> float:
+    return 0.004 if 1.0 <= t_s < 1.6 else 0.0
+
+
+@pytest.mark.parametrize("options", [
+    {},
+    {"frame_delay_s": (0.003, 0.002)},
+    {"host_delay_s": _late_host},
+    {"transport": "virtual"},
+], ids=["direct", "frame_delay", "host_delay", "virtual"])
+def test_stopping_only_where_something_happens_is_a_step_at_a_time(settings, sim_settings, options):
+    """`run_lockstep` stops only on the physics steps at which something can happen; an
+    `on_step` hook without `on_step_due` makes it stop on every one, as it did before it
+    skipped any. Both give the same run to the bit: every tick's time, truth, flows and
+    lifecycle, and the plant where it ends, with frames held back, with a late host and over
+    the virtual buses."""
+
+    def run(on_step):
+        op = ScriptedOperator([Move(boom_rad=0.5, arm_rad=-1.4, swing_rad=0.3, hold_s=2.0)], keep_holding=False)
+        return run_lockstep(settings, sim_settings, op, 4.0, until=lambda _: op.finished, on_step=on_step, **options)
+
+    every: list[float] = []
+    stepped = run(None)
+    each = run(lambda t, ctl, sim: every.append(t))
+    assert len(every) == round(each.sim_seconds / each.sim.step_s)  # each step was visited
+    assert stepped.sim.steps == each.sim.steps and stepped.sim.t_s == each.sim.t_s
+    assert stepped.t_s == each.t_s and len(stepped.t_s) > 300
+    assert stepped.angles_rad == each.angles_rad and stepped.flows_pct == each.flows_pct
+    assert stepped.lifecycle == each.lifecycle and "ACTIVE" in stepped.lifecycle
+    assert stepped.sim.angles() == each.sim.angles() and stepped.sim.valve_outputs() == each.sim.valve_outputs()
+    assert stepped.sim.commands_received == each.sim.commands_received > 300
+    assert stepped.controller.alarms == each.controller.alarms
+
+
+def test_on_step_due_brings_the_hook_on_the_step_it_asks_for(settings, sim_settings):
+    """With `on_step_due`, the hook runs on the steps the run stops on anyway (far fewer than
+    all) and on the first step at or after the time it asks for, and never waits past it."""
+    op = ScriptedOperator([Move(boom_rad=0.5, hold_s=0.2)], keep_holding=False)
+    asked = [0.5005, 1.2345, 1.9999]
+    seen: list[float] = []
+
+    def on_step(t, ctl, sim):
+        seen.append(t)
+        if asked and t >= asked[0]:
+            asked.pop(0)
+
+    result = run_lockstep(settings, sim_settings, op, 2.0, on_step=on_step,
+                          on_step_due=lambda: asked[0] if asked else math.inf)
+    step_s = result.sim.step_s
+    assert not asked
+    for t_due, t_first in ((0.5005, 0.501), (1.2345, 1.235), (1.9999, 2.0)):
+        assert min(t for t in seen if t >= t_due) == pytest.approx(t_first, abs=1e-9)
+    assert len(seen) < 0.5 * round(2.0 / step_s)
+    assert seen[-1] == pytest.approx(2.0, abs=1e-9)
+
+
 def test_each_bus_carries_its_devices_under_40_percent_load(settings, sim_settings):
     """Every joint moving, frames over one virtual bus per [can.buses] table: each reading
     reaches the controller through its own bus (nothing dropped, the machine works), and each

@@ -326,3 +326,52 @@ def test_codec_periods_are_the_dbc_cycle_times() -> None:
 def test_codec_rejects_a_dbc_whose_periods_it_cannot_honour(old: str, new: str, complaint: str) -> None:
     with pytest.raises(DbcError, match=complaint):
         Codec(load_dbc_string(_edited(old, new)))
+
+
+def _reference_read(fields, data: bytes) -> list[int]:
+    # the loop the compiled reader replaces: shift, mask, sign-extend, a signal at a time
+    word = int.from_bytes(data, "little")
+    out = []
+    for f in fields:
+        value = (word >> f.shift) & f.mask
+        if value & f.sign_bit:
+            value -= f.sign_bit << 1
+        out.append(value)
+    return out
+
+
+def _reference_pack(layout, fields, raws) -> bytes:
+    word = (1 << (8 * layout.length)) - 1
+    for f in fields:
+        word &= ~(f.mask << f.shift)
+    for f, raw in zip(fields, raws):
+        word |= (raw & f.mask) << f.shift
+    return word.to_bytes(layout.length, "little")
+
+
+@pytest.mark.parametrize("name", [row[0] for row in EXPECTED])
+def test_compiled_reader_and_writer_are_the_shift_and_mask_loop(db, name: str) -> None:
+    """Every message's compiled `Reader.read` and `Writer.pack`, over all its signals and over
+    every other one (the gaps of 1s between), give the loop's raw values and payloads on
+    random payloads and random raw values, the signed ones negative too and every raw value
+    also past its signal's bits (masked off, as the loop does)."""
+    import random
+
+    from drivers.dbc import Layout
+
+    layout = Layout(db.get_message_by_name(name))
+    rng = random.Random(name)
+    names = [(f.name, layout.units[f.name]) for f in layout.fields.values()]
+    for chosen in (names, names[::2], names[1::2][::-1]):
+        if not chosen:
+            continue
+        reader, writer = layout.reader(*chosen), layout.writer(*chosen)
+        for _ in range(200):
+            data = rng.getrandbits(8 * layout.length).to_bytes(layout.length, "little")
+            assert list(reader.read(data)) == _reference_read(reader.fields, data)
+            raws = [rng.randrange(-(f.mask + 1), 2 * (f.mask + 1)) for f in writer.fields]
+            packed = writer.pack(*raws)
+            assert packed == _reference_pack(layout, writer.fields, raws)
+            assert list(reader.read(packed)) == _reference_read(reader.fields, packed)
+    with pytest.raises(TypeError):
+        layout.writer(*names).pack(*range(len(names) + 1))
