@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from enum import IntEnum
 from types import MappingProxyType
 from typing import Any
@@ -34,7 +34,7 @@ from typing import Any
 from cantools.database.can import Database
 
 from . import heartbeat
-from .dbc import Field, Layout, Reader, Writer, load_dbc
+from .dbc import Field, Layout, Reader, Writer, compile_function, load_dbc
 from .errors import DbcError
 from .fastpacket import DEFAULT_TIMEOUT_S, DROP_INCOMPLETE, DROP_TIMEOUT, Assembler, split
 from .frames import Frame
@@ -90,6 +90,26 @@ def _members(enum: type[IntEnum]) -> dict[int, Any]:
     # dict.get is an order of magnitude faster than calling the enum on the hot path
     return {member.value: member for member in enum}
 
+
+def _maker(cls: type) -> Callable[..., Any]:
+    """A function that makes a `cls` (a frozen, slotted reading without __post_init__) from
+    all its fields, positional and in order: the same object as `cls(...)`, in about half the
+    time, its slots set through their descriptors rather than by name through
+    object.__setattr__, as the frozen dataclass's own __init__ does. For the readings that come
+    every few milliseconds."""
+    params = cls.__dataclass_params__
+    if not (params.frozen and "__slots__" in cls.__dict__) or hasattr(cls, "__post_init__"):
+        raise TypeError(f"{cls.__name__}: not a frozen, slotted dataclass without __post_init__")
+    names = [f.name for f in fields(cls)]
+    namespace = {"_new": object.__new__, "_cls": cls, **{f"_set_{n}": getattr(cls, n).__set__ for n in names}}
+    body = "o = _new(_cls)\n    " + "\n    ".join(f"_set_{n}(o, {n})" for n in names) + "\n    return o"
+    return compile_function(cls.__name__, ", ".join(names), body, f"A {cls.__name__} of these fields.", namespace)
+
+
+_ENCODER_READING = _maker(EncoderReading)
+_VALVE_COMMAND_READING = _maker(ValveCommandReading)
+_SLOPE_READING = _maker(SlopeReading)
+_VALVE_FLOW_ESTIMATE = _maker(ValveFlowEstimate)
 
 _VALVE_STATES = _members(ValveState)
 _FAIL_SAFE_MODES = _members(FailSafeMode)
@@ -427,7 +447,7 @@ class Codec:
         if state is None or fail_safe is None:
             self._drop(DROP_OUT_OF_RANGE)
             return None
-        return ValveCommandReading(valve, port / port_f.divisor + port_f.offset, state, fail_safe, t, t)
+        return _VALVE_COMMAND_READING(valve, port / port_f.divisor + port_f.offset, state, fail_safe, t, t)
 
     def _decode_avef(self, data: bytes, arg: tuple[int, Reader], t: float) -> ValveFlowEstimate | None:
         valve, reader = arg
@@ -441,7 +461,7 @@ class Codec:
             return None
         extend_pct = extend / extend_f.divisor + extend_f.offset if extend <= extend_f.raw_max else NAN
         retract_pct = retract / retract_f.divisor + retract_f.offset if retract <= retract_f.raw_max else NAN
-        return ValveFlowEstimate(valve, extend_pct, retract_pct, state, fail_safe, limit, reason, t, t)
+        return _VALVE_FLOW_ESTIMATE(valve, extend_pct, retract_pct, state, fail_safe, limit, reason, t, t)
 
     def _decode_heartbeat(self, data: bytes, reader: Reader, t: float) -> ControllerHeartbeat | None:
         (sequence,) = reader.read(data)
@@ -477,7 +497,7 @@ class Codec:
             self._drop(DROP_OUT_OF_RANGE)
             return None
         angle = (position * rad_per_count - zero_rad + math.pi) % TAU - math.pi
-        return EncoderReading(node, angle, speed * 10.0 * rad_per_count, position, t, t)
+        return _ENCODER_READING(node, angle, speed * 10.0 * rad_per_count, position, t, t)
 
     def _decode_encoder_heartbeat(self, data: bytes, arg: tuple[int, Reader], t: float) -> EncoderHeartbeat | None:
         node, reader = arg
@@ -507,7 +527,7 @@ class Codec:
         else:
             latency_s = NAN
             t_sample = t
-        return SlopeReading(pitch_rad, roll_rad, _FOMS[pitch_fom], _FOMS[roll_fom], latency_s, t_sample, t)
+        return _SLOPE_READING(pitch_rad, roll_rad, _FOMS[pitch_fom], _FOMS[roll_fom], latency_s, t_sample, t)
 
     def _decode_rapid(self, data: bytes, reader: Reader, t: float) -> GnssRapidPosition | None:
         lat, lon = reader.read(data)

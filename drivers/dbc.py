@@ -155,7 +155,7 @@ class Layout:
 class Reader:
     """Unpacks the raw values of some signals of a message, in a fixed order.
 
-    `read` is compiled once per reader (`_compile`): one expression of shifts and masks over
+    `read` is compiled once per reader (`compile_function`): one expression of shifts and masks over
     the payload integer per signal, signed ones sign-extended, with no loop at run time."""
 
     __slots__ = ("fields", "_spec", "read")
@@ -168,16 +168,16 @@ class Reader:
             term = f"(word >> {shift}) & {mask}"
             terms.append(f"((({term}) ^ {sign_bit}) - {sign_bit})" if sign_bit else f"({term})")
         body = ", ".join(terms)
-        self.read = _compile(
+        self.read = compile_function(
             "read", "data", f"word = _from_bytes(data, 'little')\n    return ({body},)",
-            "Raw values of the reader's signals from `data`, in order.",
+            "Raw values of the reader's signals from `data`, in order.", {"_from_bytes": int.from_bytes},
         )
 
 
 class Writer:
     """Packs the raw values of some signals of a message, in a fixed order, into a payload.
 
-    `pack(*raws)` is compiled once per writer (`_compile`): the other bits' ones and each
+    `pack(*raws)` is compiled once per writer (`compile_function`): the other bits' ones and each
     raw value masked and shifted into place, in one expression; it takes exactly one raw
     value a signal (TypeError otherwise, as any function called with too few or too many)."""
 
@@ -193,17 +193,20 @@ class Writer:
         self._fill = fill
         names = [f"r{i}" for i in range(len(fields))]
         word = " | ".join([str(fill)] + [f"(({n} & {mask}) << {shift})" for n, (shift, mask) in zip(names, self._spec)])
-        self.pack = _compile(
+        self.pack = compile_function(
             "pack", ", ".join(names), f"return ({word}).to_bytes({layout.length}, 'little')",
-            "Payload holding the raw values for the writer's signals, in order, and 1 in all other bits.",
+            "Payload holding the raw values for the writer's signals, in order, and 1 in all other bits.", {},
         )
 
 
-def _compile(name: str, args: str, body: str, doc: str):
-    """The function `name(args)` with `body`, made from source: the layouts' shifts, masks and
-    lengths are integer literals in it, which nothing but integers ever fills in."""
-    namespace = {"_from_bytes": int.from_bytes}
-    exec(f"def {name}({args}):\n    {body}\n", namespace)  # noqa: S102 - integers only, as the docstring says
-    function = namespace[name]
+def compile_function(name: str, args: str, body: str, doc: str, namespace: dict):
+    """The function `name(args)` with `body` (its lines after the first indented by four),
+    made from source once, with `namespace` for its globals: the codec's hot paths with their
+    layouts' shifts, masks, lengths and field names written into them. Only integers and
+    Python identifiers from the DBC's compiled layouts and the readings' own fields ever fill
+    in the source."""
+    scope = dict(namespace)
+    exec(f"def {name}({args}):\n    {body}\n", scope)  # noqa: S102 - integers and identifiers only, as the docstring says
+    function = scope[name]
     function.__doc__ = doc
     return function

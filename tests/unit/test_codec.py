@@ -1008,3 +1008,33 @@ def test_pure_modules_import_no_bus_loop_or_zenoh(module: str) -> None:
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             imported.add(node.module.split(".")[0])
     assert not imported & {"asyncio", "can", "zenoh", "trio", "threading"}, imported
+
+
+def test_the_readings_made_fast_are_the_readings_made_by_their_classes() -> None:
+    """The codec makes its most frequent readings (`codec._maker`) without their dataclasses'
+    __init__: the objects are the same, field for field, frozen as ever; a class it cannot
+    make that way (not frozen, or with a __post_init__) is refused."""
+    import random
+
+    from drivers import codec as codec_module
+    from drivers.readings import EncoderReading, SlopeReading, ValveCommand, ValveCommandReading, ValveFlowEstimate
+
+    rng = random.Random(7)
+    for cls in (EncoderReading, ValveCommandReading, SlopeReading, ValveFlowEstimate):
+        make = codec_module._maker(cls)
+        for _ in range(50):
+            values = [rng.uniform(-10.0, 10.0) for _ in dataclasses.fields(cls)]
+            made = make(*values)
+            assert type(made) is cls and made == cls(*values)
+            assert [getattr(made, f.name) for f in dataclasses.fields(cls)] == values
+            with pytest.raises(dataclasses.FrozenInstanceError):
+                made.t_rx_s = 0.0
+    with pytest.raises(TypeError, match="ValveCommand"):
+        codec_module._maker(ValveCommand)  # it checks its flow in __post_init__
+
+    @dataclasses.dataclass(slots=True)
+    class Loose:
+        a: float
+
+    with pytest.raises(TypeError, match="Loose"):
+        codec_module._maker(Loose)
