@@ -153,30 +153,35 @@ class Layout:
 
 
 class Reader:
-    """Unpacks the raw values of some signals of a message, in a fixed order."""
+    """Unpacks the raw values of some signals of a message, in a fixed order.
 
-    __slots__ = ("fields", "_spec")
+    `read` is compiled once per reader (`compile_function`): one expression of shifts and masks over
+    the payload integer per signal, signed ones sign-extended, with no loop at run time."""
+
+    __slots__ = ("fields", "_spec", "read")
 
     def __init__(self, fields: tuple[Field, ...]) -> None:
         self.fields = fields
         self._spec = tuple((f.shift, f.mask, f.sign_bit) for f in fields)
-
-    def read(self, data: bytes) -> list[int]:
-        """Raw values of the reader's signals from `data`."""
-        word = int.from_bytes(data, "little")
-        out = []
+        terms = []
         for shift, mask, sign_bit in self._spec:
-            value = (word >> shift) & mask
-            if value & sign_bit:
-                value -= sign_bit << 1
-            out.append(value)
-        return out
+            term = f"(word >> {shift}) & {mask}"
+            terms.append(f"((({term}) ^ {sign_bit}) - {sign_bit})" if sign_bit else f"({term})")
+        body = ", ".join(terms)
+        self.read = compile_function(
+            "read", "data", f"word = _from_bytes(data, 'little')\n    return ({body},)",
+            "Raw values of the reader's signals from `data`, in order.", {"_from_bytes": int.from_bytes},
+        )
 
 
 class Writer:
-    """Packs the raw values of some signals of a message, in a fixed order, into a payload."""
+    """Packs the raw values of some signals of a message, in a fixed order, into a payload.
 
-    __slots__ = ("fields", "_spec", "_fill", "_length")
+    `pack(*raws)` is compiled once per writer (`compile_function`): the other bits' ones and each
+    raw value masked and shifted into place, in one expression; it takes exactly one raw
+    value a signal (TypeError otherwise, as any function called with too few or too many)."""
+
+    __slots__ = ("fields", "_spec", "_fill", "_length", "pack")
 
     def __init__(self, layout: Layout, fields: tuple[Field, ...]) -> None:
         self.fields = fields
@@ -186,15 +191,22 @@ class Writer:
         for f in fields:
             fill &= ~(f.mask << f.shift)
         self._fill = fill
+        names = [f"r{i}" for i in range(len(fields))]
+        word = " | ".join([str(fill)] + [f"(({n} & {mask}) << {shift})" for n, (shift, mask) in zip(names, self._spec)])
+        self.pack = compile_function(
+            "pack", ", ".join(names), f"return ({word}).to_bytes({layout.length}, 'little')",
+            "Payload holding the raw values for the writer's signals, in order, and 1 in all other bits.", {},
+        )
 
-    def pack(self, *raws: int) -> bytes:
-        """Payload holding `raws` for the writer's signals, in order, and 1 in all other bits."""
-        spec = self._spec
-        if len(raws) != len(spec):
-            raise ValueError(f"{len(raws)} raw values for {len(spec)} signals")
-        word = self._fill
-        i = 0
-        for shift, mask in spec:  # indexing: cheaper than zip() on a message's few signals
-            word |= (raws[i] & mask) << shift
-            i += 1
-        return word.to_bytes(self._length, "little")
+
+def compile_function(name: str, args: str, body: str, doc: str, namespace: dict):
+    """The function `name(args)` with `body` (its lines after the first indented by four),
+    made from source once, with `namespace` for its globals: the codec's hot paths with their
+    layouts' shifts, masks, lengths and field names written into them. Only integers and
+    Python identifiers from the DBC's compiled layouts and the readings' own fields ever fill
+    in the source."""
+    scope = dict(namespace)
+    exec(f"def {name}({args}):\n    {body}\n", scope)  # noqa: S102 - integers and identifiers only, as the docstring says
+    function = scope[name]
+    function.__doc__ = doc
+    return function
