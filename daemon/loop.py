@@ -16,7 +16,7 @@ code, with the monotonic clock or with simulated time.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, Callable, Mapping, Protocol
 
@@ -141,6 +141,15 @@ class Commands:
     work_ground: Any = None
 
 
+def _copy_of(commands: Commands) -> Commands:
+    """A shallow copy of `commands`, of its own class (an operator's subclass keeps its own
+    fields), for the tick to fill in its parts: what `dataclasses.replace` gives, for a quarter
+    of its cost (it reads the class's fields and calls `__init__` anew every time)."""
+    out = object.__new__(type(commands))
+    out.__dict__.update(commands.__dict__)
+    return out
+
+
 @dataclass
 class TickResult:
     lifecycle: Lifecycle
@@ -182,6 +191,7 @@ class ControlTick:
         share = settings.control.reference_rate_share
         self.refs = {name: RampReference(share * j.max_rate_rad_s, j.max_accel_rad_s2, j.continuous) for name, j in settings.joints.items()}
         self._max_accel = {name: j.max_accel_rad_s2 for name, j in settings.joints.items()}
+        self._valves = [(name, j.valve) for name, j in settings.joints.items()]
         self.targets: dict[str, float] = {}
         self.lead_s = settings.control.feedforward_lead_s
         # the joint-move ramps run at most this far ahead of their joints (half the tracking
@@ -233,13 +243,16 @@ class ControlTick:
         before any valve command is encoded."""
         dt_s = self.period_s if self.t_last_s is None else min(max(t_s - self.t_last_s, 0.0), 5.0 * self.period_s)
         self.t_last_s = t_s
-        measured = {name: e.angle_rad for name, e in state.joints.items()}
-        rates = {name: e.rate_rad_s for name, e in state.joints.items()}
+        measured, rates = {}, {}
+        for name, e in state.joints.items():
+            measured[name] = e.angle_rad
+            rates[name] = e.rate_rad_s
         zones = self.supervisor.exclusion_zones + list(commands.work_zones)
         if (predict_clearance is not None or zones or commands.work_ground is not None) and not commands.design_relative:
             # A design is loaded, zones are fenced off or a terrain is kept clear of in the site
             # frame: the work is site-relative, so nothing moves without the machine's pose.
-            commands = replace(commands, design_relative=True)
+            commands = _copy_of(commands)
+            commands.design_relative = True
         alarms = self.supervisor.before_control(sensors, state, commands, bus or BusHealth(), filter_resets or {}, t_s)
         worst = max((a.reaction for a in alarms), default=None)
         before = self.lifecycle
@@ -313,9 +326,7 @@ class ControlTick:
             new_alarm = "; ".join(a.line() for a in causes) or lifecycle.value
         elif lifecycle is Lifecycle.INACTIVE:
             self.fault_cause = None
-        valve_commands = [
-            ValveCommand.from_signed(joint.valve, flows[name]) for name, joint in self.settings.joints.items()
-        ]
+        valve_commands = [ValveCommand.from_signed(valve, flows[name]) for name, valve in self._valves]
         self.supervisor.note_sent(flows)
         faults = [a.line() for a in alarms if a.reaction >= Reaction.HOLD]
         return TickResult(lifecycle, valve_commands, flows, dict(self.targets), measured, faults, new_alarm, state, alarms)
@@ -478,8 +489,9 @@ class Controller:
             c2 = clock() if clock else 0.0
             if self.cycle is not None:
                 out = self.cycle.step(state, self.tick_fn.lifecycle, t_s)
-                commands = replace(commands, references=out.references, motion=out.motion,
-                                   work_zones=tuple(self.cycle.exclusion_zones), work_ground=self.cycle.free_ground)
+                commands = _copy_of(commands)
+                commands.references, commands.motion = out.references, out.motion
+                commands.work_zones, commands.work_ground = tuple(self.cycle.exclusion_zones), self.cycle.free_ground
             c3 = clock() if clock else 0.0
             self.sensors.own_claim_problem = self._claim_problem(t_s)
             ground = (partial(self.estimator.ground_clearances_after, state, commands.work_ground)

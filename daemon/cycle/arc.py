@@ -91,7 +91,8 @@ class ArcTable:
         if self.way_rad == 0.0:
             return len(self.offsets) - 1
         share = off / self.way_rad
-        return int(np.clip(round(share * (len(self.offsets) - 1)), 0, len(self.offsets) - 1))
+        last = len(self.offsets) - 1
+        return min(max(round(share * last), 0), last)  # an int: numpy's clip of one number costs 20 times more
 
     def clearance(self, row: np.ndarray, ox: np.ndarray, oz: np.ndarray) -> np.ndarray:
         """For outlines (n, k) in the body frame: each one's least height above the ground

@@ -141,7 +141,8 @@ class CycleRecords:
         tip = state.tip_body
         if tip is None:
             return
-        frame = body_frame(state, state.joints["swing"].angle_rad, self.geometry)
+        # the estimate's own frame where it has one: the same pose and swing, the same numbers
+        frame = getattr(state, "frame", None) or body_frame(state, state.joints["swing"].angle_rad, self.geometry)
         left, right = cutting_edge_site(frame, tip.x_m, tip.z_m, self.geometry.bucket_width_m)
         self.sweep.add(left, right)
 

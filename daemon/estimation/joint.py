@@ -157,10 +157,13 @@ class JointFilter:
             self._last_z = (angle_rad, t_sample_s)
         return False
 
-    def estimate_at(self, t_s: float) -> JointEstimate:
-        """The state predicted to `t_s` (the filter itself is not changed)."""
+    def estimate_at(self, t_s: float, offset_rad: float | None = None) -> JointEstimate:
+        """The state predicted to `t_s` (the filter itself is not changed), with `offset_rad`
+        added to the angle when given (the boom's, turned into the body frame)."""
         angle, rate, p00, _, _ = self._predicted(t_s)
         age = t_s - self.t_measured_s if self.t_measured_s is not None else math.inf
+        if offset_rad is not None:
+            angle += offset_rad
         return JointEstimate(angle, rate, math.sqrt(max(p00, 0.0)), age)
 
 

@@ -19,7 +19,7 @@ from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.shared.geometry import frames
 from daemon.shared.geometry.frames import boom_plane_pitch_rad
-from daemon.shared.geometry.kinematics import FRONT_JOINTS, Pose, bucket_points_body_many, forward, front_points_body_many
+from daemon.shared.geometry.kinematics import Pose, bucket_points_body_many, forward, front_points_body_many
 from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.readings import (
     EncoderReading,
@@ -80,6 +80,7 @@ class Estimator:
         self.roll = SlowAngleFilter(drift, tilt_noise)
         self.pose = PoseFilter(settings, site)
         self._swung: tuple[frames.MachinePose, float, frames.BodyFrame] | None = None  # `_frame_swung`'s last
+        self._coasting: tuple[MachineState, list[tuple[float, float]]] | None = None  # `_ahead`'s estimate and its terms
 
     def _attitude_at(self, t_s: float) -> tuple[float, float, float]:
         swing = self.filters["swing"]
@@ -114,38 +115,37 @@ class Estimator:
         roll = self.roll.angle_rad if self.roll.t_s is not None else 0.0
         plane_pitch = boom_plane_pitch_rad(pitch, roll)
         joints = {}
-        for name in JOINT_NAMES:
-            f = self.filters[name]
-            if not f.initialised:
-                continue
-            e = f.estimate_at(t_s)
-            if name == "boom":
-                e = JointEstimate(e.angle_rad + plane_pitch, e.rate_rad_s, e.angle_std_rad, e.age_s)
-            joints[name] = e
+        for name, f in self.filters.items():
+            if f.t_s is not None:
+                joints[name] = f.estimate_at(t_s, plane_pitch) if name == "boom" else f.estimate_at(t_s)
         tilt_known = self.pitch.t_s is not None and self.roll.t_s is not None
         pose = self.pose.estimate(t_s)
         tip_body = tip_site = None
-        if all(n in joints for n in FRONT_JOINTS):
+        if "boom" in joints and "arm" in joints and "bucket" in joints:
             tip_body = forward(joints["boom"].angle_rad, joints["arm"].angle_rad, joints["bucket"].angle_rad, self.geometry)
             if pose is not None and "swing" in joints:
                 machine = frames.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, joints["swing"].angle_rad, pitch, roll)
                 frame = frames.BodyFrame(machine, self.geometry)
                 tip_site = frame.tip_pose(*tip_body)
-                now = None
-                if self.protection is not None:
-                    d = self.protection.clearance(frame, *tip_body).distance_m
-                    now = d if math.isfinite(d) else None
+                now = self.protection.distances([(frame, *tip_body)])[0] if self.protection is not None else None
                 return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site, now, machine, frame)
         return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site)
 
-    def _ahead(self, joints: dict[str, JointEstimate], name: str, rates_rad_s: dict[str, float]) -> float:
-        """A joint's angle where the commanded rate takes it in the lookahead, plus the way it
-        needs to stop from its present rate: the valve's response time at that rate, then
-        rate^2 / 2a at its acceleration limit (the swing of a 20 t machine coasts a long way
-        after its valve closes)."""
-        joint = joints[name]
-        stop = stopping_distance_rad(joint.rate_rad_s, self.valve_response_s, self.brake_rad_s2[name])
-        return joint.angle_rad + rates_rad_s.get(name, 0.0) * self.lookahead_s + stop
+    def _ahead(self, state: MachineState, rates_rad_s: dict[str, float]) -> list[float]:
+        """Each joint's angle (`JOINT_NAMES`' order) where the commanded rate takes it in the
+        lookahead, plus the way it needs to stop from its present rate: the valve's response
+        time at that rate, then rate^2 / 2a at its acceleration limit (the swing of a 20 t
+        machine coasts a long way after its valve closes). The estimate's own part (its angles
+        and stopping distances) is worked out once per estimate: the supervisor asks about
+        several motions from the same one in a tick."""
+        memo = self._coasting
+        if memo is None or memo[0] is not state:
+            joints = state.joints
+            response, brake = self.valve_response_s, self.brake_rad_s2
+            terms = [(joints[n].angle_rad, stopping_distance_rad(joints[n].rate_rad_s, response, brake[n])) for n in JOINT_NAMES]
+            memo = self._coasting = (state, terms)  # holding `state`: its identity is not taken by another
+        lookahead, get = self.lookahead_s, rates_rad_s.get
+        return [angle + get(n, 0.0) * lookahead + stop for n, (angle, stop) in zip(JOINT_NAMES, memo[1])]
 
     def _frame_swung(self, m: frames.MachinePose, swing_rad: float) -> frames.BodyFrame:
         """The body frame of the pose `m` with the swing at `swing_rad`. The last one made is
@@ -174,8 +174,7 @@ class Estimator:
         m, joints = state.machine, state.joints
         if m is None:
             return [None] * len(rates)
-        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else [self._ahead(joints, n, r) for n in JOINT_NAMES]
-                  for r in rates]
+        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else self._ahead(state, r) for r in rates]
         # for None (now) the estimate's own frame: the same pose, the same swing angle
         bodies = [state.frame if r is None and state.frame is not None else self._frame_swung(m, a[3])
                   for r, a in zip(rates, angles)]
@@ -225,8 +224,7 @@ class Estimator:
         m, joints = state.machine, state.joints
         if m is None or ground is None:
             return [None] * len(rates)
-        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else [self._ahead(joints, n, r) for n in JOINT_NAMES]
-                  for r in rates]
+        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else self._ahead(state, r) for r in rates]
         a = np.array(angles)
         x, y, z = bucket_points_body_many(a[:, 0], a[:, 1], a[:, 2], self.geometry)
         out: list[float | None] = []
@@ -242,16 +240,14 @@ class Estimator:
         takes the bucket in the lookahead time and its stopping distance, from the estimate
         `state`, all in one query of design protection (None without a design, pose or
         estimate)."""
-        m, joints = state.machine, state.joints
+        m = state.machine
         if self.protection is None or state.frame is None:
             return [None] * len(rates)
         poses = []
         for r in rates:
-            tip = forward(*(self._ahead(joints, n, r) for n in FRONT_JOINTS), self.geometry)
-            frame = state.frame
+            boom, arm, bucket, swing = self._ahead(state, r)
+            tip = forward(boom, arm, bucket, self.geometry)
             # the swing too: a bucket swung sideways out of a trench goes through its wall
-            swing = self._ahead(joints, "swing", r)
-            if swing != m.swing_rad:
-                frame = self._frame_swung(m, swing)
+            frame = state.frame if swing == m.swing_rad else self._frame_swung(m, swing)
             poses.append((frame, *tip))
-        return [c.distance_m if math.isfinite(c.distance_m) else None for c in self.protection.clearances(poses)]
+        return self.protection.distances(poses)

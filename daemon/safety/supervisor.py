@@ -117,6 +117,7 @@ class Supervisor:
         self._sent: dict[str, float] = {}
         self.overrun_streak = 0
         self.deadband_pct = settings.valves.deadband_pct
+        self._joints = settings.joints.items()  # (name, joint) in JOINT_NAMES' order, read every tick
         # each encoder as its alarms name it, formed once rather than every tick
         self._encoder_labels = {name: f"{name} encoder (node {joint.encoder_node:#04x})" for name, joint in settings.joints.items()}
         # Fixed zones, set at run time by whoever knows them; the work's own (the work cycle's,
@@ -216,12 +217,16 @@ class Supervisor:
 
     # -- after the control stage -----------------------------------------------------------
 
-    def _commanded_rates(self, flows: dict[str, float]) -> dict[str, float]:
-        """The joint rates the valve commands ask for (the deadband taken out)."""
+    def _commanded_rates(self, flows: dict[str, float], stopped: set[str | None] | None = None) -> dict[str, float]:
+        """The joint rates the valve commands ask for (the deadband taken out); a joint in
+        `stopped` asks for none."""
         rates = {}
-        for name, joint in self.settings.joints.items():
-            flow = flows.get(name, 0.0)
-            share = max(0.0, abs(flow) - self.deadband_pct) / (100.0 - self.deadband_pct)
+        deadband = self.deadband_pct
+        span = 100.0 - deadband
+        for name, joint in self._joints:
+            flow = 0.0 if stopped and name in stopped else flows.get(name, 0.0)
+            opening = abs(flow) - deadband
+            share = (opening if opening > 0.0 else 0.0) / span  # max(0.0, opening), NaN to 0 as max() takes it
             rates[name] = math.copysign(share * joint.max_rate_rad_s, flow)
         return rates
 
@@ -236,7 +241,7 @@ class Supervisor:
         return [(name, a) for name, a in zip(moving, alone) if a is not None and a < base - DEEPER_M]
 
     def _design_alarms(self, now: float, allowance: float, commanded: dict[str, float], predict_clearance: Any, t_s: float,
-                       code: str = "DESIGN_SURFACE", surface: str = "the design") -> list[Alarm]:
+                       code: str = "DESIGN_SURFACE", surface: str = "the design", ahead: Any = ...) -> list[Alarm]:
         """Design protection, on the motion the valves are about to command (and, with `code`
         TERRAIN_SURFACE and `surface` the terrain, the same judgement of the bucket against the
         machine's terrain outside the cut).
@@ -253,9 +258,13 @@ class Supervisor:
         pump shared with the others, soil on the bucket, a stuck valve) does not. A curling
         bucket whose boom lags presses its plate on into a slope while the prediction reads
         "leaving"; judged a joint at a time, the bucket only leaves the design by motions that
-        each leave it or do not go deeper."""
+        each leave it or do not go deeper.
+
+        `ahead`: the commanded motion's prediction when the caller has it already (None: no
+        result), else it is asked for here."""
         s = self.safety
-        ahead = predict_clearance([commanded])[0]
+        if ahead is ...:
+            ahead = predict_clearance([commanded])[0]
         if ahead is None:
             return []
         deeper_as_a_whole = ahead < -allowance and ahead < now
@@ -293,7 +302,7 @@ class Supervisor:
         judged once the bucket has been within the tolerance of the terrain or above it since."""
         alarms: list[Alarm] = []
         s = self.safety
-        for name, joint in self.settings.joints.items():
+        for name, joint in self._joints:
             angle = measured.get(name)
             if angle is None:
                 continue
@@ -345,7 +354,7 @@ class Supervisor:
         if not moving:
             return alarms
         stopped = {a.joint for a in alarms if a.reaction is Reaction.INHIBIT and a.joint is not None}
-        commanded = self._commanded_rates({n: (0.0 if n in stopped else f) for n, f in flows.items()})
+        commanded = self._commanded_rates(flows, stopped)
         now = getattr(state, "clearance_m", None)
         if now is not None and predict_clearance is not None:
             # Design protection: judged on the motion the valves are about to command (a joint
@@ -364,12 +373,13 @@ class Supervisor:
             # as design protection judges the design, the swing's stopping distance included:
             # a bucket swung into the soil beside a cut or a mound on the way stops short of it.
             # Judged once the bucket has been out of the ground since the terrain was handed over.
-            ground_now = predict_ground([None])[0]
+            # (now and the commanded motion in one query: the motion's is judged nearly always)
+            ground_now, ground_ahead = predict_ground([None, commanded])
             if ground_now is not None and ground_now >= -s.ground_tolerance_m:
                 self._out_of_ground = True
             if ground_now is not None and self._out_of_ground:
                 ground = self._design_alarms(ground_now, s.ground_tolerance_m, commanded,
-                                             predict_ground, t_s, "TERRAIN_SURFACE", "the terrain")
+                                             predict_ground, t_s, "TERRAIN_SURFACE", "the terrain", ground_ahead)
                 alarms.extend(ground)
                 held = {a.joint for a in ground if a.reaction is Reaction.INHIBIT}
                 commanded = {n: (0.0 if None in held or n in held else r) for n, r in commanded.items()}

@@ -386,6 +386,14 @@ def bucket_outline(x_m: float, z_m: float, phi_rad: float, geometry) -> list[tup
     return [(px + l3 * (a * ux - c * uz), pz + l3 * (a * uz + c * ux)) for a, c in BUCKET_PROFILE]
 
 
+# `BUCKET_PROFILE`'s coefficients as `bucket_outline_array` takes them, (1, k): a from the tip
+# (u - 1), c across (v)
+_PROFILE_A = np.array([p[0] for p in BUCKET_PROFILE])[None, :] - 1.0
+_PROFILE_C = np.array([p[1] for p in BUCKET_PROFILE])[None, :]
+_PROFILE_A.setflags(write=False)
+_PROFILE_C.setflags(write=False)
+
+
 def bucket_outline_array(x_m, z_m, phi_rad, geometry) -> tuple[np.ndarray, np.ndarray]:
     """Outlines for n poses: two (n, k) arrays of x and z, k the profile's points."""
     l3 = geometry.bucket_length_m
@@ -393,8 +401,7 @@ def bucket_outline_array(x_m, z_m, phi_rad, geometry) -> tuple[np.ndarray, np.nd
     z = np.asarray(z_m, dtype=float)[:, None]
     phi = np.asarray(phi_rad, dtype=float)[:, None]
     ux, uz = np.cos(phi), np.sin(phi)
-    a = np.array([p[0] for p in BUCKET_PROFILE])[None, :] - 1.0
-    c = np.array([p[1] for p in BUCKET_PROFILE])[None, :]
+    a, c = _PROFILE_A, _PROFILE_C
     return x + l3 * (a * ux - c * uz), z + l3 * (a * uz + c * ux)
 
 
@@ -443,18 +450,24 @@ def _front_layout(geometry, step_m: float):
 def _front_many(theta1, theta2, theta3, geometry):
     """For n poses: the arm pin (x, z), and the bucket's outline at both side plates (x, z),
     each (n, 1) or (n, 2k), as `front_points_body_many` has them (the outline does not depend
-    on the boom's and the arm's step)."""
+    on the boom's and the arm's step). The chain is worked out pose by pose on floats (a few
+    poses a tick: numpy's set-up per operation would cost more than the arithmetic), with the
+    cosine and sine of `math` (libm's, as the C builds take them), and only the outline, the
+    same for every pose, on arrays."""
     a, c = _front_layout(geometry, FRONT_STEP_M)[2:4]
-    t1 = np.asarray(theta1, dtype=float)[:, None]
-    a12 = t1 + np.asarray(theta2, dtype=float)[:, None]
-    phi = a12 + np.asarray(theta3, dtype=float)[:, None]
-    l1, l2 = geometry.boom_length_m, geometry.arm_length_m
-    arm_x, arm_z = l1 * np.cos(t1), l1 * np.sin(t1)
-    pin_x, pin_z = arm_x + l2 * np.cos(a12), arm_z + l2 * np.sin(a12)
-    ux, uz = np.cos(phi), np.sin(phi)
+    l1, l2, l3 = geometry.boom_length_m, geometry.arm_length_m, geometry.bucket_length_m
+    cos, sin = math.cos, math.sin
+    rows = []
+    for t1, t2, t3 in zip(np.asarray(theta1, dtype=float).tolist(), np.asarray(theta2, dtype=float).tolist(),
+                          np.asarray(theta3, dtype=float).tolist()):
+        a12 = t1 + t2
+        phi = a12 + t3
+        arm_x, arm_z = l1 * cos(t1), l1 * sin(t1)
+        pin_x, pin_z = arm_x + l2 * cos(a12), arm_z + l2 * sin(a12)
+        ux, uz = cos(phi), sin(phi)
+        rows.append((arm_x, arm_z, pin_x, pin_z, ux, uz, pin_x + l3 * ux, pin_z + l3 * uz))
+    arm_x, arm_z, pin_x, pin_z, ux, uz, tip_x, tip_z = np.array(rows).reshape(-1, 8).T[:, :, None]
     # the tip is pin + L3 u; an outline point is tip + L3 ((a - 1) u + c v), v = u turned +90 deg
-    tip_x = pin_x + geometry.bucket_length_m * ux
-    tip_z = pin_z + geometry.bucket_length_m * uz
     return arm_x, arm_z, pin_x, pin_z, tip_x + (a * ux - c * uz), tip_z + (a * uz + c * ux)
 
 

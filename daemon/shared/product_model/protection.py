@@ -31,6 +31,7 @@ bucket's figures when known.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -185,7 +186,18 @@ class DesignProtection:
     def clearances(self, poses) -> list[Clearance]:
         """Clearances of several poses at once, each (frame, tip_x_m, tip_z_m, phi_rad) as
         `clearance` takes them (a `frames.BodyFrame` and a body-frame tip pose)."""
-        rows = []
+        ox, oy = self.design.origin_xy
+        return [_clearance(r, ox, oy) for r in self._found(poses)]
+
+    def distances(self, poses) -> list[float | None]:
+        """The signed distances of `clearances` alone (`Clearance.distance_m`), None where
+        there is no design under the bucket: what the tick judges, without the rest."""
+        return [r[0] if r[2] >= 0 and math.isfinite(r[0]) else None for r in self._found(poses)]
+
+    def _found(self, poses) -> list[tuple]:
+        """`clearances`' query: per pose, (signed_m, vertical_m, sample, uncovered, x, y, h) of
+        its lowest sample, local coordinates (the C build's, or its numpy twin's)."""
+        rows: list[float] = []
         reach = self.bottom_length_m + 0.5 * self.width_m + self.exact_within_m  # from the tip to any sample, and on
         x_lo = y_lo = math.inf
         x_hi = y_hi = -math.inf
@@ -194,15 +206,21 @@ class DesignProtection:
             pin, ex, ey, ez = frame.pin, frame.ex, frame.ey, frame.ez
             tx = pin.x_m + x * ex[0] + z * ez[0] - ox
             ty = pin.y_m + x * ex[1] + z * ez[1] - oy
-            x_lo, x_hi, y_lo, y_hi = min(x_lo, tx), max(x_hi, tx), min(y_lo, ty), max(y_hi, ty)
-            rows.append((pin.x_m, pin.y_m, pin.h_m, *ex, *ey, *ez, x, z, phi))
+            # as min() and max() take them (a NaN never wins)
+            if tx < x_lo:
+                x_lo = tx
+            if tx > x_hi:
+                x_hi = tx
+            if ty < y_lo:
+                y_lo = ty
+            if ty > y_hi:
+                y_hi = ty
+            rows += (pin.x_m, pin.y_m, pin.h_m, *ex, *ey, *ez, x, z, phi)
         f = self._patch_for(x_lo - reach, x_hi + reach, y_lo - reach, y_hi + reach).features
         if self.native:
-            found = _native.pose_clearances(np.array(rows), f, f.shape[1], self._along, self._across, self.bottom_offset_rad,
-                                            ox, oy, self.exact_within_m, INSIDE_EPS)
-        else:
-            found = _clearances_numpy(self._pose_points(np.array(rows)), len(rows), f, self.exact_within_m)
-        return [_clearance(r, ox, oy) for r in found]
+            return _native.pose_clearances(array("d", rows), f, f.shape[1], self._along, self._across, self.bottom_offset_rad,
+                                           ox, oy, self.exact_within_m, INSIDE_EPS)
+        return _clearances_numpy(self._pose_points(np.array(rows).reshape(-1, 15)), len(poses), f, self.exact_within_m)
 
     def _pose_points(self, rows: np.ndarray) -> np.ndarray:
         """The samples at each pose of `clearances`' rows, local coordinates (poses * P, 3),
