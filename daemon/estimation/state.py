@@ -11,6 +11,7 @@ the machine file's [estimation] table (documented there with their sources).
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.shared.geometry import frames
 from daemon.shared.geometry.frames import boom_plane_pitch_rad
-from daemon.shared.geometry.kinematics import Pose, bucket_points_body_many, forward, front_points_body_many
+from daemon.shared.geometry.kinematics import Pose, bucket_outline_layout, bucket_points_body_many, forward, front_points_body_many
 from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.readings import (
     EncoderReading,
@@ -29,6 +30,11 @@ from drivers.readings import (
     GnssRapidPosition,
     SlopeReading,
 )
+
+try:  # the C build of the terrain's judgement of the bucket (pyproject.toml: optional)
+    from daemon.shared.product_model import _native
+except ImportError:  # pragma: no cover - a machine without a C compiler at install
+    _native = None
 
 
 def stopping_distance_rad(rate_rad_s: float, run_on_s: float, brake_rad_s2: float) -> float:
@@ -81,6 +87,7 @@ class Estimator:
         self.pose = PoseFilter(settings, site)
         self._swung: tuple[frames.MachinePose, float, frames.BodyFrame] | None = None  # `_frame_swung`'s last
         self._coasting: tuple[MachineState, list[tuple[float, float]]] | None = None  # `_ahead`'s estimate and its terms
+        self.use_native = True  # False: numpy even where the C build is there (tests compare both)
 
     def _attitude_at(self, t_s: float) -> tuple[float, float, float]:
         swing = self.filters["swing"]
@@ -220,20 +227,33 @@ class Estimator:
         terrain) where each set of joint rates (the swing's included) takes it in the lookahead
         time and its stopping distance, from the estimate `state`; for None, where it is now:
         the least, over the bucket's outline at both side plates, of its height above the
-        ground under it (`TerrainGrid.lowest_at`) (None without a pose, or with no ground under the bucket)."""
+        ground under it (`TerrainGrid.lowest_at`) (None without a pose, or with no ground under
+        the bucket). In the C build (`_native.bucket_clearances`: the outline placed and judged
+        in one call) where there is one, else with `kinematics.bucket_points_body_many` and
+        `TerrainGrid.least_height_above`: the same arithmetic."""
         m, joints = state.machine, state.joints
         if m is None or ground is None:
             return [None] * len(rates)
         angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else self._ahead(state, r) for r in rates]
+        # for None (now) the estimate's own frame: the same pose, the same swing angle
+        bodies = [state.frame if r is None and state.frame is not None else self._frame_swung(m, ang[3])
+                  for r, ang in zip(rates, angles)]
+        if self.use_native and _native is not None:
+            rows: list[float] = []
+            for f, (boom, arm, bucket, _) in zip(bodies, angles):
+                pin = f.pin
+                rows += (pin.x_m, pin.y_m, pin.h_m, *f.ex, *f.ey, *f.ez, boom, arm, bucket)
+            g = self.geometry
+            a, c, y = bucket_outline_layout(g)
+            ni, nj = ground.shape
+            found = _native.bucket_clearances(np.ascontiguousarray(ground.h_m), ni, nj, ground.x0_m, ground.y0_m, ground.cell_m,
+                                              array("d", rows), g.boom_length_m, g.arm_length_m, g.bucket_length_m, a, c, y)
+            return [None if math.isnan(v) else v for v in found]
         a = np.array(angles)
         x, y, z = bucket_points_body_many(a[:, 0], a[:, 1], a[:, 2], self.geometry)
-        out: list[float | None] = []
-        for i, (r, ang) in enumerate(zip(rates, angles)):
-            f = state.frame if r is None and state.frame is not None else self._frame_swung(m, ang[3])
-            # the lowest ground round each point: a point is judged in the ground only where it
-            # is surely there (a bilinear height across a trench's steep side is not)
-            out.append(ground.least_height_above(f, x[i], y, z[i]))
-        return out
+        # the lowest ground round each point: a point is judged in the ground only where it
+        # is surely there (a bilinear height across a trench's steep side is not)
+        return [ground.least_height_above(f, x[i], y, z[i], use_native=False) for i, f in enumerate(bodies)]
 
     def clearances_after(self, state: MachineState, rates: list[dict[str, float]]) -> list[float | None]:
         """Clearance above the design where each set of joint rates (the swing's included)

@@ -195,3 +195,45 @@ def test_each_fix_name_is_reported_as_a_method_that_counts_as_that_name():
 
     assert [FIX_NAMES[FIX_RANK[FIX_METHOD[name]]] for name in FIX_NAMES] == list(FIX_NAMES)
     assert FIX_RANK[GnssMethod.PRECISE_GNSS] == FIX_RANK[GnssMethod.DGNSS]
+
+
+def test_the_bucket_s_height_above_the_terrain_is_the_same_in_c_and_numpy():
+    """`Estimator.ground_clearances_after` (the supervisor's terrain judgement, every tick the
+    bucket travels, swings and loads) places and judges the bucket's outline in one C call
+    where the C build is there, and with `bucket_points_body_many` and `least_height_above` in
+    numpy otherwise: for tilted poses over a bumpy grid with a hole without data, random
+    joint angles and rates (now and several motions at once), the same figures bit for bit
+    (None alike where no point has ground under it)."""
+    from daemon.estimation.joint import JointEstimate
+    from daemon.estimation import state as state_mod
+    from daemon.estimation.state import Estimator, MachineState
+    from daemon.shared.geometry import frames
+    from daemon.shared.product_model.terrain import TerrainGrid
+    from daemon.shared.settings import JOINT_NAMES, SiteSettings, load_file
+
+    if state_mod._native is None:
+        pytest.skip("the C build is absent (no C compiler at install): the terrain is read in numpy")
+    settings = load_file()
+    est = Estimator(settings, SiteSettings())
+    rng = np.random.default_rng(5)
+    h = 20.0 + 0.3 * rng.standard_normal((90, 90))
+    h[30:40, 20:35] = np.nan
+    grid = TerrainGrid(5000.0, 7000.0, 0.2, h)
+    j = settings.joints
+    seen = {"none": 0, "some": 0}
+    for _ in range(1500):
+        joints = {n: JointEstimate(rng.uniform(getattr(j, n).min_rad, getattr(j, n).max_rad), rng.uniform(-0.6, 0.6), 1e-4, 0.0)
+                  for n in JOINT_NAMES}
+        machine = frames.MachinePose(5000.0 + rng.uniform(2, 16), 7000.0 + rng.uniform(2, 16), 20.5, rng.uniform(0, 6.3),
+                                     joints["swing"].angle_rad, rng.normal(0, 0.05), rng.normal(0, 0.05))
+        state = MachineState(0.0, joints, machine.pitch_rad, machine.roll_rad, True, None, machine=machine,
+                             frame=frames.BodyFrame(machine, settings.geometry))
+        rates = [None] + [{n: rng.uniform(-0.8, 0.8) for n in JOINT_NAMES} for _ in range(int(rng.integers(0, 4)))]
+        est.use_native = True
+        c = est.ground_clearances_after(state, grid, rates)
+        est.use_native = False
+        py = est.ground_clearances_after(state, grid, rates)
+        assert c == py
+        for v in c:
+            seen["none" if v is None else "some"] += 1
+    assert seen["none"] > 100 and seen["some"] > 1000

@@ -485,8 +485,16 @@ def bucket_points_body_many(theta1, theta2, theta3, geometry):
     """The bucket's points of `front_points_body_many` alone (its outline at both side
     plates, the same numbers): x and z (n, 2k), y (2k,)."""
     *_, bucket_x, bucket_z = _front_many(theta1, theta2, theta3, geometry)
-    y = _front_layout(geometry, FRONT_STEP_M)[4]
-    return bucket_x, y[y.size - bucket_x.shape[1]:], bucket_z
+    return bucket_x, bucket_outline_layout(geometry)[2], bucket_z
+
+
+def bucket_outline_layout(geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where `bucket_points_body_many`'s points sit, pose-free, each (2k,) and read-only: a and
+    c, the point being the tip + a u + c v in (x, z) with u = (cos phi, sin phi) and v = u
+    turned +90 deg, and its y (the side plate's). For a C build that places the outline
+    itself, as `_front_many` does."""
+    _, _, a, c, y, _ = _front_layout(geometry, FRONT_STEP_M)
+    return a, c, y[y.size - a.size:]
 
 
 def at_side_plates(x_m, z_m, width_m: float) -> np.ndarray:

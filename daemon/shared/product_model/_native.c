@@ -30,6 +30,11 @@
  * cell centres around it in the ni x nj grid `h` (float64, C order); returns the least of
  * them, NaN when no point has all four cells (with data) around it.
  *
+ * bucket_clearances(h, ni, nj, x0, y0, cell, poses, l1, l2, l3, a, c, y): lowest_clearance of
+ * the bucket's outline (daemon/estimation/state.py, Estimator.ground_clearances_after), worked
+ * out from the boom, arm and bucket angles of each pose as kinematics._front_many works it
+ * out (the outline's coefficients a and c and each point's y given): a float per pose.
+ *
  * arc_fence(ground, rows, nx, x0, x_last, step, j0, ox, oz, margin, nearer): the ground along
  * the swing (daemon/cycle/arc.py, SwingGround.fence): `ground` the table's rows (float64, rows x
  * nx, the ground's body z at x0 + i step, the last at x_last), the bucket's outline (ox, oz: float64 of k) held as it is;
@@ -409,6 +414,42 @@ static Py_ssize_t corner_index(double u, Py_ssize_t n)
     return i < top ? i : top;
 }
 
+/* The least of `best` (NaN: none yet) and the height of the body-frame point (x, y, z), placed
+ * in the site by `f` (12 float64, as BodyFrame.to_site in the same order), above the lowest of
+ * the four cell centres around it; `best` when it has not all four (with data) around it. */
+static double lowest_above(const double *h, Py_ssize_t ni, Py_ssize_t nj, double x0, double y0, double c, const double *f,
+                           double x, double y, double z, double best)
+{
+    double sx = f[0] + x * f[3] + y * f[6] + z * f[9];
+    double sy = f[1] + x * f[4] + y * f[7] + z * f[10];
+    double sh = f[2] + x * f[5] + y * f[8] + z * f[11];
+    Py_ssize_t i0 = corner_index((sx - x0) / c - 0.5, ni), j0, i1, j1;
+    double a, b, lowest, above;
+    if (i0 < 0)
+        return best;
+    j0 = corner_index((sy - y0) / c - 0.5, nj);
+    if (j0 < 0)
+        return best;
+    i1 = i0 + 1 < ni - 1 ? i0 + 1 : ni - 1;
+    j1 = j0 + 1 < nj - 1 ? j0 + 1 : nj - 1;
+    a = h[i0 * nj + j0];
+    b = h[i1 * nj + j0];
+    lowest = h[i0 * nj + j1];
+    above = h[i1 * nj + j1];
+    if (isnan(a) || isnan(b) || isnan(lowest) || isnan(above))
+        return best;
+    a = a < b ? a : b;
+    lowest = lowest < above ? lowest : above;
+    lowest = a < lowest ? a : lowest;
+    above = sh - lowest;
+    return (isnan(best) || above < best) ? above : best;
+}
+
+static int grid_ok(const Py_buffer *hb, Py_ssize_t ni, Py_ssize_t nj, double c)
+{
+    return hb->len == (Py_ssize_t)(ni * nj * sizeof(double)) && ni > 0 && nj > 0 && c > 0.0;
+}
+
 static PyObject *lowest_clearance(PyObject *self, PyObject *args)
 {
     Py_buffer hb, fb, xb, yb, zb;
@@ -418,8 +459,7 @@ static PyObject *lowest_clearance(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "y*nndddy*y*y*y*", &hb, &ni, &nj, &x0, &y0, &c, &fb, &xb, &yb, &zb))
         return NULL;
     n = xb.len / (Py_ssize_t)sizeof(double);
-    if (hb.len != (Py_ssize_t)(ni * nj * sizeof(double)) || ni <= 0 || nj <= 0 || !(c > 0.0)
-        || fb.len != (Py_ssize_t)(12 * sizeof(double)) || xb.len != n * (Py_ssize_t)sizeof(double)
+    if (!grid_ok(&hb, ni, nj, c) || fb.len != (Py_ssize_t)(12 * sizeof(double)) || xb.len != n * (Py_ssize_t)sizeof(double)
         || yb.len != xb.len || zb.len != xb.len) {
         PyErr_SetString(PyExc_ValueError, "lowest_clearance: h must be ni * nj float64, the frame 12 float64, "
                                           "x, y and z float64 of one length");
@@ -428,33 +468,8 @@ static PyObject *lowest_clearance(PyObject *self, PyObject *args)
     {
         const double *h = (const double *)hb.buf, *f = (const double *)fb.buf;
         const double *x = (const double *)xb.buf, *y = (const double *)yb.buf, *z = (const double *)zb.buf;
-        for (k = 0; k < n; k++) {
-            /* as BodyFrame.to_site, in the same order */
-            double sx = f[0] + x[k] * f[3] + y[k] * f[6] + z[k] * f[9];
-            double sy = f[1] + x[k] * f[4] + y[k] * f[7] + z[k] * f[10];
-            double sh = f[2] + x[k] * f[5] + y[k] * f[8] + z[k] * f[11];
-            Py_ssize_t i0 = corner_index((sx - x0) / c - 0.5, ni), j0, i1, j1;
-            double a, b, lowest, above;
-            if (i0 < 0)
-                continue;
-            j0 = corner_index((sy - y0) / c - 0.5, nj);
-            if (j0 < 0)
-                continue;
-            i1 = i0 + 1 < ni - 1 ? i0 + 1 : ni - 1;
-            j1 = j0 + 1 < nj - 1 ? j0 + 1 : nj - 1;
-            a = h[i0 * nj + j0];
-            b = h[i1 * nj + j0];
-            lowest = h[i0 * nj + j1];
-            above = h[i1 * nj + j1];
-            if (isnan(a) || isnan(b) || isnan(lowest) || isnan(above))
-                continue;
-            a = a < b ? a : b;
-            lowest = lowest < above ? lowest : above;
-            lowest = a < lowest ? a : lowest;
-            above = sh - lowest;
-            if (isnan(best) || above < best)
-                best = above;
-        }
+        for (k = 0; k < n; k++)
+            best = lowest_above(h, ni, nj, x0, y0, c, f, x[k], y[k], z[k], best);
     }
     PyBuffer_Release(&hb);
     PyBuffer_Release(&fb);
@@ -469,6 +484,64 @@ done:
     PyBuffer_Release(&yb);
     PyBuffer_Release(&zb);
     return NULL;
+}
+
+/* bucket_clearances(h, ni, nj, x0, y0, cell, poses, l1, l2, l3, a, c, y): per pose 15 float64
+ * (the frame's 12 as lowest_clearance takes them, then the boom, arm and bucket angles), the
+ * bucket's outline worked out as kinematics._front_many works it out (a12 = t1 + t2, phi =
+ * a12 + t3, the arm pin L1 (cos t1, sin t1), the bucket pin L2 (cos a12, sin a12) on, the tip
+ * L3 (cos phi, sin phi) on, an outline point tip + (a u - c v) with u = (cos phi, sin phi), v
+ * = u turned +90 deg, at y), and lowest_clearance of its points: a list of n floats. */
+static PyObject *bucket_clearances(PyObject *self, PyObject *args)
+{
+    Py_buffer hb, pb, ab, cb, yb;
+    Py_ssize_t ni, nj, n, k, j, i;
+    double x0, y0, c, l1, l2, l3;
+    PyObject *out = NULL;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nndddy*dddy*y*y*", &hb, &ni, &nj, &x0, &y0, &c, &pb, &l1, &l2, &l3, &ab, &cb, &yb))
+        return NULL;
+    n = pb.len / (Py_ssize_t)(15 * sizeof(double));
+    k = ab.len / (Py_ssize_t)sizeof(double);
+    if (!grid_ok(&hb, ni, nj, c) || pb.len != n * (Py_ssize_t)(15 * sizeof(double)) || ab.len != k * (Py_ssize_t)sizeof(double)
+        || cb.len != ab.len || yb.len != ab.len) {
+        PyErr_SetString(PyExc_ValueError, "bucket_clearances: h must be ni * nj float64, 15 float64 per pose, "
+                                          "a, c and y float64 of one length");
+        goto done;
+    }
+    out = PyList_New(n);
+    if (out == NULL)
+        goto done;
+    {
+        const double *h = (const double *)hb.buf, *a = (const double *)ab.buf, *cc = (const double *)cb.buf;
+        const double *y = (const double *)yb.buf;
+        for (j = 0; j < n; j++) {
+            const double *q = (const double *)pb.buf + 15 * j;
+            double t1 = q[12], a12 = t1 + q[13], phi = a12 + q[14];
+            double arm_x = l1 * cos(t1), arm_z = l1 * sin(t1);
+            double pin_x = arm_x + l2 * cos(a12), pin_z = arm_z + l2 * sin(a12);
+            double ux = cos(phi), uz = sin(phi);
+            double tip_x = pin_x + l3 * ux, tip_z = pin_z + l3 * uz;
+            double best = NAN;
+            PyObject *v;
+            for (i = 0; i < k; i++)
+                best = lowest_above(h, ni, nj, x0, y0, c, q, tip_x + (a[i] * ux - cc[i] * uz), y[i],
+                                    tip_z + (a[i] * uz + cc[i] * ux), best);
+            v = PyFloat_FromDouble(best);
+            if (v == NULL) {
+                Py_CLEAR(out);
+                goto done;
+            }
+            PyList_SET_ITEM(out, j, v);
+        }
+    }
+done:
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&pb);
+    PyBuffer_Release(&ab);
+    PyBuffer_Release(&cb);
+    PyBuffer_Release(&yb);
+    return out;
 }
 
 /* The least of v and the running least `c`, NaN once a NaN came in (numpy's min). */
@@ -621,6 +694,7 @@ static PyMethodDef methods[] = {
     {"pose_clearances", pose_clearances, METH_VARARGS, "Signed distances of the bucket at body-frame poses to a patch of a TIN."},
     {"sweep_sample", sweep_sample, METH_VARARGS, "One sample of the cutting edge rastered into the lowest heights per cell."},
     {"lowest_clearance", lowest_clearance, METH_VARARGS, "The least height of body-frame points above the lowest ground around each."},
+    {"bucket_clearances", bucket_clearances, METH_VARARGS, "lowest_clearance of the bucket's outline at joint-angle poses."},
     {"arc_fence", arc_fence, METH_VARARGS, "The first swing angle's row where the bucket held as it is comes nearer the ground."},
     {"arc_plan_until", arc_plan_until, METH_VARARGS, "The first plan sample whose bucket comes nearer the ground still to come under the swing."},
     {NULL, NULL, 0, NULL},
