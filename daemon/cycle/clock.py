@@ -32,6 +32,7 @@ MOVING_RATE_RAD_S = 1e-3
 # of travel is found over this step of the plan's joint rates.
 MOVING_TIP_M_S = 1e-3
 DIRECTION_STEP_S = 0.01
+TWO_PI = 2 * math.pi
 
 
 class PlanClock:
@@ -74,23 +75,29 @@ class PlanClock:
             return 1.0, ""
         free = segment is not None and segment in FREE_AIR_SEGMENTS
         ways = ways if free else {}
+        way_of = ways.get
         err, cause = 0.0, ""
         for name, (angle, _) in refs.items():
-            e = math.remainder(angle - measured[name], 2 * math.pi)
-            way = ways.get(name, 0.0)
-            e = abs(e) if abs(way) < MOVING_RATE_RAD_S else max(0.0, math.copysign(e, way))
+            e = math.remainder(angle - measured[name], TWO_PI)
+            way = way_of(name, 0.0)
+            if abs(way) < MOVING_RATE_RAD_S:
+                e = abs(e)
+            else:
+                e = math.copysign(e, way)
+                e = e if e > 0.0 else 0.0  # max(0.0, e), NaN to 0 as max() takes it
             if e > err:
                 err, cause = e, name
         cfg = self.cfg
         speed = (cfg.stop_error_rad - err) / (cfg.stop_error_rad - cfg.slow_error_rad)
-        if all(n in refs for n in kin.FRONT_JOINTS) and tip is not None:
-            q = [refs[n][0] for n in kin.FRONT_JOINTS]
+        if tip is not None and "boom" in refs and "arm" in refs and "bucket" in refs:
+            q = (refs["boom"][0], refs["arm"][0], refs["bucket"][0])  # the front, foot to tip (kin.FRONT_JOINTS)
             want = kin.forward(*q, self.geometry)
             ex, ez = tip.x_m - want.x_m, tip.z_m - want.z_m
             tip_err = math.hypot(ex, ez)
             if free:
                 h = DIRECTION_STEP_S
-                ahead = kin.forward(*(a + h * ways.get(n, 0.0) for a, n in zip(q, kin.FRONT_JOINTS)), self.geometry)
+                ahead = kin.forward(q[0] + h * way_of("boom", 0.0), q[1] + h * way_of("arm", 0.0), q[2] + h * way_of("bucket", 0.0),
+                                    self.geometry)
                 dx, dz = ahead.x_m - want.x_m, ahead.z_m - want.z_m
                 norm = math.hypot(dx, dz)
                 if norm > MOVING_TIP_M_S * h:

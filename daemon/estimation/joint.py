@@ -18,14 +18,16 @@ the same numbers as `filterpy.kalman.KalmanFilter`. Pure: times are given, never
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 CHI2_2DOF_999 = 13.8155  # 99.9 % point of chi-square with 2 degrees of freedom
 CHI2_1DOF_999 = 10.8276  # ... with 1 degree of freedom
 
 
-@dataclass(frozen=True)
-class JointEstimate:
+class JointEstimate(NamedTuple):
+    """One joint's estimate at the tick's time (five a tick: a named tuple is made in a third
+    of a frozen dataclass's time)."""
+
     angle_rad: float
     rate_rad_s: float
     angle_std_rad: float

@@ -116,6 +116,9 @@ class PoseFilter:
         self.convergence_rad: float | None = None
         self.rejected = 0
         self.updates = 0
+        # the filter's state and its covariance's diagonal as floats, read once after each
+        # prediction and update (`estimate`, every tick); None: not read since the last
+        self._read: tuple[float, ...] | None = None
 
     # -- measurements --------------------------------------------------------------------
 
@@ -125,6 +128,7 @@ class PoseFilter:
         if dt <= 0.0:
             return
         self.kf.predict(np.diag([self.q_pos * dt, self.q_pos * dt, self.q_pos * dt, self.q_heading * dt]))
+        self._read = None
         self.t_s = t_s
 
     def _convergence(self, lat_deg: float, lon_deg: float) -> float:
@@ -175,6 +179,7 @@ class PoseFilter:
             self._update(np.array([centre.x_m, centre.y_m]), np.eye(2, 4), np.diag([self.r_xy, self.r_xy]), CHI2_3DOF_999)
 
     def _start(self, centre: frames.SitePoint, t_s: float) -> None:
+        self._read = None
         self.kf = RandomWalkKalman(np.array([centre.x_m, centre.y_m, centre.h_m, self.last_heading_rad]),
                                    np.diag([self.r_xy, self.r_xy, self.r_h, self.r_heading]))
         self.t_s = t_s
@@ -189,6 +194,7 @@ class PoseFilter:
             return
         self.kf.update(z, r, h)
         self.kf.x[3] %= TWO_PI
+        self._read = None
         self.updates += 1
 
     # -- the estimate --------------------------------------------------------------------
@@ -200,28 +206,21 @@ class PoseFilter:
         if self.kf is None or self.t_s is None:
             return None
         age = t_s - self.t_position_s if self.t_position_s is not None else math.inf
-        fix = self.fix_name()
+        rank = FIX_RANK.get(self.method, 0)
+        fix = FIX_NAMES[rank]
         reason = ""
         if age > self.position_timeout_s:
             fix, reason = "none", f"no GNSS Position Data for {age:.1f} s"
-        elif FIX_NAMES.index(fix) < self.design_rank:
+        elif rank < self.design_rank:
             reason = f"GNSS fix is {fix}; design-relative work needs {FIX_NAMES[self.design_rank]}"
         # Predicted to t_s: the covariance grows while no measurement comes (its diagonal is
         # all that is read, added to on floats: numpy's 4 x 4 set-up would cost more).
         dt = max(0.0, t_s - self.t_s)
         grow, grow_heading = self.q_pos * dt, self.q_heading * dt
-        p = self.kf.P
-        x = self.kf.x.tolist()
-        return PoseEstimate(
-            x_m=x[0],
-            y_m=x[1],
-            h_m=x[2],
-            heading_rad=x[3] % TWO_PI,
-            std_xy_m=math.sqrt(max(float(p[0, 0]) + grow, float(p[1, 1]) + grow)),
-            std_h_m=math.sqrt(float(p[2, 2]) + grow),
-            std_heading_rad=math.sqrt(float(p[3, 3]) + grow_heading),
-            fix=fix,
-            design_ok=not reason,
-            reason=reason,
-            age_s=age,
-        )
+        read = self._read
+        if read is None:
+            p = self.kf.P
+            read = self._read = (*self.kf.x.tolist(), float(p[0, 0]), float(p[1, 1]), float(p[2, 2]), float(p[3, 3]))
+        x_m, y_m, h_m, heading, p00, p11, p22, p33 = read
+        return PoseEstimate(x_m, y_m, h_m, heading % TWO_PI, math.sqrt(max(p00 + grow, p11 + grow)), math.sqrt(p22 + grow),
+                            math.sqrt(p33 + grow_heading), fix, not reason, reason, age)

@@ -64,7 +64,10 @@ class Estimator:
     def __init__(self, settings: Settings, site: SiteSettings, protection=None):
         """`protection`: a `product_model.protection.DesignProtection` for the site's design,
         or None when the work is not design-relative."""
-        self.geometry = settings.geometry
+        self.geometry = g = settings.geometry
+        # the front's reach from the boom foot and half the bucket's width (`_strip_clear`)
+        self._reach_m = g.boom_length_m + g.arm_length_m + g.bucket_length_m
+        self._half_width_m = 0.5 * g.bucket_width_m
         self.protection = protection
         self.lookahead_s, self.valve_response_s = stopping_times_s(settings)
         self.brake_rad_s2 = {name: joint.max_accel_rad_s2 for name, joint in settings.joints.items()}
@@ -204,9 +207,7 @@ class Estimator:
         of the boom foot in the boom plane and within half the bucket's width of it, so in
         plan it lies in a rectangle along the plane's horizontal line, widened by the plane's
         tilt (its z and y axes' plan components)."""
-        g = self.geometry
-        reach = g.boom_length_m + g.arm_length_m + g.bucket_length_m
-        half_w = 0.5 * g.bucket_width_m
+        reach, half_w = self._reach_m, self._half_width_m
         ex, ey, ez, pin = frame.ex, frame.ey, frame.ez, frame.pin
         # ex is horizontal and of unit length: (ex0, ex1) along, (-ex1, ex0) across
         ux, uy = ex[0], ex[1]

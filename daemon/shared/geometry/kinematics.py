@@ -397,11 +397,17 @@ _PROFILE_C.setflags(write=False)
 def bucket_outline_array(x_m, z_m, phi_rad, geometry) -> tuple[np.ndarray, np.ndarray]:
     """Outlines for n poses: two (n, k) arrays of x and z, k the profile's points."""
     l3 = geometry.bucket_length_m
+    a, c = _PROFILE_A, _PROFILE_C
+    if type(x_m) is list and len(x_m) == 1:
+        # one pose as lists (the tick's bucket where it is): its cosine and sine on floats,
+        # libm's as numpy's, without numpy's set-up for arrays of one
+        x, z, phi = float(x_m[0]), float(z_m[0]), float(phi_rad[0])
+        ux, uz = math.cos(phi), math.sin(phi)
+        return x + l3 * (a * ux - c * uz), z + l3 * (a * uz + c * ux)
     x = np.asarray(x_m, dtype=float)[:, None]
     z = np.asarray(z_m, dtype=float)[:, None]
     phi = np.asarray(phi_rad, dtype=float)[:, None]
     ux, uz = np.cos(phi), np.sin(phi)
-    a, c = _PROFILE_A, _PROFILE_C
     return x + l3 * (a * ux - c * uz), z + l3 * (a * uz + c * ux)
 
 
