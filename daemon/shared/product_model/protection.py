@@ -101,31 +101,35 @@ _FEATURES = ("ax", "ay", "az", "ux", "uy", "uz", "vx", "vy", "vz", "wx", "wy", "
              "m00", "m01", "m10", "m11", "dhb", "dhc", "uu", "vv", "ww", "x_lo", "x_hi", "y_lo", "y_hi")
 
 
+def _triangle_features(design, local: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """The figures of `_FEATURES` for the design's triangles `tris`, (len(_FEATURES), len(tris)):
+    the arithmetic that depends on a triangle alone (local coordinates)."""
+    t = local[design.triangles[tris]]
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    u, v, w = b - a, c - a, c - b
+    n = np.cross(u, v)
+    n /= np.sqrt((n * n).sum(axis=1))[:, None]
+    f = np.empty((len(_FEATURES), len(tris)))
+    f[0:3], f[3:6], f[6:9], f[9:12], f[12:15] = a.T, u.T, v.T, w.T, n.T
+    f[15], f[16], f[17], f[18] = design.m00[tris], design.m01[tris], design.m10[tris], design.m11[tris]
+    f[19], f[20] = design.dhb[tris], design.dhc[tris]
+    f[21], f[22], f[23] = (u * u).sum(axis=1), (v * v).sum(axis=1), (w * w).sum(axis=1)
+    f[24], f[25] = t[:, :, 0].min(axis=1), t[:, :, 0].max(axis=1)
+    f[26], f[27] = t[:, :, 1].min(axis=1), t[:, :, 1].max(axis=1)
+    return f
+
+
 class _Patch:
     """The design's triangles whose index cells touch a plan box, with the arithmetic that
-    depends on the triangle alone done once: its vertex a, its edges a->b, a->c, b->c and their
-    squared lengths, its unit normal, the plan barycentric matrix and height steps of the TIN,
-    its plan bounding box. `features` is (len(_FEATURES), K)."""
+    depends on the triangle alone (`_triangle_features`, done once per triangle): its vertex a,
+    its edges a->b, a->c, b->c and their squared lengths, its unit normal, the plan barycentric
+    matrix and height steps of the TIN, its plan bounding box. `features` is (len(_FEATURES), K)."""
 
     __slots__ = ("x_lo", "x_hi", "y_lo", "y_hi", "features")
 
-    def __init__(self, design, local: np.ndarray, box: tuple[float, float, float, float]):
+    def __init__(self, box: tuple[float, float, float, float], features: np.ndarray):
         self.x_lo, self.x_hi, self.y_lo, self.y_hi = box
-        ox, oy = design.origin_xy
-        tris = design.triangles_near(box[0] + ox, box[1] + ox, box[2] + oy, box[3] + oy)
-        t = local[design.triangles[tris]]
-        a, b, c = t[:, 0], t[:, 1], t[:, 2]
-        u, v, w = b - a, c - a, c - b
-        n = np.cross(u, v)
-        n /= np.sqrt((n * n).sum(axis=1))[:, None]
-        f = np.empty((len(_FEATURES), len(tris)))
-        f[0:3], f[3:6], f[6:9], f[9:12], f[12:15] = a.T, u.T, v.T, w.T, n.T
-        f[15], f[16], f[17], f[18] = design.m00[tris], design.m01[tris], design.m10[tris], design.m11[tris]
-        f[19], f[20] = design.dhb[tris], design.dhc[tris]
-        f[21], f[22], f[23] = (u * u).sum(axis=1), (v * v).sum(axis=1), (w * w).sum(axis=1)
-        f[24], f[25] = t[:, :, 0].min(axis=1), t[:, :, 0].max(axis=1)
-        f[26], f[27] = t[:, :, 1].min(axis=1), t[:, :, 1].max(axis=1)
-        self.features = f
+        self.features = features
 
     def holds(self, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> bool:
         return self.x_lo <= x_lo and x_hi <= self.x_hi and self.y_lo <= y_lo and y_hi <= self.y_hi
@@ -153,6 +157,10 @@ class DesignProtection:
         self._local = np.column_stack([pts[:, 0] - ox, pts[:, 1] - oy, pts[:, 2]])
         self._patches: list[_Patch] = []  # most recently used first
         self.patches_built = 0
+        # every triangle's features (a row each), worked out when a patch first holds it: a
+        # patch (every second or so while the bucket moves) is then gathered, not computed
+        self._features = np.empty((len(design.triangles), len(_FEATURES)))
+        self._known = np.zeros(len(design.triangles), dtype=bool)
         self.use_native = True  # False: numpy even where the C build is there (tests compare both)
         # the samples' layout in the body frame, for `samples_body` at any pose
         f = np.linspace(0.0, 1.0, n_along) if n_along > 1 else np.zeros(1)
@@ -262,7 +270,14 @@ class DesignProtection:
                     patches.insert(0, patches.pop(i))
                 return patch
         m = PATCH_MARGIN_M
-        patch = _Patch(self.design, self._local, (x_lo - m, x_hi + m, y_lo - m, y_hi + m))
+        box = (x_lo - m, x_hi + m, y_lo - m, y_hi + m)
+        ox, oy = self.design.origin_xy
+        tris = self.design.triangles_near(box[0] + ox, box[1] + ox, box[2] + oy, box[3] + oy)
+        new = tris[~self._known[tris]]
+        if new.size:
+            self._features[new] = _triangle_features(self.design, self._local, new).T
+            self._known[new] = True
+        patch = _Patch(box, np.ascontiguousarray(self._features[tris].T))
         self.patches_built += 1
         patches.insert(0, patch)
         del patches[PATCHES_KEPT:]
