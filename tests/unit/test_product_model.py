@@ -161,6 +161,34 @@ def test_terrain_from_las(tmp_path):
 # ----------------------------------------------------------------------------------------
 # Design protection
 
+def test_the_triangles_near_a_box_are_those_listed_in_the_cells_it_touches():
+    """`Tin.triangles_near` (design protection's patches, in the tick) reads a run of the
+    index per row of cells: for random boxes over a random TIN, partly or wholly off it, the
+    same sorted ids as the cells' lists gathered cell by cell, and every triangle whose plan
+    box meets the box among them."""
+    rng = np.random.default_rng(4)
+    pts = np.column_stack([rng.uniform(0, 60, 300), rng.uniform(0, 40, 300), rng.uniform(0, 3, 300)])
+    tri = [(i, i + 1, i + 20) for i in range(279) if i % 20 != 19] + [(i + 1, i + 21, i + 20) for i in range(279) if i % 20 != 19]
+    pts[:, 0] = np.repeat(np.arange(15) * 4.0, 20)[:300] + rng.uniform(0, 0.5, 300)
+    pts[:, 1] = np.tile(np.arange(20) * 2.0, 15)[:300] + rng.uniform(0, 0.5, 300)
+    tin = Tin(pts + (5000.0, 7000.0, 0.0), np.array(tri), cell_m=1.7)
+    ox, oy = tin.origin_xy
+    xy = tin.points_xyh[tin.triangles][:, :, :2]
+    for _ in range(3000):
+        x0, y0 = rng.uniform(4990, 5065), rng.uniform(6990, 7045)
+        box = (x0, x0 + rng.uniform(0, 12), y0, y0 + rng.uniform(0, 12))
+        near = tin.triangles_near(*box)
+        c = tin.cell_m
+        i0, i1 = max(int((box[0] - ox) // c), 0), min(int((box[1] - ox) // c), tin.ni - 1)
+        j0, j1 = max(int((box[2] - oy) // c), 0), min(int((box[3] - oy) // c), tin.nj - 1)
+        cells = [i * tin.nj + j for i in range(i0, i1 + 1) for j in range(j0, j1 + 1)]
+        by_cell = np.unique(tin._gather(np.array(cells, dtype=np.int64))) if cells else np.empty(0, dtype=np.int64)
+        assert near.dtype == np.int64 and np.array_equal(near, by_cell)
+        meets = (xy[:, :, 0].min(axis=1) <= box[1]) & (xy[:, :, 0].max(axis=1) >= box[0]) \
+            & (xy[:, :, 1].min(axis=1) <= box[3]) & (xy[:, :, 1].max(axis=1) >= box[2])
+        assert set(np.flatnonzero(meets)) <= set(near.tolist())
+
+
 FOOT = BoomFoot(boom_foot_forward_m=0.15, boom_foot_height_m=1.95)
 
 

@@ -126,8 +126,10 @@ class Tin:
         j1 = min(int((y_max - oy) // c), self.nj - 1)
         if i1 < i0 or j1 < j0:
             return np.empty(0, dtype=np.int64)
-        ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
-        return np.unique(self._gather((ii * self.nj + jj).ravel()))
+        # a row's cells j0..j1 are one run of the index: one slice of it per row (design
+        # protection asks every second or so, in the tick)
+        start, nj = self.cell_start, self.nj
+        return np.unique(np.concatenate([self.cell_tris[start[i * nj + j0]:start[i * nj + j1 + 1]] for i in range(i0, i1 + 1)]))
 
     # ------------------------------------------------------------------------------------
     # Queries
