@@ -42,15 +42,18 @@ class JointPid:
         """Signed valve flow command in % (+ extends the cylinder / turns positive), clamped
         to the machine's max_flow_pct. Within the tolerance band and with no feedforward the
         valve is left closed, so a held joint does not chatter on sensor noise."""
-        pid = self.pid
-        error = self.error(target_rad, measured_rad)
-        feedforward = 100.0 * target_rate_rad_s / self.joint.max_rate_rad_s
+        pid, joint = self.pid, self.joint
+        error = target_rad - measured_rad  # `error`, written out: four joints every tick
+        if joint.continuous:
+            error = math.remainder(error, 2.0 * math.pi)
+        feedforward = 100.0 * target_rate_rad_s / joint.max_rate_rad_s
         derivative = 0.0
-        if self._last_measured is not None and dt_s > 0.0 and pid.kd_pct_s_per_rad > 0.0:
+        kd = pid.kd_pct_s_per_rad
+        if self._last_measured is not None and dt_s > 0.0 and kd > 0.0:
             change = measured_rad - self._last_measured
-            if self.joint.continuous:
+            if joint.continuous:
                 change = math.remainder(change, 2.0 * math.pi)
-            derivative = -pid.kd_pct_s_per_rad * change / dt_s
+            derivative = -kd * change / dt_s
         self._last_measured = measured_rad
         if abs(error) <= pid.tolerance_rad and abs(feedforward) < 1e-9:
             return 0.0
@@ -58,10 +61,14 @@ class JointPid:
         unsaturated = feedforward + proportional + self.integral_pct + derivative
         # Anti-windup: integrate only while the output is not saturated in the error's direction.
         if abs(unsaturated) < 100.0 or (unsaturated > 0.0) != (error > 0.0):
-            self.integral_pct += self.ki_scale * pid.ki_pct_per_rad_s * error * dt_s
+            integral = self.integral_pct + self.ki_scale * pid.ki_pct_per_rad_s * error * dt_s
             limit = pid.integral_limit_pct
-            self.integral_pct = max(-limit, min(limit, self.integral_pct))
-        demand = max(-100.0, min(100.0, feedforward + proportional + self.integral_pct + derivative))
+            # max(-limit, min(limit, integral)), a NaN taken as min() and max() take it
+            integral = integral if integral < limit else limit
+            self.integral_pct = integral if integral > -limit else -limit
+        demand = feedforward + proportional + self.integral_pct + derivative
+        demand = demand if demand < 100.0 else 100.0  # max(-100, min(100, demand)), likewise
+        demand = demand if demand > -100.0 else -100.0
         return compensate_deadband(demand, self.deadband_pct, self.max_flow_pct)
 
 

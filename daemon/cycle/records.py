@@ -84,16 +84,31 @@ class Tracking:
         return {k: {"rms_m": self.rms_m(k), "max_m": self.maxima[k], "samples": self.counts[k]} for k in self.counts}
 
 
-def path_distance_m(path, index: int, x_m: float, z_m: float, window: int = PATH_WINDOW_SAMPLES) -> float:
+def path_steps(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The planned tip path's steps, as `path_distance_m` takes them: each one's dx, dz and
+    squared length (1 where it is 0)."""
+    dx, dz = np.diff(path.x_m), np.diff(path.z_m)
+    length2 = dx * dx + dz * dz
+    return dx, dz, np.where(length2 > 0.0, length2, 1.0)
+
+
+def path_distance_m(path, index: int, x_m: float, z_m: float, window: int = PATH_WINDOW_SAMPLES,
+                    steps: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> float:
     """Distance from (x, z) to the planned tip path near sample `index` (its segments within
-    `window` samples either side): the contour error, whatever the plan's clock says."""
+    `window` samples either side): the contour error, whatever the plan's clock says.
+    `steps`: the path's `path_steps`, when the caller keeps them (every tick of a pass)."""
     lo, hi = max(index - window, 0), min(index + window + 1, len(path.x_m))
     px, pz = path.x_m[lo:hi], path.z_m[lo:hi]
     if px.size < 2:
         return math.hypot(x_m - float(px[0]), z_m - float(pz[0]))
-    ax, az, dx, dz = px[:-1], pz[:-1], np.diff(px), np.diff(pz)
-    length2 = dx * dx + dz * dz
-    f = np.clip(((x_m - ax) * dx + (z_m - az) * dz) / np.where(length2 > 0.0, length2, 1.0), 0.0, 1.0)
+    ax, az = px[:-1], pz[:-1]
+    if steps is None:
+        dx, dz = np.diff(px), np.diff(pz)
+        length2 = dx * dx + dz * dz
+        length2 = np.where(length2 > 0.0, length2, 1.0)
+    else:
+        dx, dz, length2 = (a[lo:hi - 1] for a in steps)
+    f = np.clip(((x_m - ax) * dx + (z_m - az) * dz) / length2, 0.0, 1.0)
     return float(np.min(np.hypot(ax + f * dx - x_m, az + f * dz - z_m)))
 
 
@@ -111,6 +126,7 @@ class CycleRecords:
         # the passes as planned, in the site frame, for the 3D view (`WorkCycle.planned`)
         self.planned: list[dict] = []
         self._plan_seen: Plan | None = None
+        self._steps: tuple | None = None  # (a plan's path, its `path_steps`), for the contour error
         self.pass_t_start_s: float | None = None
         self.pass_min_clearance_m: float | None = None
         # Told of every finished pass that cut something (the as-built record). It is called
@@ -165,7 +181,11 @@ class CycleRecords:
             self.tracking.add("along_design", err)
             # off the path rather than behind on it: a tip held back by the soil (the plan's
             # clock slowed) lags along the path it follows, which is not a shaping error
-            self.tracking.add("along_design_path", path_distance_m(plan.path, plan.index_at(plan_t_s), tip.x_m, tip.z_m))
+            path = plan.path
+            if self._steps is None or self._steps[0] is not path:
+                self._steps = (path, path_steps(path))
+            self.tracking.add("along_design_path", path_distance_m(path, plan.index_at(plan_t_s), tip.x_m, tip.z_m,
+                                                                   steps=self._steps[1]))
 
     def record_sweep(self):
         """The pass's swept cutting edge lowers the machine's terrain: the `Cut`, or None."""
