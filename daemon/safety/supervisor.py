@@ -80,6 +80,9 @@ class BusHealth:
     failed: str | None = None  # the receive or send error that stopped the bus
 
 
+# `Supervisor._design_alarms` without the commanded motion's prediction: it asks for it itself.
+_ASKED_HERE = object()
+
 # Below the design allowance, a joint whose own motion brings the bucket this much closer to
 # (deeper under) the design in the lookahead is stopped (m; a rounding floor, not a margin).
 DEEPER_M = 1e-4
@@ -241,7 +244,7 @@ class Supervisor:
         return [(name, a) for name, a in zip(moving, alone) if a is not None and a < base - DEEPER_M]
 
     def _design_alarms(self, now: float, allowance: float, commanded: dict[str, float], predict_clearance: Any, t_s: float,
-                       code: str = "DESIGN_SURFACE", surface: str = "the design", ahead: Any = ...) -> list[Alarm]:
+                       code: str = "DESIGN_SURFACE", surface: str = "the design", ahead: Any = _ASKED_HERE) -> list[Alarm]:
         """Design protection, on the motion the valves are about to command (and, with `code`
         TERRAIN_SURFACE and `surface` the terrain, the same judgement of the bucket against the
         machine's terrain outside the cut).
@@ -263,7 +266,7 @@ class Supervisor:
         `ahead`: the commanded motion's prediction when the caller has it already (None: no
         result), else it is asked for here."""
         s = self.safety
-        if ahead is ...:
+        if ahead is _ASKED_HERE:
             ahead = predict_clearance([commanded])[0]
         if ahead is None:
             return []
