@@ -35,6 +35,8 @@ try:  # the C build of the terrain's judgement of the bucket (pyproject.toml: op
     from daemon.shared.product_model import _native
 except ImportError:  # pragma: no cover - a machine without a C compiler at install
     _native = None
+# (None too from a build older than the function: the numpy twin answers, never an error in the tick)
+_bucket_clearances = getattr(_native, "bucket_clearances", None)
 
 
 def stopping_distance_rad(rate_rad_s: float, run_on_s: float, brake_rad_s2: float) -> float:
@@ -239,7 +241,7 @@ class Estimator:
         # for None (now) the estimate's own frame: the same pose, the same swing angle
         bodies = [state.frame if r is None and state.frame is not None else self._frame_swung(m, ang[3])
                   for r, ang in zip(rates, angles)]
-        if self.use_native and _native is not None:
+        if self.use_native and _bucket_clearances is not None:
             rows: list[float] = []
             for f, (boom, arm, bucket, _) in zip(bodies, angles):
                 pin = f.pin
@@ -247,7 +249,7 @@ class Estimator:
             g = self.geometry
             a, c, y = bucket_outline_layout(g)
             ni, nj = ground.shape
-            found = _native.bucket_clearances(np.ascontiguousarray(ground.h_m), ni, nj, ground.x0_m, ground.y0_m, ground.cell_m,
+            found = _bucket_clearances(np.ascontiguousarray(ground.h_m), ni, nj, ground.x0_m, ground.y0_m, ground.cell_m,
                                               array("d", rows), g.boom_length_m, g.arm_length_m, g.bucket_length_m, a, c, y)
             return [None if math.isnan(v) else v for v in found]
         a = np.array(angles)

@@ -211,7 +211,7 @@ def test_the_bucket_s_height_above_the_terrain_is_the_same_in_c_and_numpy():
     from daemon.shared.product_model.terrain import TerrainGrid
     from daemon.shared.settings import JOINT_NAMES, SiteSettings, load_file
 
-    if state_mod._native is None:
+    if state_mod._bucket_clearances is None:
         pytest.skip("the C build is absent (no C compiler at install): the terrain is read in numpy")
     settings = load_file()
     est = Estimator(settings, SiteSettings())
