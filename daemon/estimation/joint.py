@@ -18,14 +18,16 @@ the same numbers as `filterpy.kalman.KalmanFilter`. Pure: times are given, never
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 CHI2_2DOF_999 = 13.8155  # 99.9 % point of chi-square with 2 degrees of freedom
 CHI2_1DOF_999 = 10.8276  # ... with 1 degree of freedom
 
 
-@dataclass(frozen=True)
-class JointEstimate:
+class JointEstimate(NamedTuple):
+    """One joint's estimate at the tick's time (five a tick: a named tuple is made in a third
+    of a frozen dataclass's time)."""
+
     angle_rad: float
     rate_rad_s: float
     angle_std_rad: float
@@ -157,10 +159,13 @@ class JointFilter:
             self._last_z = (angle_rad, t_sample_s)
         return False
 
-    def estimate_at(self, t_s: float) -> JointEstimate:
-        """The state predicted to `t_s` (the filter itself is not changed)."""
+    def estimate_at(self, t_s: float, offset_rad: float | None = None) -> JointEstimate:
+        """The state predicted to `t_s` (the filter itself is not changed), with `offset_rad`
+        added to the angle when given (the boom's, turned into the body frame)."""
         angle, rate, p00, _, _ = self._predicted(t_s)
         age = t_s - self.t_measured_s if self.t_measured_s is not None else math.inf
+        if offset_rad is not None:
+            angle += offset_rad
         return JointEstimate(angle, rate, math.sqrt(max(p00, 0.0)), age)
 
 

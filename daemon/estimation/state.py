@@ -11,6 +11,7 @@ the machine file's [estimation] table (documented there with their sources).
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ from daemon.estimation.joint import JointEstimate, JointFilter, SlowAngleFilter
 from daemon.estimation.pose import PoseEstimate, PoseFilter
 from daemon.shared.geometry import frames
 from daemon.shared.geometry.frames import boom_plane_pitch_rad
-from daemon.shared.geometry.kinematics import FRONT_JOINTS, Pose, bucket_points_body_many, forward, front_points_body_many
+from daemon.shared.geometry.kinematics import Pose, bucket_outline_layout, bucket_points_body_many, forward, front_points_body_many
 from daemon.shared.settings import JOINT_NAMES, Settings, SiteSettings, stopping_times_s
 from drivers.readings import (
     EncoderReading,
@@ -29,6 +30,13 @@ from drivers.readings import (
     GnssRapidPosition,
     SlopeReading,
 )
+
+try:  # the C build of the terrain's judgement of the bucket (pyproject.toml: optional)
+    from daemon.shared.product_model import _native
+except ImportError:  # pragma: no cover - a machine without a C compiler at install
+    _native = None
+# (None too from a build older than the function: the numpy twin answers, never an error in the tick)
+_bucket_clearances = getattr(_native, "bucket_clearances", None)
 
 
 def stopping_distance_rad(rate_rad_s: float, run_on_s: float, brake_rad_s2: float) -> float:
@@ -58,7 +66,10 @@ class Estimator:
     def __init__(self, settings: Settings, site: SiteSettings, protection=None):
         """`protection`: a `product_model.protection.DesignProtection` for the site's design,
         or None when the work is not design-relative."""
-        self.geometry = settings.geometry
+        self.geometry = g = settings.geometry
+        # the front's reach from the boom foot and half the bucket's width (`_strip_clear`)
+        self._reach_m = g.boom_length_m + g.arm_length_m + g.bucket_length_m
+        self._half_width_m = 0.5 * g.bucket_width_m
         self.protection = protection
         self.lookahead_s, self.valve_response_s = stopping_times_s(settings)
         self.brake_rad_s2 = {name: joint.max_accel_rad_s2 for name, joint in settings.joints.items()}
@@ -80,6 +91,8 @@ class Estimator:
         self.roll = SlowAngleFilter(drift, tilt_noise)
         self.pose = PoseFilter(settings, site)
         self._swung: tuple[frames.MachinePose, float, frames.BodyFrame] | None = None  # `_frame_swung`'s last
+        self._coasting: tuple[MachineState, list[tuple[float, float]]] | None = None  # `_ahead`'s estimate and its terms
+        self.use_native = True  # False: numpy even where the C build is there (tests compare both)
 
     def _attitude_at(self, t_s: float) -> tuple[float, float, float]:
         swing = self.filters["swing"]
@@ -114,38 +127,37 @@ class Estimator:
         roll = self.roll.angle_rad if self.roll.t_s is not None else 0.0
         plane_pitch = boom_plane_pitch_rad(pitch, roll)
         joints = {}
-        for name in JOINT_NAMES:
-            f = self.filters[name]
-            if not f.initialised:
-                continue
-            e = f.estimate_at(t_s)
-            if name == "boom":
-                e = JointEstimate(e.angle_rad + plane_pitch, e.rate_rad_s, e.angle_std_rad, e.age_s)
-            joints[name] = e
+        for name, f in self.filters.items():
+            if f.t_s is not None:
+                joints[name] = f.estimate_at(t_s, plane_pitch) if name == "boom" else f.estimate_at(t_s)
         tilt_known = self.pitch.t_s is not None and self.roll.t_s is not None
         pose = self.pose.estimate(t_s)
         tip_body = tip_site = None
-        if all(n in joints for n in FRONT_JOINTS):
+        if "boom" in joints and "arm" in joints and "bucket" in joints:
             tip_body = forward(joints["boom"].angle_rad, joints["arm"].angle_rad, joints["bucket"].angle_rad, self.geometry)
             if pose is not None and "swing" in joints:
                 machine = frames.MachinePose(pose.x_m, pose.y_m, pose.h_m, pose.heading_rad, joints["swing"].angle_rad, pitch, roll)
                 frame = frames.BodyFrame(machine, self.geometry)
                 tip_site = frame.tip_pose(*tip_body)
-                now = None
-                if self.protection is not None:
-                    d = self.protection.clearance(frame, *tip_body).distance_m
-                    now = d if math.isfinite(d) else None
+                now = self.protection.distances([(frame, *tip_body)])[0] if self.protection is not None else None
                 return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site, now, machine, frame)
         return MachineState(t_s, joints, pitch, roll, tilt_known, pose, tip_body, tip_site)
 
-    def _ahead(self, joints: dict[str, JointEstimate], name: str, rates_rad_s: dict[str, float]) -> float:
-        """A joint's angle where the commanded rate takes it in the lookahead, plus the way it
-        needs to stop from its present rate: the valve's response time at that rate, then
-        rate^2 / 2a at its acceleration limit (the swing of a 20 t machine coasts a long way
-        after its valve closes)."""
-        joint = joints[name]
-        stop = stopping_distance_rad(joint.rate_rad_s, self.valve_response_s, self.brake_rad_s2[name])
-        return joint.angle_rad + rates_rad_s.get(name, 0.0) * self.lookahead_s + stop
+    def _ahead(self, state: MachineState, rates_rad_s: dict[str, float]) -> list[float]:
+        """Each joint's angle (`JOINT_NAMES`' order) where the commanded rate takes it in the
+        lookahead, plus the way it needs to stop from its present rate: the valve's response
+        time at that rate, then rate^2 / 2a at its acceleration limit (the swing of a 20 t
+        machine coasts a long way after its valve closes). The estimate's own part (its angles
+        and stopping distances) is worked out once per estimate: the supervisor asks about
+        several motions from the same one in a tick."""
+        memo = self._coasting
+        if memo is None or memo[0] is not state:
+            joints = state.joints
+            response, brake = self.valve_response_s, self.brake_rad_s2
+            terms = [(joints[n].angle_rad, stopping_distance_rad(joints[n].rate_rad_s, response, brake[n])) for n in JOINT_NAMES]
+            memo = self._coasting = (state, terms)  # holding `state`: its identity is not taken by another
+        lookahead, get = self.lookahead_s, rates_rad_s.get
+        return [angle + get(n, 0.0) * lookahead + stop for n, (angle, stop) in zip(JOINT_NAMES, memo[1])]
 
     def _frame_swung(self, m: frames.MachinePose, swing_rad: float) -> frames.BodyFrame:
         """The body frame of the pose `m` with the swing at `swing_rad`. The last one made is
@@ -174,8 +186,7 @@ class Estimator:
         m, joints = state.machine, state.joints
         if m is None:
             return [None] * len(rates)
-        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else [self._ahead(joints, n, r) for n in JOINT_NAMES]
-                  for r in rates]
+        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else self._ahead(state, r) for r in rates]
         # for None (now) the estimate's own frame: the same pose, the same swing angle
         bodies = [state.frame if r is None and state.frame is not None else self._frame_swung(m, a[3])
                   for r, a in zip(rates, angles)]
@@ -198,9 +209,7 @@ class Estimator:
         of the boom foot in the boom plane and within half the bucket's width of it, so in
         plan it lies in a rectangle along the plane's horizontal line, widened by the plane's
         tilt (its z and y axes' plan components)."""
-        g = self.geometry
-        reach = g.boom_length_m + g.arm_length_m + g.bucket_length_m
-        half_w = 0.5 * g.bucket_width_m
+        reach, half_w = self._reach_m, self._half_width_m
         ex, ey, ez, pin = frame.ex, frame.ey, frame.ez, frame.pin
         # ex is horizontal and of unit length: (ex0, ex1) along, (-ex1, ex0) across
         ux, uy = ex[0], ex[1]
@@ -221,37 +230,47 @@ class Estimator:
         terrain) where each set of joint rates (the swing's included) takes it in the lookahead
         time and its stopping distance, from the estimate `state`; for None, where it is now:
         the least, over the bucket's outline at both side plates, of its height above the
-        ground under it (`TerrainGrid.lowest_at`) (None without a pose, or with no ground under the bucket)."""
+        ground under it (`TerrainGrid.lowest_at`) (None without a pose, or with no ground under
+        the bucket). In the C build (`_native.bucket_clearances`: the outline placed and judged
+        in one call) where there is one, else with `kinematics.bucket_points_body_many` and
+        `TerrainGrid.least_height_above`: the same arithmetic."""
         m, joints = state.machine, state.joints
         if m is None or ground is None:
             return [None] * len(rates)
-        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else [self._ahead(joints, n, r) for n in JOINT_NAMES]
-                  for r in rates]
+        angles = [[joints[n].angle_rad for n in JOINT_NAMES] if r is None else self._ahead(state, r) for r in rates]
+        # for None (now) the estimate's own frame: the same pose, the same swing angle
+        bodies = [state.frame if r is None and state.frame is not None else self._frame_swung(m, ang[3])
+                  for r, ang in zip(rates, angles)]
+        if self.use_native and _bucket_clearances is not None:
+            rows: list[float] = []
+            for f, (boom, arm, bucket, _) in zip(bodies, angles):
+                pin = f.pin
+                rows += (pin.x_m, pin.y_m, pin.h_m, *f.ex, *f.ey, *f.ez, boom, arm, bucket)
+            g = self.geometry
+            a, c, y = bucket_outline_layout(g)
+            ni, nj = ground.shape
+            found = _bucket_clearances(np.ascontiguousarray(ground.h_m), ni, nj, ground.x0_m, ground.y0_m, ground.cell_m,
+                                              array("d", rows), g.boom_length_m, g.arm_length_m, g.bucket_length_m, a, c, y)
+            return [None if math.isnan(v) else v for v in found]
         a = np.array(angles)
         x, y, z = bucket_points_body_many(a[:, 0], a[:, 1], a[:, 2], self.geometry)
-        out: list[float | None] = []
-        for i, (r, ang) in enumerate(zip(rates, angles)):
-            f = state.frame if r is None and state.frame is not None else self._frame_swung(m, ang[3])
-            # the lowest ground round each point: a point is judged in the ground only where it
-            # is surely there (a bilinear height across a trench's steep side is not)
-            out.append(ground.least_height_above(f, x[i], y, z[i]))
-        return out
+        # the lowest ground round each point: a point is judged in the ground only where it
+        # is surely there (a bilinear height across a trench's steep side is not)
+        return [ground.least_height_above(f, x[i], y, z[i], use_native=False) for i, f in enumerate(bodies)]
 
     def clearances_after(self, state: MachineState, rates: list[dict[str, float]]) -> list[float | None]:
         """Clearance above the design where each set of joint rates (the swing's included)
         takes the bucket in the lookahead time and its stopping distance, from the estimate
         `state`, all in one query of design protection (None without a design, pose or
         estimate)."""
-        m, joints = state.machine, state.joints
+        m = state.machine
         if self.protection is None or state.frame is None:
             return [None] * len(rates)
         poses = []
         for r in rates:
-            tip = forward(*(self._ahead(joints, n, r) for n in FRONT_JOINTS), self.geometry)
-            frame = state.frame
+            boom, arm, bucket, swing = self._ahead(state, r)
+            tip = forward(boom, arm, bucket, self.geometry)
             # the swing too: a bucket swung sideways out of a trench goes through its wall
-            swing = self._ahead(joints, "swing", r)
-            if swing != m.swing_rad:
-                frame = self._frame_swung(m, swing)
+            frame = state.frame if swing == m.swing_rad else self._frame_swung(m, swing)
             poses.append((frame, *tip))
-        return [c.distance_m if math.isfinite(c.distance_m) else None for c in self.protection.clearances(poses)]
+        return self.protection.distances(poses)

@@ -386,15 +386,28 @@ def bucket_outline(x_m: float, z_m: float, phi_rad: float, geometry) -> list[tup
     return [(px + l3 * (a * ux - c * uz), pz + l3 * (a * uz + c * ux)) for a, c in BUCKET_PROFILE]
 
 
+# `BUCKET_PROFILE`'s coefficients as `bucket_outline_array` takes them, (1, k): a from the tip
+# (u - 1), c across (v)
+_PROFILE_A = np.array([p[0] for p in BUCKET_PROFILE])[None, :] - 1.0
+_PROFILE_C = np.array([p[1] for p in BUCKET_PROFILE])[None, :]
+_PROFILE_A.setflags(write=False)
+_PROFILE_C.setflags(write=False)
+
+
 def bucket_outline_array(x_m, z_m, phi_rad, geometry) -> tuple[np.ndarray, np.ndarray]:
     """Outlines for n poses: two (n, k) arrays of x and z, k the profile's points."""
     l3 = geometry.bucket_length_m
+    a, c = _PROFILE_A, _PROFILE_C
+    if type(x_m) is list and len(x_m) == 1:
+        # one pose as lists (the tick's bucket where it is): its cosine and sine on floats,
+        # libm's as numpy's, without numpy's set-up for arrays of one
+        x, z, phi = float(x_m[0]), float(z_m[0]), float(phi_rad[0])
+        ux, uz = math.cos(phi), math.sin(phi)
+        return x + l3 * (a * ux - c * uz), z + l3 * (a * uz + c * ux)
     x = np.asarray(x_m, dtype=float)[:, None]
     z = np.asarray(z_m, dtype=float)[:, None]
     phi = np.asarray(phi_rad, dtype=float)[:, None]
     ux, uz = np.cos(phi), np.sin(phi)
-    a = np.array([p[0] for p in BUCKET_PROFILE])[None, :] - 1.0
-    c = np.array([p[1] for p in BUCKET_PROFILE])[None, :]
     return x + l3 * (a * ux - c * uz), z + l3 * (a * uz + c * ux)
 
 
@@ -443,18 +456,24 @@ def _front_layout(geometry, step_m: float):
 def _front_many(theta1, theta2, theta3, geometry):
     """For n poses: the arm pin (x, z), and the bucket's outline at both side plates (x, z),
     each (n, 1) or (n, 2k), as `front_points_body_many` has them (the outline does not depend
-    on the boom's and the arm's step)."""
+    on the boom's and the arm's step). The chain is worked out pose by pose on floats (a few
+    poses a tick: numpy's set-up per operation would cost more than the arithmetic), with the
+    cosine and sine of `math` (libm's, as the C builds take them), and only the outline, the
+    same for every pose, on arrays."""
     a, c = _front_layout(geometry, FRONT_STEP_M)[2:4]
-    t1 = np.asarray(theta1, dtype=float)[:, None]
-    a12 = t1 + np.asarray(theta2, dtype=float)[:, None]
-    phi = a12 + np.asarray(theta3, dtype=float)[:, None]
-    l1, l2 = geometry.boom_length_m, geometry.arm_length_m
-    arm_x, arm_z = l1 * np.cos(t1), l1 * np.sin(t1)
-    pin_x, pin_z = arm_x + l2 * np.cos(a12), arm_z + l2 * np.sin(a12)
-    ux, uz = np.cos(phi), np.sin(phi)
+    l1, l2, l3 = geometry.boom_length_m, geometry.arm_length_m, geometry.bucket_length_m
+    cos, sin = math.cos, math.sin
+    rows = []
+    for t1, t2, t3 in zip(np.asarray(theta1, dtype=float).tolist(), np.asarray(theta2, dtype=float).tolist(),
+                          np.asarray(theta3, dtype=float).tolist()):
+        a12 = t1 + t2
+        phi = a12 + t3
+        arm_x, arm_z = l1 * cos(t1), l1 * sin(t1)
+        pin_x, pin_z = arm_x + l2 * cos(a12), arm_z + l2 * sin(a12)
+        ux, uz = cos(phi), sin(phi)
+        rows.append((arm_x, arm_z, pin_x, pin_z, ux, uz, pin_x + l3 * ux, pin_z + l3 * uz))
+    arm_x, arm_z, pin_x, pin_z, ux, uz, tip_x, tip_z = np.array(rows).reshape(-1, 8).T[:, :, None]
     # the tip is pin + L3 u; an outline point is tip + L3 ((a - 1) u + c v), v = u turned +90 deg
-    tip_x = pin_x + geometry.bucket_length_m * ux
-    tip_z = pin_z + geometry.bucket_length_m * uz
     return arm_x, arm_z, pin_x, pin_z, tip_x + (a * ux - c * uz), tip_z + (a * uz + c * ux)
 
 
@@ -472,8 +491,16 @@ def bucket_points_body_many(theta1, theta2, theta3, geometry):
     """The bucket's points of `front_points_body_many` alone (its outline at both side
     plates, the same numbers): x and z (n, 2k), y (2k,)."""
     *_, bucket_x, bucket_z = _front_many(theta1, theta2, theta3, geometry)
-    y = _front_layout(geometry, FRONT_STEP_M)[4]
-    return bucket_x, y[y.size - bucket_x.shape[1]:], bucket_z
+    return bucket_x, bucket_outline_layout(geometry)[2], bucket_z
+
+
+def bucket_outline_layout(geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where `bucket_points_body_many`'s points sit, pose-free, each (2k,) and read-only: a and
+    c, the point being the tip + a u + c v in (x, z) with u = (cos phi, sin phi) and v = u
+    turned +90 deg, and its y (the side plate's). For a C build that places the outline
+    itself, as `_front_many` does."""
+    _, _, a, c, y, _ = _front_layout(geometry, FRONT_STEP_M)
+    return a, c, y[y.size - a.size:]
 
 
 def at_side_plates(x_m, z_m, width_m: float) -> np.ndarray:
