@@ -83,7 +83,7 @@ class PlanClock:
             if abs(way) < MOVING_RATE_RAD_S:
                 e = abs(e)
             else:
-                e = math.copysign(e, way)
+                e = e if way > 0.0 else -e  # > 0: the reference ahead of the joint in its way (it lags)
                 e = e if e > 0.0 else 0.0  # max(0.0, e), NaN to 0 as max() takes it
             if e > err:
                 err, cause = e, name

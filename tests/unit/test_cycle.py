@@ -154,6 +154,21 @@ def test_in_free_air_the_plan_clock_waits_for_a_joint_behind_not_for_one_ahead()
         assert clock.speed(ahead, _tip(geometry, ahead), references, ways, segment)[0] < 0.5
 
 
+def test_in_free_air_a_joint_s_own_error_counts_when_it_lags_whichever_way_its_reference_goes():
+    """The joints' own errors, the tip aside: a joint behind its reference in the way the
+    reference goes slows the clock, one ahead of it does not, for a reference going up and
+    one going down alike. (It took the error's magnitude with the rate's sign: a joint whose
+    reference went up counted ahead and behind, one whose reference went down never counted.)"""
+    settings = load_file()
+    clock, cfg = PlanClock(settings.cycle, settings.geometry), settings.cycle
+    half = 0.5 * (cfg.slow_error_rad + cfg.stop_error_rad)
+    references = {"swing": (0.3, 0.0)}
+    for way in (0.4, -0.4):
+        ahead, behind = 0.3 + math.copysign(half, way), 0.3 - math.copysign(half, way)
+        assert clock.speed({"swing": ahead}, None, references, {"swing": way}, "approach") == (1.0, ""), way
+        assert clock.speed({"swing": behind}, None, references, {"swing": way}, "approach") == (pytest.approx(0.5), "swing"), way
+
+
 def test_in_free_air_the_tip_off_the_plan_s_path_slows_the_clock_whichever_way_it_is_ahead():
     from daemon.shared.geometry import kinematics as kin
 
