@@ -219,6 +219,31 @@ async def test_an_operators_presence_begins_when_the_page_is_ready_and_only_once
 
 
 @pytest.mark.asyncio
+async def test_an_operator_loads_a_survey_and_asks_for_and_confirms_the_finishing(client, link):
+    """The verbs after the excavation (docs/console.md): the page's buttons send them as the
+    operator interface takes them, and every verb the console passes on is one of the
+    interface's own (docs/operator-api.md)."""
+    from daemon.operator import schema
+    from daemon.operator.console.server import VERBS
+
+    assert set(VERBS) <= set(schema.VERBS)
+    await login(client, "alice")
+    async with client.ws_connect("/ws") as ws:
+        await hello(ws)
+        for i, (verb, args) in enumerate([("load_survey", {"file": "drone-0412.las"}), ("finish", {}),
+                                          ("finish", {"confirm": True})]):
+            await ws.send_json({"t": "cmd", "id": 10 + i, "verb": verb, "args": args})
+            reply = await receive(ws, "reply")
+            assert reply["id"] == 10 + i and reply["reply"]["ok"] is True, reply
+    assert [(v, a) for _, v, a in link.commands] == [("load_survey", {"file": "drone-0412.las"}), ("finish", {}),
+                                                       ("finish", {"confirm": True})]
+    script, html = _static("app.js").decode("utf-8"), _static("index.html").decode("utf-8")
+    for button, call in (("c-load-survey", 'command("load_survey", {file})'), ("c-finish-ask", 'command("finish")'),
+                         ("c-finish", 'command("finish", {confirm: true})')):
+        assert f'id="{button}"' in html and f'$("{button}").onclick' in script and call in script, button
+
+
+@pytest.mark.asyncio
 async def test_the_pages_beats_are_read_while_a_command_waits_for_its_reply(client, link):
     await login(client, "alice")
     async with client.ws_connect("/ws") as ws:

@@ -44,7 +44,7 @@ MAX_MESSAGE_BYTES = 64 * 1024
 STATIC_FILES = {"index.html": "text/html", "console.css": "text/css", "app.js": "text/javascript",
                 "views.js": "text/javascript", "scene3d.js": "text/javascript"}
 VERBS = ("enable", "disable", "select_pattern", "set_depth", "set_truck", "set_unload_speed", "end_pass", "start",
-         "pause", "resume", "stop", "estop", "reset")
+         "pause", "resume", "stop", "estop", "reset", "load_survey", "finish")
 QUERIES = ("config", "status", "design", "terrain", "records")
 
 
