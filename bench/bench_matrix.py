@@ -37,7 +37,7 @@ def _write_case(out: Path, machine: str, design: str, mode: str, start: tuple[fl
                 extent_m: float | None = EXTENT_M) -> Path:
     """The job file of one case (and its design beside it): the machine's demo job with the
     design, the mode and the start point replaced, and the job's `extent_m` (None: the whole
-    design along the dig line)."""
+    design along the dig line); no finishing after the pattern's passes."""
     from daemon.shared.product_model import example
     from daemon.shared.settings import CONFIG_DIR
 
@@ -55,6 +55,8 @@ def _write_case(out: Path, machine: str, design: str, mode: str, start: tuple[fl
     text = re.sub(r"(?m)^start_y_m = [-0-9.]+", f"start_y_m = {start[1]:.3f}", text)
     if extent_m is not None:
         text = re.sub(r"(?m)^(advance = .*)$", rf"\1\nextent_m = {extent_m:g}", text)
+    # the pattern's own passes: no finishing after them (the demo job's `finish`)
+    text = re.sub(r"(?m)^finish = .*$", "finish = false", text)
     job = out / "job.toml"
     job.write_text(text)
     return job
